@@ -1,0 +1,321 @@
+"""The padded detection container of SPEC §1, validated on the host before it meets jit.
+
+A `Detections` holds one sequence of T frames with up to M candidate boxes each:
+``boxes`` [T, M, 4] as (cx, cy, w, h) pixels, ``scores`` [T, M] in [0, 1] and ``valid`` [T, M]
+(False marks padding). Padding slots are zeroed on construction, so their content can never
+reach the filter. Validation looks at valid slots only and names the frame and field of the
+first problem it finds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Sequence
+
+import jax
+import numpy as np
+
+BOX_FORMATS = ("cxcywh", "xyxy", "xywh")
+
+
+def convert_boxes(boxes, src: str, dst: str) -> np.ndarray:
+    """Convert boxes [..., 4] between "cxcywh", "xyxy" and "xywh" (float64 NumPy).
+
+    >>> convert_boxes([[0.0, 0.0, 10.0, 20.0]], "xywh", "cxcywh").tolist()
+    [[5.0, 10.0, 10.0, 20.0]]
+    """
+    for name in (src, dst):
+        if name not in BOX_FORMATS:
+            raise ValueError(f"box_format must be one of {BOX_FORMATS}, got {name!r}")
+    b = np.asarray(boxes, dtype=np.float64)
+    if src == "xyxy":
+        b = np.stack(
+            [
+                (b[..., 0] + b[..., 2]) / 2,
+                (b[..., 1] + b[..., 3]) / 2,
+                b[..., 2] - b[..., 0],
+                b[..., 3] - b[..., 1],
+            ],
+            axis=-1,
+        )
+    elif src == "xywh":
+        b = np.stack(
+            [b[..., 0] + b[..., 2] / 2, b[..., 1] + b[..., 3] / 2, b[..., 2], b[..., 3]],
+            axis=-1,
+        )
+    # b is now cxcywh
+    if dst == "xyxy":
+        return np.stack(
+            [
+                b[..., 0] - b[..., 2] / 2,
+                b[..., 1] - b[..., 3] / 2,
+                b[..., 0] + b[..., 2] / 2,
+                b[..., 1] + b[..., 3] / 2,
+            ],
+            axis=-1,
+        )
+    if dst == "xywh":
+        return np.stack(
+            [b[..., 0] - b[..., 2] / 2, b[..., 1] - b[..., 3] / 2, b[..., 2], b[..., 3]],
+            axis=-1,
+        )
+    return np.array(b, copy=True)
+
+
+def _check_image_size(image_size) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in image_size)
+    except (TypeError, ValueError, OverflowError):  # OverflowError: int(inf)
+        raise ValueError(f"field 'image_size' must be a pair (W, H), got {image_size!r}") from None
+    if w <= 0 or h <= 0:
+        raise ValueError(f"field 'image_size' must be positive, got {(w, h)}")
+    return w, h
+
+
+def validate_arrays(boxes: np.ndarray, scores: np.ndarray, valid: np.ndarray) -> None:
+    """Raise ValueError naming frame, slot and field for the first bad valid detection.
+
+    Checks SPEC §1: shapes [T, M, 4] / [T, M] / [T, M], finite coordinates, non-negative width
+    and height, scores finite and in [0, 1]. Padding (valid == False) is not looked at.
+    """
+    if boxes.ndim != 3 or boxes.shape[-1] != 4:
+        raise ValueError(f"field 'boxes' must have shape [T, M, 4], got {list(boxes.shape)}")
+    t_len, m = boxes.shape[:2]
+    if scores.shape != (t_len, m):
+        raise ValueError(
+            f"field 'scores' must have shape [T, M] = {[t_len, m]} to match 'boxes', "
+            f"got {list(scores.shape)}"
+        )
+    if valid.shape != (t_len, m):
+        raise ValueError(
+            f"field 'valid' must have shape [T, M] = {[t_len, m]} to match 'boxes', "
+            f"got {list(valid.shape)}"
+        )
+
+    def first(bad: np.ndarray, what: str, field: str) -> None:
+        bad = bad & valid
+        if bad.any():
+            t, i = np.argwhere(bad)[0]
+            raise ValueError(f"frame {t}, detection {i}: field '{field}' {what}")
+
+    with np.errstate(invalid="ignore"):
+        first(~np.isfinite(boxes).all(-1), "has a NaN or infinite coordinate", "boxes")
+        first(boxes[..., 2] < 0, "has a negative width", "boxes")
+        first(boxes[..., 3] < 0, "has a negative height", "boxes")
+        first(~np.isfinite(scores), "is not finite", "scores")
+        first((scores < 0) | (scores > 1), "is outside [0, 1]", "scores")
+
+
+@jax.tree_util.register_pytree_node_class
+@dataclasses.dataclass(frozen=True, eq=False)
+class Detections:
+    """Padded detections of one sequence (SPEC §1).
+
+    Build with `Detections.from_arrays` or `Detections.from_frames`, which validate and pad;
+    the plain constructor trusts its inputs (it is what pytree unflattening uses).
+
+    Attributes:
+        boxes: [T, M, 4] (cx, cy, w, h) pixels.
+        scores: [T, M] detector confidences in [0, 1].
+        valid: [T, M] bool, False for padding slots.
+        image_size: (W, H) pixels.
+        fps: frames per second of the source video.
+        query: the text query the detector answered.
+        detector: name of the detector.
+
+    Example:
+        >>> d = Detections.from_frames([([[10, 10, 4, 4]], [0.9]), ([], [])], image_size=(64, 48))
+        >>> d.boxes.shape, d.valid.tolist()
+        ((2, 1, 4), [[True], [False]])
+    """
+
+    boxes: np.ndarray
+    scores: np.ndarray
+    valid: np.ndarray
+    image_size: tuple[int, int]
+    fps: float = 30.0
+    query: str = ""
+    detector: str = ""
+
+    # -- pytree (arrays are leaves, metadata is static) --------------------------------
+    def tree_flatten(self):
+        return (self.boxes, self.scores, self.valid), (
+            self.image_size,
+            self.fps,
+            self.query,
+            self.detector,
+        )
+
+    @classmethod
+    def tree_unflatten(cls, aux, leaves):
+        return cls(*leaves, *aux)
+
+    # -- shape -------------------------------------------------------------------------
+    @property
+    def num_frames(self) -> int:
+        return int(np.shape(self.boxes)[0])
+
+    @property
+    def max_detections(self) -> int:
+        return int(np.shape(self.boxes)[1])
+
+    def __len__(self) -> int:
+        return self.num_frames
+
+    def __repr__(self) -> str:
+        return (
+            f"Detections(T={self.num_frames}, M={self.max_detections}, "
+            f"image_size={self.image_size}, fps={self.fps}, query={self.query!r}, "
+            f"detector={self.detector!r}, used_slots={int(np.sum(self.valid))})"
+        )
+
+    # -- constructors --------------------------------------------------------------------
+    @classmethod
+    def from_arrays(
+        cls,
+        boxes,
+        scores,
+        valid=None,
+        *,
+        image_size,
+        box_format: str = "cxcywh",
+        fps: float = 30.0,
+        query: str = "",
+        detector: str = "",
+    ) -> Detections:
+        """Validate padded arrays and build a `Detections`.
+
+        Args:
+            boxes: [T, M, 4] boxes in ``box_format``.
+            scores: [T, M] confidences in [0, 1].
+            valid: [T, M] bool; default all True.
+            image_size: (W, H) in pixels.
+            box_format: "cxcywh" (default), "xyxy" or "xywh".
+
+        Raises:
+            ValueError: naming the frame, detection slot and field of the first bad input.
+
+        Example:
+            >>> d = Detections.from_arrays([[[0, 0, 10, 10]]], [[0.5]], image_size=(64, 64),
+            ...                            box_format="xyxy")
+            >>> d.boxes[0, 0].tolist()
+            [5.0, 5.0, 10.0, 10.0]
+        """
+        if box_format not in BOX_FORMATS:
+            raise ValueError(f"box_format must be one of {BOX_FORMATS}, got {box_format!r}")
+        image_size = _check_image_size(image_size)
+        try:
+            boxes = np.asarray(boxes, dtype=np.float64)
+            scores = np.asarray(scores, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"fields 'boxes'/'scores' must be numeric arrays: {e}") from None
+        if boxes.ndim == 3 and boxes.shape[1] == 0 and boxes.shape[-1] != 4:
+            boxes = boxes.reshape(boxes.shape[0], 0, 4)
+        if valid is None:
+            valid = np.ones(scores.shape, dtype=bool)
+        valid = np.asarray(valid, dtype=bool)
+        if boxes.ndim != 3 or boxes.shape[-1] != 4:
+            raise ValueError(f"field 'boxes' must have shape [T, M, 4], got {list(boxes.shape)}")
+        with np.errstate(invalid="ignore", over="ignore"):
+            boxes = convert_boxes(boxes, box_format, "cxcywh")
+        validate_arrays(boxes, scores, valid)
+        boxes = np.where(valid[..., None], boxes, 0.0)
+        scores = np.where(valid, scores, 0.0)
+        return cls(boxes, scores, valid, image_size, float(fps), str(query), str(detector))
+
+    @classmethod
+    def from_frames(
+        cls,
+        frames: Iterable[tuple[Sequence, Sequence]],
+        *,
+        image_size,
+        box_format: str = "cxcywh",
+        max_detections: int | None = None,
+        fps: float = 30.0,
+        query: str = "",
+        detector: str = "",
+    ) -> Detections:
+        """Pad a ragged list of per-frame ``(boxes_t [n_t, 4], scores_t [n_t])`` pairs.
+
+        M is the largest n_t (or ``max_detections``, which must not be smaller).
+
+        Example:
+            >>> d = Detections.from_frames([([[5, 5, 2, 2], [9, 9, 2, 2]], [0.9, 0.4])],
+            ...                            image_size=(20, 20))
+            >>> d.boxes.shape
+            (1, 2, 4)
+        """
+        frames = list(frames)
+        per_boxes, per_scores = [], []
+        for t, item in enumerate(frames):
+            try:
+                b_t, s_t = item
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"frame {t}: expected a pair (boxes, scores), got {type(item).__name__}"
+                ) from None
+            try:
+                b_t = np.asarray(b_t, dtype=np.float64)
+                s_t = np.asarray(s_t, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError) as e:
+                raise ValueError(
+                    f"frame {t}: fields 'boxes'/'scores' must be numeric arrays: {e}"
+                ) from None
+            if b_t.size == 0:
+                b_t = b_t.reshape(0, 4)
+            if b_t.ndim != 2 or b_t.shape[1] != 4:
+                raise ValueError(f"frame {t}: field 'boxes' must have shape [n, 4], got "
+                                 f"{list(b_t.shape)}")
+            if s_t.shape[0] != b_t.shape[0]:
+                raise ValueError(
+                    f"frame {t}: field 'scores' has {s_t.shape[0]} entries for "
+                    f"{b_t.shape[0]} boxes"
+                )
+            per_boxes.append(b_t)
+            per_scores.append(s_t)
+        m = max((b.shape[0] for b in per_boxes), default=0)
+        if max_detections is not None:
+            if max_detections < m:
+                raise ValueError(
+                    f"field 'max_detections' = {max_detections} is smaller than the largest "
+                    f"frame ({m} detections)"
+                )
+            m = int(max_detections)
+        t_len = len(per_boxes)
+        boxes = np.zeros((t_len, m, 4))
+        scores = np.zeros((t_len, m))
+        valid = np.zeros((t_len, m), dtype=bool)
+        for t, (b_t, s_t) in enumerate(zip(per_boxes, per_scores, strict=True)):
+            n = b_t.shape[0]
+            boxes[t, :n] = b_t
+            scores[t, :n] = s_t
+            valid[t, :n] = True
+        return cls.from_arrays(
+            boxes,
+            scores,
+            valid,
+            image_size=image_size,
+            box_format=box_format,
+            fps=fps,
+            query=query,
+            detector=detector,
+        )
+
+    # -- views ---------------------------------------------------------------------------
+    def frame(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """The valid (boxes [n, 4] cxcywh, scores [n]) of frame t."""
+        v = np.asarray(self.valid[t])
+        return np.asarray(self.boxes[t])[v], np.asarray(self.scores[t])[v]
+
+    def to_frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [self.frame(t) for t in range(self.num_frames)]
+
+    def replace(self, **changes) -> Detections:
+        return dataclasses.replace(self, **changes)
+
+    def slice_frames(self, start: int, stop: int) -> Detections:
+        """Frames [start, stop) as a new `Detections` (same M)."""
+        return self.replace(
+            boxes=self.boxes[start:stop], scores=self.scores[start:stop],
+            valid=self.valid[start:stop],
+        )

@@ -1,0 +1,270 @@
+"""The MHEKF as pure functions: `init`, `step`, the `run` driver, and the public `track`.
+
+``step(state, frame, params, config) -> (state, info)`` is one frame of SPEC §3: predict every
+slot, innovate once per parent, branch on every used detection, normalise, prune to the
+capacity with one `top_k`, gather the survivors. `run` drives it with `lax.scan`; `track`
+is the jitted entry point on a `Detections`.
+
+Example:
+    >>> import mhekf_jax as mk
+    >>> dets, gt = mk.synthetic.make_scenario("easy", seed=0)
+    >>> out = mk.track(dets, capacity=16)
+    >>> out.map_box.shape
+    (150, 4)
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mhekf_jax import gaussian, hypotheses
+from mhekf_jax.detections import Detections
+from mhekf_jax.models import get_model
+from mhekf_jax.params import FilterConfig, Params
+from mhekf_jax.state import FilterState, Frame, Track
+
+__all__ = ["init", "step", "run", "track", "make_config", "empty_outputs"]
+
+
+def make_config(capacity: int = 64, assoc: str = "pda", model=None) -> FilterConfig:
+    """The static configuration (hashable, so jit caches on it)."""
+    return FilterConfig(capacity=capacity, assoc=assoc, model=get_model(model))
+
+
+def _dtype_of(params: Params):
+    return jnp.result_type(params.dt)
+
+
+def _empty_slots(capacity: int, n: int, dtype):
+    mean = jnp.zeros((capacity, n), dtype)
+    cov = jnp.broadcast_to(jnp.eye(n, dtype=dtype), (capacity, n, n))
+    return mean, cov
+
+
+def init(params: Params, config: FilterConfig, init_box=None) -> FilterState:
+    """Initial state: all slots empty, or one hypothesis of weight 1 at ``init_box`` (cxcywh).
+
+    Example:
+        >>> s = init(Params.default(), make_config(4), init_box=jnp.array([50., 50, 10, 10]))
+        >>> s.log_weight.tolist()
+        [0.0, -inf, -inf, -inf]
+    """
+    dtype = _dtype_of(params)
+    h, n = config.capacity, config.model.state_dim
+    mean, cov = _empty_slots(h, n, dtype)
+    log_w = jnp.full((h,), -jnp.inf, dtype)
+    if init_box is not None:
+        mu0, p0 = config.model.init(jnp.asarray(init_box, dtype), params)
+        mean = mean.at[0].set(mu0)
+        cov = cov.at[0].set(p0)
+        log_w = log_w.at[0].set(0.0)
+    return FilterState(mean, cov, log_w, jnp.zeros((h,), jnp.int32))
+
+
+def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_evidence) -> Track:
+    """SPEC §3 step 6 and §4 for one frame, from the (pruned, sorted) state."""
+    boxes, box_covs = jax.vmap(gaussian.observe, in_axes=(0, 0, None))(
+        state.mean, state.cov, config.model.h
+    )
+    alive = jnp.isfinite(state.log_weight)
+    tracking = alive[0]
+    w = jnp.where(alive, jnp.exp(state.log_weight), 0.0)
+    mix = jnp.sum(w[:, None] * boxes, axis=0)
+    dev = boxes - mix
+    mix_cov = jnp.sum(
+        w[:, None, None] * (box_covs + dev[:, :, None] * dev[:, None, :]), axis=0
+    )
+    nan = jnp.asarray(jnp.nan, boxes.dtype)
+    return Track(
+        map_box=jnp.where(tracking, boxes[0], nan),
+        map_cov=jnp.where(tracking, box_covs[0], nan),
+        mixture_box=jnp.where(tracking, mix, nan),
+        mixture_cov=jnp.where(tracking, gaussian.symmetrize(mix_cov), nan),
+        tracking=tracking,
+        n_active=jnp.sum(alive).astype(jnp.int32),
+        weights=w,
+        parent=jnp.where(alive, parent, -1).astype(jnp.int32),
+        det_index=jnp.where(alive, det_index, -1).astype(jnp.int32),
+        log_evidence=jnp.where(tracking, log_evidence, 0.0).astype(boxes.dtype),
+    )
+
+
+def initial_outputs(state: FilterState, config: FilterConfig) -> Track:
+    """Outputs of the ``init_box`` frame: the initial hypothesis, Z = 0 (SPEC §7)."""
+    minus = jnp.full((config.capacity,), -1, jnp.int32)
+    return _outputs(state, config, minus, minus, jnp.zeros((), state.mean.dtype))
+
+
+def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig):
+    """One frame of SPEC §3. Returns ``(new_state, info)`` with ``info`` a per-frame `Track`.
+
+    Example:
+        >>> cfg = make_config(4)
+        >>> p = Params.default()
+        >>> fr = Frame(jnp.array([[50., 50, 10, 10]]), jnp.array([0.9]), jnp.array([True]))
+        >>> s, info = step(init(p, cfg), fr, p, cfg)
+        >>> bool(info.tracking), int(info.n_active)
+        (True, 1)
+    """
+    model, assoc, num_h = config.model, config.assoc, config.capacity
+    dtype = state.mean.dtype
+    num_m = frame.boxes.shape[0]
+    used = frame.valid & (frame.scores >= params.score_threshold)
+    # Padding and unused slots must not reach any arithmetic (SPEC §1).
+    y = jnp.where(used[:, None], frame.boxes.astype(dtype), 0.0)
+    scores = jnp.where(used, frame.scores.astype(dtype), 0.5)
+    any_active = jnp.any(jnp.isfinite(state.log_weight))
+
+    # 1. predict, 2. innovate once per parent
+    q = jax.vmap(model.process_noise, in_axes=(0, None))(state.mean, params)
+    mean_bar, cov_bar = jax.vmap(gaussian.predict, in_axes=(0, 0, None, 0, None))(
+        state.mean, state.cov, model.f, q, params.dt
+    )
+    r = model.meas_noise(params).astype(dtype)
+    innov = jax.vmap(gaussian.innovate, in_axes=(0, 0, None, None))(mean_bar, cov_bar, model.h, r)
+    log_lik, d2 = jax.vmap(gaussian.log_likelihood, in_axes=(0, None))(innov, y)  # [H, M]
+
+    # 3. branch, 4. normalise, 5. prune
+    c = hypotheses.child_log_weights(
+        state.log_weight, log_lik, d2, used, scores, params.gate,
+        jnp.log(params.clutter_density), assoc,
+    )
+    born_c = hypotheses.birth_log_weights(used, scores, any_active)
+    sel = hypotheses.normalise_and_prune(
+        jnp.concatenate([c, born_c]), num_h, params.max_hypotheses, params.prune_threshold
+    )
+    org = hypotheses.decode(sel.index, num_h, num_m, assoc)
+
+    # Gather the survivors' Gaussians.
+    if num_m > 0:
+        y_sel = y[org.det]
+        born_mean, born_cov = jax.vmap(model.init, in_axes=(0, None))(y_sel, params)
+    else:
+        y_sel = jnp.zeros((num_h, 4), dtype)
+        born_mean, born_cov = jax.vmap(model.init, in_axes=(0, None))(y_sel, params)
+    p = org.parent
+    upd_mean = jax.vmap(gaussian.update_mean)(
+        mean_bar[p], jax.tree.map(lambda a: a[p], innov), y_sel
+    )
+    mean = jnp.where(org.updated[:, None], upd_mean, mean_bar[p])
+    cov = jnp.where(org.updated[:, None, None], innov.cov_post[p], cov_bar[p])
+    mean = jnp.where(org.born[:, None], born_mean.astype(dtype), mean)
+    cov = jnp.where(org.born[:, None, None], born_cov.astype(dtype), cov)
+    fresh = org.updated | org.born
+    misses = jnp.where(fresh, 0, state.misses[p] + 1)
+
+    empty_mean, empty_cov = _empty_slots(num_h, mean.shape[1], dtype)
+    keep = sel.keep
+    new = FilterState(
+        mean=jnp.where(keep[:, None], mean, empty_mean),
+        cov=jnp.where(keep[:, None, None], cov, empty_cov),
+        log_weight=sel.log_weight,
+        misses=jnp.where(keep, misses, 0).astype(jnp.int32),
+    )
+    parent = jnp.where(org.born, -1, p)
+    det_index = jnp.where(fresh, org.det, -1)
+    z = jnp.where(any_active, sel.log_evidence, 0.0)
+    info = _outputs(new, config, parent, det_index, z)
+
+    # Reset (SPEC §7): after the outputs are written, empty every slot.
+    reset = info.tracking & (new.misses[0] >= params.max_misses)
+    new = FilterState(
+        mean=jnp.where(reset, empty_mean, new.mean),
+        cov=jnp.where(reset, empty_cov, new.cov),
+        log_weight=jnp.where(reset, -jnp.inf, new.log_weight),
+        misses=jnp.where(reset, 0, new.misses),
+    )
+    return new, info
+
+
+def run(state: FilterState, frames: Frame, params: Params, config: FilterConfig):
+    """Scan `step` over frames [T, ...]. Returns ``(final_state, Track)``."""
+
+    def body(s, fr):
+        return step(s, fr, params, config)
+
+    return jax.lax.scan(body, state, frames)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "has_init"))
+def _track_arrays(boxes, scores, valid, params, init_box, config, has_init):
+    dtype = _dtype_of(params)
+    frames = Frame(boxes.astype(dtype), scores.astype(dtype), valid)
+    if has_init:
+        state0 = init(params, config, init_box)
+        first = initial_outputs(state0, config)
+        rest = jax.tree.map(lambda a: a[1:], frames)
+        _, outs = run(state0, rest, params, config)
+        return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, outs)
+    _, outs = run(init(params, config), frames, params, config)
+    return outs
+
+
+def _check_params(params, dets: Detections):
+    if params is None:
+        return Params.default(dets.image_size)
+    if not isinstance(params, Params):
+        raise TypeError(f"params must be a mhekf_jax.Params, got {type(params).__name__}")
+    return params
+
+
+def _check_init_box(init_box):
+    if init_box is None:
+        return None
+    if isinstance(init_box, jax.core.Tracer):
+        return init_box
+    b = np.asarray(init_box, dtype=np.float64)
+    if b.shape != (4,) or not np.isfinite(b).all() or (b[2:] < 0).any():
+        raise ValueError(
+            f"init_box must be a finite (cx, cy, w, h) box with w, h >= 0, got {init_box!r}"
+        )
+    return b
+
+
+def track(
+    dets: Detections,
+    params: Params | None = None,
+    *,
+    capacity: int = 64,
+    assoc: str = "pda",
+    init_box=None,
+    model=None,
+) -> Track:
+    """Run the MHEKF over a whole sequence in one jitted `lax.scan`.
+
+    Args:
+        dets: validated `Detections` (T frames, M slots).
+        params: traced `Params` (default `Params.default(dets.image_size)`); may be traced,
+            e.g. under ``jax.vmap`` over a batched Params.
+        capacity: hypothesis slots H (static).
+        assoc: "pda" (default) or "paper" branching (static).
+        init_box: optional (cx, cy, w, h) target box at frame 0 (single-object protocol).
+        model: a `mhekf_jax.models.Model` or its name (default constant velocity).
+
+    Returns:
+        A `Track` of per-frame outputs with leading axis T.
+
+    Example:
+        >>> import mhekf_jax as mk
+        >>> dets, gt = mk.synthetic.make_scenario("clutter", seed=1)
+        >>> p = mk.Params.default(dets.image_size)
+        >>> out = mk.track(dets, p, capacity=16, init_box=gt[0])
+        >>> bool(out.tracking.all())
+        True
+    """
+    if not isinstance(dets, Detections):
+        raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
+    config = make_config(capacity, assoc, model)
+    params = _check_params(params, dets)
+    init_box = _check_init_box(init_box)
+    has_init = init_box is not None
+    if has_init and dets.num_frames == 0:
+        has_init = False
+    box0 = jnp.zeros(4) if init_box is None else init_box
+    return _track_arrays(
+        dets.boxes, dets.scores, dets.valid, params, box0, config=config, has_init=has_init
+    )

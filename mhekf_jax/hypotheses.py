@@ -1,0 +1,121 @@
+"""Hypothesis bookkeeping in fixed-size arrays (SPEC §3 steps 3–5, birth; §7 ordering).
+
+Knows log-weights, flat child indices and slots; knows nothing of Gaussians, files or video.
+Children are flattened parent-major. Birth children (one per detection, only when no slot is
+active) are appended after the H·B regular children; the two sets are never alive together,
+so one `top_k` serves both and each keeps its SPEC order.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+NEG_INF = -jnp.inf
+
+
+def children_per_parent(num_det: int, assoc: str) -> int:
+    """B: pda → M updated + 1 predict-only; paper → M (true, false) pairs + 1 "none"."""
+    return num_det + 1 if assoc == "pda" else 2 * num_det + 1
+
+
+def score_terms(scores):
+    """log γ and log(1 − γ), γ = clip(s, 1e−6, 1 − 1e−6) (SPEC §3 step 3)."""
+    gamma = jnp.clip(scores, 1e-6, 1 - 1e-6)
+    return jnp.log(gamma), jnp.log1p(-gamma)
+
+
+def child_log_weights(log_w, log_lik, d2, used, scores, gate, log_clutter, assoc: str):
+    """Unnormalised log-weights of all regular children, flat [H·B], parent-major.
+
+    Args:
+        log_w: [H] parent log-weights (−inf for empty slots).
+        log_lik: [H, M] log N(y_i; ŷ_k, S_k).
+        d2: [H, M] Mahalanobis² of each (parent, detection).
+        used: [M] detection used (valid and above threshold).
+        scores: [M] raw scores.
+        gate, log_clutter: scalars (gate on d², log κ).
+        assoc: "pda" or "paper" (static).
+    """
+    num_h, num_m = log_lik.shape
+    log_g, log_1mg = score_terms(scores)
+    lik_ratio = log_lik - log_clutter  # L_ki
+    ok = used[None, :] & ~(d2 > gate)
+    parent = log_w[:, None]
+    if assoc == "pda":
+        upd = jnp.where(ok, parent + (log_g - log_1mg)[None, :] + lik_ratio, NEG_INF)
+        c = jnp.concatenate([upd, parent], axis=1)
+    else:
+        true = jnp.where(ok, parent + log_g[None, :] + lik_ratio, NEG_INF)
+        false = jnp.where(used[None, :], parent + log_1mg[None, :], NEG_INF)
+        pairs = jnp.stack([true, false], axis=-1).reshape(num_h, 2 * num_m)
+        none = jnp.where(jnp.any(used), NEG_INF, parent)
+        c = jnp.concatenate([pairs, none], axis=1)
+    return c.reshape(-1)
+
+
+def birth_log_weights(used, scores, any_active):
+    """[M] birth children: log γ_i of used detections, only while no slot is active."""
+    log_g, _ = score_terms(scores)
+    return jnp.where(used & ~any_active, log_g, NEG_INF)
+
+
+def safe_logsumexp(x):
+    """logsumexp that returns −inf (not NaN) when every entry is −inf."""
+    m = jnp.max(x, initial=NEG_INF)
+    m_safe = jnp.where(jnp.isfinite(m), m, 0.0)
+    return jnp.log(jnp.sum(jnp.exp(x - m_safe))) + m_safe
+
+
+class Selection(NamedTuple):
+    log_weight: jnp.ndarray  # [H] renormalised survivors, −inf for empty
+    index: jnp.ndarray  # [H] flat child index of each survivor
+    keep: jnp.ndarray  # [H] bool
+    log_evidence: jnp.ndarray  # Z = logsumexp of all children (−inf if none)
+
+
+def normalise_and_prune(c, capacity: int, max_hypotheses, prune_threshold) -> Selection:
+    """SPEC §3 steps 4–5: normalise, top-k, threshold (always keep the best), renormalise.
+
+    ``lax.top_k`` puts the lower index first among equal values, which is the SPEC's tie rule.
+    """
+    z = safe_logsumexp(c)
+    c_norm = c - jnp.where(jnp.isfinite(z), z, 0.0)
+    if c.shape[0] < capacity:  # only possible for tiny birth-only candidate sets
+        c_norm = jnp.concatenate([c_norm, jnp.full((capacity - c.shape[0],), NEG_INF, c.dtype)])
+    vals, idx = jax.lax.top_k(c_norm, capacity)
+    rank = jnp.arange(capacity)
+    k = jnp.floor(jnp.clip(max_hypotheses, 1, capacity))
+    above = vals >= jnp.log(prune_threshold)
+    keep = (rank < k) & (above | (rank == 0)) & jnp.isfinite(vals)
+    kept = jnp.where(keep, vals, NEG_INF)
+    total = safe_logsumexp(kept)
+    log_w = jnp.where(keep, kept - jnp.where(jnp.isfinite(total), total, 0.0), NEG_INF)
+    return Selection(log_w, idx, keep, z)
+
+
+class Origin(NamedTuple):
+    parent: jnp.ndarray  # [H] parent slot (clipped to a valid slot for gathers)
+    det: jnp.ndarray  # [H] detection slot (clipped to [0, M−1] for gathers)
+    updated: jnp.ndarray  # [H] child absorbed detection `det` (a regular child)
+    born: jnp.ndarray  # [H] birth child of detection `det`
+
+
+def decode(index, num_h: int, num_m: int, assoc: str) -> Origin:
+    """Map flat child indices back to (parent slot, detection slot, kind)."""
+    b = children_per_parent(num_m, assoc)
+    n_regular = num_h * b
+    born = index >= n_regular
+    parent = jnp.where(born, 0, index // b)
+    j = index % b
+    if assoc == "pda":
+        updated = (j < num_m) & ~born
+        det = j
+    else:
+        updated = (j < 2 * num_m) & (j % 2 == 0) & ~born
+        det = j // 2
+    det = jnp.where(born, index - n_regular, det)
+    det = jnp.clip(det, 0, max(num_m - 1, 0))
+    return Origin(parent, det, updated, born)

@@ -1,0 +1,59 @@
+"""Fixed-shape NamedTuples the filter passes around: hypotheses, one frame of input, outputs."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from jaxtyping import Array, Bool, Float, Int
+
+
+class FilterState(NamedTuple):
+    """Hypothesis slots (SPEC §3). Empty slots have log_weight = -inf, mean 0, cov I.
+
+    Slots are sorted by weight, best (MAP) in slot 0.
+    """
+
+    mean: Float[Array, "H n"]
+    cov: Float[Array, "H n n"]
+    log_weight: Float[Array, " H"]
+    misses: Int[Array, " H"]  # consecutive predict-only frames (SPEC §7)
+
+
+class Frame(NamedTuple):
+    """The detections of one frame (a row of `Detections`)."""
+
+    boxes: Float[Array, "M 4"]
+    scores: Float[Array, " M"]
+    valid: Bool[Array, " M"]
+
+
+class Track(NamedTuple):
+    """Per-frame outputs of SPEC §4; inside the scan the leading T axis is absent.
+
+    Boxes are (cx, cy, w, h) pixels. On frames with no track, boxes and covariances are NaN,
+    ``tracking`` is False, weights are 0 and ``parent``/``det_index`` are -1.
+
+    Attributes:
+        map_box: [T, 4] box of the best hypothesis (slot 0): the primary track.
+        map_cov: [T, 4, 4] its covariance.
+        mixture_box: [T, 4] weight-averaged box of all hypotheses.
+        mixture_cov: [T, 4, 4] moment-matched covariance of the mixture.
+        tracking: [T] whether any hypothesis is alive after the frame.
+        n_active: [T] number of live hypotheses.
+        weights: [T, H] hypothesis weights (sum to 1 on tracking frames), best first.
+        parent: [T, H] slot of the previous frame each survivor came from (-1: born or init).
+        det_index: [T, H] detection slot the survivor was updated with (-1: predict-only).
+        log_evidence: [T] Z_t, log normaliser of the frame's children (0 on birth/init frames
+            and frames with no track); its sum is the sequence's log evidence.
+    """
+
+    map_box: Float[Array, "T 4"]
+    map_cov: Float[Array, "T 4 4"]
+    mixture_box: Float[Array, "T 4"]
+    mixture_cov: Float[Array, "T 4 4"]
+    tracking: Bool[Array, " T"]
+    n_active: Int[Array, " T"]
+    weights: Float[Array, "T H"]
+    parent: Int[Array, "T H"]
+    det_index: Int[Array, "T H"]
+    log_evidence: Float[Array, " T"]

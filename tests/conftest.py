@@ -1,0 +1,51 @@
+"""Shared fixtures: float64 switching and small random detection sets."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from mhekf_jax.detections import Detections
+
+IMAGE = (640, 480)
+
+
+@pytest.fixture
+def x64():
+    """float64 on for one test (the library never switches it itself)."""
+    with jax.enable_x64(True):
+        yield
+
+
+def random_dets(seed: int, num_frames: int = 30, num_det: int = 5, *, pad: int = 0,
+                image_size=IMAGE, p_valid: float = 0.8) -> tuple[Detections, np.ndarray]:
+    """A target on a smooth path plus clutter, random validity, ``pad`` extra padding slots.
+
+    Returns (detections, true boxes [T, 4]).
+    """
+    rng = np.random.default_rng(seed)
+    w, h = image_size
+    t = np.arange(num_frames)
+    gt = np.stack(
+        [
+            w / 2 + 0.3 * w * np.sin(t / 15 + seed),
+            h / 2 + 0.3 * h * np.cos(t / 20 + seed),
+            40 + 5 * np.sin(t / 10),
+            60 + 5 * np.cos(t / 10),
+        ],
+        axis=-1,
+    )
+    m = num_det + pad
+    boxes = np.zeros((num_frames, m, 4))
+    boxes[:, :, 0] = rng.uniform(0, w, (num_frames, m))
+    boxes[:, :, 1] = rng.uniform(0, h, (num_frames, m))
+    boxes[:, :, 2:] = rng.uniform(10, 80, (num_frames, m, 2))
+    scores = rng.uniform(0, 1, (num_frames, m))
+    valid = rng.uniform(size=(num_frames, m)) < p_valid
+    if num_det > 0:
+        slot = rng.integers(0, num_det, num_frames)
+        boxes[t, slot] = gt + rng.normal(0, 3, gt.shape)
+        scores[t, slot] = rng.uniform(0.5, 1, num_frames)
+    valid[:, num_det:] = False
+    return Detections.from_arrays(boxes, scores, valid, image_size=image_size), gt
