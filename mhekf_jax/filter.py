@@ -21,13 +21,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mhekf_jax import gaussian, hypotheses
+from mhekf_jax import gaussian, hypotheses, separable
 from mhekf_jax.detections import Detections
 from mhekf_jax.models import get_model
 from mhekf_jax.params import FilterConfig, Params
 from mhekf_jax.state import FilterState, Frame, Track
 
-__all__ = ["init", "step", "run", "track", "make_config", "empty_outputs"]
+__all__ = ["init", "step", "run", "track", "make_config", "state_covariances"]
 
 
 def make_config(capacity: int = 64, assoc: str = "pda", model=None) -> FilterConfig:
@@ -39,14 +39,19 @@ def _dtype_of(params: Params):
     return jnp.result_type(params.dt)
 
 
-def _empty_slots(capacity: int, n: int, dtype):
-    mean = jnp.zeros((capacity, n), dtype)
-    cov = jnp.broadcast_to(jnp.eye(n, dtype=dtype), (capacity, n, n))
-    return mean, cov
+def _empty_slots(config: FilterConfig, dtype):
+    h, n = config.capacity, config.model.state_dim
+    mean = jnp.zeros((h, n), dtype)
+    if config.model.separable:
+        return mean, separable.empty_blocks(h, dtype)
+    return mean, jnp.broadcast_to(jnp.eye(n, dtype=dtype), (h, n, n))
 
 
 def init(params: Params, config: FilterConfig, init_box=None) -> FilterState:
     """Initial state: all slots empty, or one hypothesis of weight 1 at ``init_box`` (cxcywh).
+
+    For a separable model (`constant_velocity`) ``cov`` holds per-coordinate 2x2 blocks
+    [H, 4, 3] (see `mhekf_jax.separable`); otherwise full matrices [H, n, n].
 
     Example:
         >>> s = init(Params.default(), make_config(4), init_box=jnp.array([50., 50, 10, 10]))
@@ -54,22 +59,38 @@ def init(params: Params, config: FilterConfig, init_box=None) -> FilterState:
         [0.0, -inf, -inf, -inf]
     """
     dtype = _dtype_of(params)
-    h, n = config.capacity, config.model.state_dim
-    mean, cov = _empty_slots(h, n, dtype)
-    log_w = jnp.full((h,), -jnp.inf, dtype)
+    mean, cov = _empty_slots(config, dtype)
+    log_w = jnp.full((config.capacity,), -jnp.inf, dtype)
     if init_box is not None:
-        mu0, p0 = config.model.init(jnp.asarray(init_box, dtype), params)
-        mean = mean.at[0].set(mu0)
-        cov = cov.at[0].set(p0)
+        box = jnp.asarray(init_box, dtype)
+        if config.model.separable:
+            mu0, p0 = separable.birth(box, params)
+        else:
+            mu0, p0 = config.model.init(box, params)
+        mean = mean.at[0].set(mu0.astype(dtype))
+        cov = cov.at[0].set(p0.astype(dtype))
         log_w = log_w.at[0].set(0.0)
-    return FilterState(mean, cov, log_w, jnp.zeros((h,), jnp.int32))
+    return FilterState(mean, cov, log_w, jnp.zeros((config.capacity,), jnp.int32))
+
+
+def state_covariances(state: FilterState, config: FilterConfig):
+    """Full [H, n, n] covariances of a state, whichever layout its path stores."""
+    if config.model.separable:
+        return separable.to_dense(state.cov)
+    return state.cov
+
+
+def _box_moments(state: FilterState, config: FilterConfig):
+    """Each slot's box h(μ) [H, 4] and its covariance [H, 4, 4]."""
+    if config.model.separable:
+        boxes = state.mean[:, :4]
+        return boxes, state.cov[:, :, 0][:, :, None] * jnp.eye(4, dtype=boxes.dtype)
+    return jax.vmap(gaussian.observe, in_axes=(0, 0, None))(state.mean, state.cov, config.model.h)
 
 
 def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_evidence) -> Track:
     """SPEC §3 step 6 and §4 for one frame, from the (pruned, sorted) state."""
-    boxes, box_covs = jax.vmap(gaussian.observe, in_axes=(0, 0, None))(
-        state.mean, state.cov, config.model.h
-    )
+    boxes, box_covs = _box_moments(state, config)
     alive = jnp.isfinite(state.log_weight)
     tracking = alive[0]
     w = jnp.where(alive, jnp.exp(state.log_weight), 0.0)
@@ -99,75 +120,40 @@ def initial_outputs(state: FilterState, config: FilterConfig) -> Track:
     return _outputs(state, config, minus, minus, jnp.zeros((), state.mean.dtype))
 
 
-def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig):
-    """One frame of SPEC §3. Returns ``(new_state, info)`` with ``info`` a per-frame `Track`.
-
-    Example:
-        >>> cfg = make_config(4)
-        >>> p = Params.default()
-        >>> fr = Frame(jnp.array([[50., 50, 10, 10]]), jnp.array([0.9]), jnp.array([True]))
-        >>> s, info = step(init(p, cfg), fr, p, cfg)
-        >>> bool(info.tracking), int(info.n_active)
-        (True, 1)
-    """
-    model, assoc, num_h = config.model, config.assoc, config.capacity
-    dtype = state.mean.dtype
-    num_m = frame.boxes.shape[0]
-    used = frame.valid & (frame.scores >= params.score_threshold)
-    # Padding and unused slots must not reach any arithmetic (SPEC §1).
-    y = jnp.where(used[:, None], frame.boxes.astype(dtype), 0.0)
-    scores = jnp.where(used, frame.scores.astype(dtype), 0.5)
+def _branch_and_prune(state, used, scores, log_lik, d2, params, config):
+    """SPEC §3 steps 3–5 plus birth: one candidate vector, one top_k."""
+    num_m = used.shape[0]
     any_active = jnp.any(jnp.isfinite(state.log_weight))
-
-    # 1. predict, 2. innovate once per parent
-    q = jax.vmap(model.process_noise, in_axes=(0, None))(state.mean, params)
-    mean_bar, cov_bar = jax.vmap(gaussian.predict, in_axes=(0, 0, None, 0, None))(
-        state.mean, state.cov, model.f, q, params.dt
-    )
-    r = model.meas_noise(params).astype(dtype)
-    innov = jax.vmap(gaussian.innovate, in_axes=(0, 0, None, None))(mean_bar, cov_bar, model.h, r)
-    log_lik, d2 = jax.vmap(gaussian.log_likelihood, in_axes=(0, None))(innov, y)  # [H, M]
-
-    # 3. branch, 4. normalise, 5. prune
     c = hypotheses.child_log_weights(
         state.log_weight, log_lik, d2, used, scores, params.gate,
-        jnp.log(params.clutter_density), assoc,
+        jnp.log(params.clutter_density), config.assoc,
     )
     born_c = hypotheses.birth_log_weights(used, scores, any_active)
     sel = hypotheses.normalise_and_prune(
-        jnp.concatenate([c, born_c]), num_h, params.max_hypotheses, params.prune_threshold
+        jnp.concatenate([c, born_c]), config.capacity, params.max_hypotheses,
+        params.prune_threshold,
     )
-    org = hypotheses.decode(sel.index, num_h, num_m, assoc)
+    org = hypotheses.decode(sel.index, config.capacity, num_m, config.assoc)
+    z = jnp.where(any_active, sel.log_evidence, 0.0)
+    return sel, org, z
 
-    # Gather the survivors' Gaussians.
-    if num_m > 0:
-        y_sel = y[org.det]
-        born_mean, born_cov = jax.vmap(model.init, in_axes=(0, None))(y_sel, params)
-    else:
-        y_sel = jnp.zeros((num_h, 4), dtype)
-        born_mean, born_cov = jax.vmap(model.init, in_axes=(0, None))(y_sel, params)
-    p = org.parent
-    upd_mean = jax.vmap(gaussian.update_mean)(
-        mean_bar[p], jax.tree.map(lambda a: a[p], innov), y_sel
-    )
-    mean = jnp.where(org.updated[:, None], upd_mean, mean_bar[p])
-    cov = jnp.where(org.updated[:, None, None], innov.cov_post[p], cov_bar[p])
-    mean = jnp.where(org.born[:, None], born_mean.astype(dtype), mean)
-    cov = jnp.where(org.born[:, None, None], born_cov.astype(dtype), cov)
+
+def _finish(state, sel, org, mean, cov, z, params, config):
+    """Assemble the pruned state, write the frame's outputs, then apply the reset."""
+    dtype = state.mean.dtype
     fresh = org.updated | org.born
-    misses = jnp.where(fresh, 0, state.misses[p] + 1)
-
-    empty_mean, empty_cov = _empty_slots(num_h, mean.shape[1], dtype)
+    misses = jnp.where(fresh, 0, state.misses[org.parent] + 1)
+    empty_mean, empty_cov = _empty_slots(config, dtype)
     keep = sel.keep
+    cov_keep = keep.reshape((-1,) + (1,) * (cov.ndim - 1))
     new = FilterState(
         mean=jnp.where(keep[:, None], mean, empty_mean),
-        cov=jnp.where(keep[:, None, None], cov, empty_cov),
+        cov=jnp.where(cov_keep, cov, empty_cov),
         log_weight=sel.log_weight,
         misses=jnp.where(keep, misses, 0).astype(jnp.int32),
     )
-    parent = jnp.where(org.born, -1, p)
+    parent = jnp.where(org.born, -1, org.parent)
     det_index = jnp.where(fresh, org.det, -1)
-    z = jnp.where(any_active, sel.log_evidence, 0.0)
     info = _outputs(new, config, parent, det_index, z)
 
     # Reset (SPEC §7): after the outputs are written, empty every slot.
@@ -179,6 +165,96 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
         misses=jnp.where(reset, 0, new.misses),
     )
     return new, info
+
+
+def _frame_inputs(frame: Frame, params: Params, dtype):
+    used = frame.valid & (frame.scores >= params.score_threshold)
+    # Padding and unused slots must not reach any arithmetic (SPEC §1).
+    y = jnp.where(used[:, None], frame.boxes.astype(dtype), 0.0)
+    scores = jnp.where(used, frame.scores.astype(dtype), 0.5)
+    return used, y, scores
+
+
+def _gather_y(y, org, num_h, dtype):
+    if y.shape[0] == 0:
+        return jnp.zeros((num_h, 4), dtype)
+    return y[org.det]
+
+
+def _step_general(state: FilterState, frame: Frame, params: Params, config: FilterConfig):
+    model, num_h = config.model, config.capacity
+    dtype = state.mean.dtype
+    used, y, scores = _frame_inputs(frame, params, dtype)
+
+    # 1. predict, 2. innovate once per parent
+    q = jax.vmap(model.process_noise, in_axes=(0, None))(state.mean, params)
+    mean_bar, cov_bar = jax.vmap(gaussian.predict, in_axes=(0, 0, None, 0, None))(
+        state.mean, state.cov, model.f, q, params.dt
+    )
+    r = model.meas_noise(params).astype(dtype)
+    innov = jax.vmap(gaussian.innovate, in_axes=(0, 0, None, None))(mean_bar, cov_bar, model.h, r)
+    log_lik, d2 = jax.vmap(gaussian.log_likelihood, in_axes=(0, None))(innov, y)  # [H, M]
+
+    sel, org, z = _branch_and_prune(state, used, scores, log_lik, d2, params, config)
+
+    # Gather the survivors' Gaussians.
+    y_sel = _gather_y(y, org, num_h, dtype)
+    born_mean, born_cov = jax.vmap(model.init, in_axes=(0, None))(y_sel, params)
+    p = org.parent
+    upd_mean = jax.vmap(gaussian.update_mean)(
+        mean_bar[p], jax.tree.map(lambda a: a[p], innov), y_sel
+    )
+    mean = jnp.where(org.updated[:, None], upd_mean, mean_bar[p])
+    cov = jnp.where(org.updated[:, None, None], innov.cov_post[p], cov_bar[p])
+    mean = jnp.where(org.born[:, None], born_mean.astype(dtype), mean)
+    cov = jnp.where(org.born[:, None, None], born_cov.astype(dtype), cov)
+    return _finish(state, sel, org, mean, cov, z, params, config)
+
+
+def _step_separable(state: FilterState, frame: Frame, params: Params, config: FilterConfig):
+    num_h = config.capacity
+    dtype = state.mean.dtype
+    used, y, scores = _frame_inputs(frame, params, dtype)
+    accel_std, meas_std = separable.stds(params)
+
+    mean_bar, blocks_bar = separable.predict(state.mean, state.cov, params.dt, accel_std)
+    s, kp, kv, blocks_post = separable.innovate(blocks_bar, meas_std**2)
+    log_lik, d2 = separable.log_likelihood(y, mean_bar[:, :4], s)
+
+    sel, org, z = _branch_and_prune(state, used, scores, log_lik, d2, params, config)
+
+    y_sel = _gather_y(y, org, num_h, dtype)
+    p = org.parent
+    mb = mean_bar[p]
+    nu = y_sel - mb[:, :4]
+    upd_mean = mb + jnp.concatenate([kp[p] * nu, kv[p] * nu], -1)
+    born_mean, born_blocks = separable.birth(y_sel, params)
+    upd = org.updated[:, None]
+    mean = jnp.where(org.born[:, None], born_mean, jnp.where(upd, upd_mean, mb))
+    cov = jnp.where(
+        org.born[:, None, None], born_blocks,
+        jnp.where(upd[:, :, None], blocks_post[p], blocks_bar[p]),
+    )
+    return _finish(state, sel, org, mean, cov, z, params, config)
+
+
+def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig):
+    """One frame of SPEC §3. Returns ``(new_state, info)`` with ``info`` a per-frame `Track`.
+
+    Separable models take the exact blockwise fast path (`mhekf_jax.separable`); every
+    other model the general EKF path with Jacobians from `jax.jacfwd`.
+
+    Example:
+        >>> cfg = make_config(4)
+        >>> p = Params.default()
+        >>> fr = Frame(jnp.array([[50., 50, 10, 10]]), jnp.array([0.9]), jnp.array([True]))
+        >>> s, info = step(init(p, cfg), fr, p, cfg)
+        >>> bool(info.tracking), int(info.n_active)
+        (True, 1)
+    """
+    if config.model.separable:
+        return _step_separable(state, frame, params, config)
+    return _step_general(state, frame, params, config)
 
 
 def run(state: FilterState, frames: Frame, params: Params, config: FilterConfig):

@@ -35,9 +35,10 @@ class Model:
         meas_noise: ``R(params)``.
         init: ``(mu, P0) = init(y, params)``.
         state_dim: n, the length of the state.
-        separable: True when F, Q, H, R are exactly block-diagonal per box coordinate
-            (position j with velocity j) and F, H do not depend on the state, as for
-            `constant_velocity`; enables exact fast paths.
+        separable: True only for the SPEC's constant-velocity model with its per-coordinate
+            noise: F, Q, H, R are then exactly block-diagonal per box coordinate (position j
+            with velocity j), and the filter uses `mhekf_jax.separable` instead of f, h,
+            process_noise, meas_noise and init (which it still describes exactly).
     """
 
     name: str
@@ -96,15 +97,20 @@ def _cv_init(y, params):
 
 
 @functools.cache
-def constant_velocity() -> Model:
+def constant_velocity(separable: bool = True) -> Model:
     """The SPEC §2 model: state (cx, cy, w, h, v_cx, v_cy, v_w, v_h), h(μ) = μ[:4].
+
+    ``separable=True`` (default) lets the filter use its exact blockwise fast path
+    (`mhekf_jax.separable`); ``separable=False`` forces the general EKF path (Jacobians by
+    `jax.jacfwd`, full 8x8 covariances) with the same results.
 
     Example:
         >>> m = constant_velocity()
         >>> m.f(jnp.arange(8.0), 1.0).tolist()[:4]
         [4.0, 6.0, 8.0, 10.0]
     """
-    return Model("constant_velocity", _cv_f, _cv_h, _cv_q, _cv_r, _cv_init, 8, True)
+    name = "constant_velocity" if separable else "constant_velocity_general"
+    return Model(name, _cv_f, _cv_h, _cv_q, _cv_r, _cv_init, 8, bool(separable))
 
 
 _MIN_SIZE = 1.0  # px: sizes below this are floored before taking logs at birth

@@ -9,7 +9,7 @@ import pytest
 from conftest import IMAGE, random_dets
 
 import mhekf_jax as mk
-from mhekf_jax.filter import _track_arrays
+from mhekf_jax.filter import _track_arrays, state_covariances
 
 ASSOC = ["pda", "paper"]
 
@@ -190,10 +190,11 @@ def test_frame_without_detection_is_predict_only(x64, assoc):
     assert np.all(np.asarray(info.det_index) == -1)
     f = np.block([[np.eye(4), np.eye(4)], [np.zeros((4, 4)), np.eye(4)]])
     np.testing.assert_allclose(np.asarray(new.mean)[:n], np.asarray(state.mean)[:n] @ f.T)
-    grow = np.linalg.eigvalsh(np.asarray(new.cov)[:n] - f @ np.asarray(state.cov)[:n] @ f.T)
+    cov0 = np.asarray(state_covariances(state, cfg))[:n]
+    cov1 = np.asarray(state_covariances(new, cfg))[:n]
+    grow = np.linalg.eigvalsh(cov1 - f @ cov0 @ f.T)
     assert grow.min() > -1e-9  # Σ' − F Σ Fᵀ = Q is PSD
-    assert np.all(np.trace(np.asarray(new.cov)[:n], axis1=1, axis2=2)
-                  > np.trace(np.asarray(state.cov)[:n], axis1=1, axis2=2))
+    assert np.all(np.trace(cov1, axis1=1, axis2=2) > np.trace(cov0, axis1=1, axis2=2))
     np.testing.assert_allclose(np.asarray(new.log_weight)[:n],
                                np.asarray(state.log_weight)[:n], atol=1e-12)
 

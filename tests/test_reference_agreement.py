@@ -66,3 +66,26 @@ def test_log_size_model_matches_reference(x64, assoc):
     dets, gt = random_dets(21, num_frames=15, num_det=4)
     p = mk.Params.default(IMAGE).replace(prune_threshold=1e-4)
     compare(dets, p, capacity=8, assoc=assoc, model=mk.models.log_size())
+
+
+@pytest.mark.parametrize("assoc", ["pda", "paper"])
+@pytest.mark.parametrize("capacity,num_det", [(1, 1), (8, 4), (16, 16)])
+def test_general_path_matches_reference(x64, assoc, capacity, num_det):
+    dets, gt = random_dets(30 + capacity, num_frames=12, num_det=num_det)
+    p = mk.Params.default(IMAGE).replace(prune_threshold=1e-5, max_misses=4.0)
+    model = mk.models.constant_velocity(separable=False)
+    compare(dets, p, capacity=capacity, assoc=assoc, model=model)
+    compare(dets, p, capacity=capacity, assoc=assoc, model=model, init_box=gt[0])
+
+
+@pytest.mark.parametrize("assoc", ["pda", "paper"])
+def test_separable_and_general_paths_agree(x64, assoc):
+    dets, gt = random_dets(40, num_frames=25, num_det=6)
+    p = mk.Params.default(IMAGE).replace(prune_threshold=1e-4, gate=30.0)
+    fast = mk.track(dets, p, capacity=16, assoc=assoc)
+    slow = mk.track(dets, p, capacity=16, assoc=assoc,
+                    model=mk.models.constant_velocity(separable=False))
+    for name in fast._fields:
+        np.testing.assert_allclose(np.asarray(getattr(fast, name)),
+                                   np.asarray(getattr(slow, name)),
+                                   rtol=1e-9, atol=1e-9, equal_nan=True, err_msg=name)

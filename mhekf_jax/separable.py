@@ -1,0 +1,87 @@
+"""Exact fast path for the constant-velocity model: four independent 2x2 blocks.
+
+With F = [[I, dt I], [0, I]], H = [I 0], diagonal R and per-coordinate Q (SPEC §2), a covariance
+that starts block-diagonal per coordinate j — the (position_j, velocity_j) pair — stays so
+through predict and update. Each block is stored as three numbers (a, b, c) for
+[[a, b], [b, c]], so predict, gain, Joseph update, Mahalanobis distance and log-determinant are
+a few elementwise operations per coordinate instead of 8x8 matrix products. This is the same
+filter, not an approximation: the tests compare it with the general path and the reference.
+
+State layout on this path: ``FilterState.mean`` [H, 8] as usual, ``FilterState.cov`` [H, 4, 3]
+holding (a, b, c) per coordinate (`to_dense` rebuilds the 8x8 matrices).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+
+def stds(params):
+    """Per-coordinate (accel, meas) standard deviations, each [4] (cx, cy, w, h)."""
+    acc = jnp.stack([params.accel_std_pos, params.accel_std_pos,
+                     params.accel_std_size, params.accel_std_size])
+    meas = jnp.stack([params.meas_std_pos, params.meas_std_pos,
+                      params.meas_std_size, params.meas_std_size])
+    return acc, meas
+
+
+def predict(mean, blocks, dt, accel_std):
+    """Predict every coordinate: p' = p + dt v, P' = F P Fᵀ + Q_j (elementwise over [..., 4])."""
+    p, v = mean[..., :4], mean[..., 4:]
+    a, b, c = blocks[..., 0], blocks[..., 1], blocks[..., 2]
+    var = accel_std**2
+    a2 = a + dt * (2 * b + dt * c) + var * dt**4 / 4
+    b2 = b + dt * c + var * dt**3 / 2
+    c2 = c + var * dt**2
+    return jnp.concatenate([p + dt * v, v], -1), jnp.stack([a2, b2, c2], -1)
+
+
+def innovate(blocks_bar, meas_var):
+    """S_j = a_j + r_j, gains (Kp, Kv) and the Joseph-form updated blocks.
+
+    Returns (s [..., 4], kp [..., 4], kv [..., 4], blocks_post [..., 4, 3]).
+    """
+    a, b, c = blocks_bar[..., 0], blocks_bar[..., 1], blocks_bar[..., 2]
+    s = a + meas_var
+    kp, kv = a / s, b / s
+    one_kp = 1 - kp
+    # (I − K H) P (I − K H)ᵀ + K r Kᵀ, written out for one 2x2 block
+    a_post = one_kp * one_kp * a + kp * kp * meas_var
+    b_post = one_kp * (b - kv * a) + kp * kv * meas_var
+    c_post = kv * kv * a - 2 * kv * b + c + kv * kv * meas_var
+    return s, kp, kv, jnp.stack([a_post, b_post, c_post], -1)
+
+
+def log_likelihood(y, y_pred, s):
+    """log N(y_i; ŷ_k, diag S_k) and d² for all pairs: y [M, 4], ŷ [H, 4], S [H, 4] → [H, M]."""
+    resid = y[None, :, :] - y_pred[:, None, :]
+    d2 = jnp.sum(resid * resid / s[:, None, :], axis=-1)
+    log_norm = -0.5 * jnp.sum(jnp.log(s), axis=-1) - 2 * math.log(2 * math.pi)
+    return log_norm[:, None] - 0.5 * d2, d2
+
+
+def birth(y, params):
+    """Birth state of boxes y [..., 4]: mean (y, 0), blocks (σ_meas², 0, σ_v²)."""
+    _, meas = stds(params)
+    mean = jnp.concatenate([y, jnp.zeros_like(y)], -1)
+    a = jnp.broadcast_to(meas**2, y.shape).astype(y.dtype)
+    c = jnp.broadcast_to(params.init_vel_std**2, y.shape).astype(y.dtype)
+    return mean, jnp.stack([a, jnp.zeros_like(a), c], -1)
+
+
+def empty_blocks(capacity: int, dtype):
+    """Placeholder blocks of empty slots (identity covariance)."""
+    one = jnp.ones((capacity, 4), dtype)
+    return jnp.stack([one, jnp.zeros_like(one), one], -1)
+
+
+def to_dense(blocks):
+    """[..., 4, 3] blocks → [..., 8, 8] covariance matrices."""
+    a, b, c = blocks[..., 0], blocks[..., 1], blocks[..., 2]
+    eye = jnp.eye(4, dtype=blocks.dtype)
+    da, db, dc = (x[..., :, None] * eye for x in (a, b, c))
+    top = jnp.concatenate([da, db], -1)
+    bottom = jnp.concatenate([db, dc], -1)
+    return jnp.concatenate([top, bottom], -2)
