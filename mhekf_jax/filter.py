@@ -257,27 +257,51 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     return _step_general(state, frame, params, config)
 
 
-def run(state: FilterState, frames: Frame, params: Params, config: FilterConfig):
-    """Scan `step` over frames [T, ...]. Returns ``(final_state, Track)``."""
+def select_outputs(info: Track, outputs) -> Track:
+    """Keep only the named Track fields; the others become None (nothing is stored for them)."""
+    if outputs is None:
+        return info
+    return info._replace(**{f: None for f in Track._fields if f not in outputs})
+
+
+def run(state: FilterState, frames: Frame, params: Params, config: FilterConfig, outputs=None):
+    """Scan `step` over frames [T, ...]. Returns ``(final_state, Track)``.
+
+    ``outputs`` (a tuple of Track field names, default all) chooses what is stacked per
+    frame; XLA then never computes or stores the rest.
+    """
 
     def body(s, fr):
-        return step(s, fr, params, config)
+        s, info = step(s, fr, params, config)
+        return s, select_outputs(info, outputs)
 
     return jax.lax.scan(body, state, frames)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "has_init"))
-def _track_arrays(boxes, scores, valid, params, init_box, config, has_init):
+@functools.partial(jax.jit, static_argnames=("config", "has_init", "outputs"))
+def _track_arrays(boxes, scores, valid, params, init_box, config, has_init, outputs=None):
     dtype = _dtype_of(params)
     frames = Frame(boxes.astype(dtype), scores.astype(dtype), valid)
     if has_init:
         state0 = init(params, config, init_box)
-        first = initial_outputs(state0, config)
+        first = select_outputs(initial_outputs(state0, config), outputs)
         rest = jax.tree.map(lambda a: a[1:], frames)
-        _, outs = run(state0, rest, params, config)
+        _, outs = run(state0, rest, params, config, outputs)
         return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, outs)
-    _, outs = run(init(params, config), frames, params, config)
+    _, outs = run(init(params, config), frames, params, config, outputs)
     return outs
+
+
+def _check_outputs(outputs):
+    if outputs is None:
+        return None
+    if isinstance(outputs, str):
+        outputs = (outputs,)
+    outputs = tuple(outputs)
+    unknown = [o for o in outputs if o not in Track._fields]
+    if unknown:
+        raise ValueError(f"unknown Track output(s) {unknown}; known: {list(Track._fields)}")
+    return tuple(f for f in Track._fields if f in outputs)
 
 
 def _check_params(params, dets: Detections):
@@ -309,6 +333,7 @@ def track(
     assoc: str = "pda",
     init_box=None,
     model=None,
+    outputs=None,
 ) -> Track:
     """Run the MHEKF over a whole sequence in one jitted `lax.scan`.
 
@@ -320,6 +345,8 @@ def track(
         assoc: "pda" (default) or "paper" branching (static).
         init_box: optional (cx, cy, w, h) target box at frame 0 (single-object protocol).
         model: a `mhekf_jax.models.Model` or its name (default constant velocity).
+        outputs: Track field names to keep (default all); the others are None and are
+            neither computed nor stored, e.g. ``outputs=("map_box", "tracking")`` for sweeps.
 
     Returns:
         A `Track` of per-frame outputs with leading axis T.
@@ -342,5 +369,6 @@ def track(
         has_init = False
     box0 = jnp.zeros(4) if init_box is None else init_box
     return _track_arrays(
-        dets.boxes, dets.scores, dets.valid, params, box0, config=config, has_init=has_init
+        dets.boxes, dets.scores, dets.valid, params, box0, config=config, has_init=has_init,
+        outputs=_check_outputs(outputs),
     )

@@ -56,9 +56,13 @@ def innovate(blocks_bar, meas_var):
 
 def log_likelihood(y, y_pred, s):
     """log N(y_i; ŷ_k, diag S_k) and d² for all pairs: y [M, 4], ŷ [H, 4], S [H, 4] → [H, M]."""
-    resid = y[None, :, :] - y_pred[:, None, :]
-    d2 = jnp.sum(resid * resid / s[:, None, :], axis=-1)
-    log_norm = -0.5 * jnp.sum(jnp.log(s), axis=-1) - 2 * math.log(2 * math.pi)
+    # Written as four explicit terms: a reduction over a length-4 axis is slower on CPU
+    # (it leaves the elementwise fusion) than the unrolled sum.
+    d2 = sum(
+        (y[None, :, j] - y_pred[:, j, None]) ** 2 / s[:, j, None] for j in range(4)
+    )
+    log_det = sum(jnp.log(s[:, j]) for j in range(4))
+    log_norm = -0.5 * log_det - 2 * math.log(2 * math.pi)
     return log_norm[:, None] - 0.5 * d2, d2
 
 

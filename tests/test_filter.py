@@ -368,3 +368,14 @@ def test_paper_mode_keeps_identical_false_positive_children():
     assert int(out.n_active[1]) == 4
     det = np.asarray(out.det_index[1])
     assert sorted(det.tolist())[:2] == [-1, -1]
+
+
+def test_outputs_option_keeps_only_requested_fields_with_same_values():
+    dets, gt = random_dets(17, num_frames=20)
+    full = mk.track(dets, capacity=8, init_box=gt[0])
+    some = mk.track(dets, capacity=8, init_box=gt[0], outputs=("map_box", "tracking"))
+    assert some.weights is None and some.parent is None and some.map_cov is None
+    np.testing.assert_array_equal(np.asarray(some.map_box), np.asarray(full.map_box))
+    np.testing.assert_array_equal(np.asarray(some.tracking), np.asarray(full.tracking))
+    with pytest.raises(ValueError, match="unknown Track output"):
+        mk.track(dets, capacity=8, outputs=("map_boxes",))
