@@ -23,8 +23,16 @@ from mhekf_jax.state import FilterState, Frame, Track
 
 __version__ = "0.1.0"
 
-_LAZY_MODULES = {"reference", "synthetic", "io"}
-_LAZY_ATTRS = {"load_detections": "io", "save_detections": "io"}
+_LAZY_MODULES = {
+    "reference", "synthetic", "io", "detect", "metrics", "groundtruth", "baselines", "sweep",
+    "video", "render", "trackio", "demo", "cli",
+}
+_LAZY_ATTRS = {
+    "load_detections": "io",
+    "save_detections": "io",
+    "make_detector": "detect",
+    "detect_frames": "detect",
+}
 
 __all__ = [
     "Detections",
