@@ -1,0 +1,7 @@
+"""``python -m mhekf_jax`` runs the ``mhekf`` command (`mhekf_jax.cli.main`)."""
+
+import sys
+
+from mhekf_jax.cli import main
+
+sys.exit(main())
