@@ -30,6 +30,9 @@ def test_readme_quickstart_runs_as_written(tmp_path):
 def test_readme_setup_commands_match_ci():
     text = (ROOT / "README.md").read_text()
     block = re.search(r"## Set-up on a fresh machine\n\n```bash\n(.*?)```", text, re.S).group(1)
-    install, test = [ln for ln in block.splitlines() if ln.strip()]
+    main_job, test = [ln for ln in block.splitlines() if ln.strip()]
     ci = (ROOT / ".ci" / "run").read_text()
-    assert test in ci and install.split("-e")[1].strip() in ci
+    assert test in ci
+    install = main_job.split("&&")[0].strip()
+    assert install.split("-e")[1].strip() in ci
+    assert "mhekf demo" in main_job
