@@ -50,6 +50,7 @@ import math
 import os
 import secrets
 import stat
+import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -555,7 +556,7 @@ def _num(v: float) -> str:
 def _load_npz(path: Path, meta: dict, num_frames, score_transform) -> Detections:
     try:
         archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise ValueError(f"{path}: not a readable .npz detections file ({e})") from None
     if isinstance(archive, np.ndarray):
         raise ValueError(f"{path}: holds a single array, not a .npz detections archive")
@@ -565,7 +566,7 @@ def _load_npz(path: Path, meta: dict, num_frames, score_transform) -> Detections
             raise ValueError(f"{path}: missing array(s) {missing}; not a detections .npz")
         try:
             data = {k: archive[k] for k in (*_NPZ_KEYS, "format_version")}
-        except (OSError, ValueError, EOFError) as e:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
             raise ValueError(f"{path}: corrupt .npz archive ({e})") from None
     version = int(data["format_version"])
     if version > FORMAT_VERSION:

@@ -580,3 +580,10 @@ def test_atomic_write_bytes_creates_parents(tmp_path):
 def test_atomic_open_rejects_append_mode(tmp_path):
     with pytest.raises(ValueError, match="mode"), atomic_open(tmp_path / "x.txt", "a"):
         pass
+
+
+def test_corrupt_npz_raises_value_error_naming_file(tmp_path):
+    bad = tmp_path / "dets.npz"
+    bad.write_bytes(b"PK\x03\x04" + b"not really a zip archive" * 4)
+    with pytest.raises(ValueError, match="dets.npz"):
+        load_detections(bad)
