@@ -304,6 +304,9 @@ def _check_outputs(outputs):
     return tuple(f for f in Track._fields if f in outputs)
 
 
+_NO_BOX = np.zeros(4)  # placeholder init box when there is none (a host array: no dispatch)
+
+
 def _check_params(params, dets: Detections):
     if params is None:
         return Params.default(dets.image_size)
@@ -367,7 +370,7 @@ def track(
     has_init = init_box is not None
     if has_init and dets.num_frames == 0:
         has_init = False
-    box0 = jnp.zeros(4) if init_box is None else init_box
+    box0 = _NO_BOX if init_box is None else init_box
     return _track_arrays(
         dets.boxes, dets.scores, dets.valid, params, box0, config=config, has_init=has_init,
         outputs=_check_outputs(outputs),
