@@ -32,6 +32,8 @@ _LAZY_ATTRS = {
     "save_detections": "io",
     "make_detector": "detect",
     "detect_frames": "detect",
+    "load_groundtruth": "groundtruth",
+    "evaluate": "metrics",
 }
 
 __all__ = [
@@ -43,7 +45,9 @@ __all__ = [
     "Track",
     "grid_params",
     "init",
+    "evaluate",
     "load_detections",
+    "load_groundtruth",
     "make_config",
     "models",
     "reference",
