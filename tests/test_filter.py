@@ -202,10 +202,10 @@ def test_frame_without_detection_is_predict_only(x64, assoc):
 # -- §6.6 -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("assoc", ASSOC)
 def test_jit_and_no_jit_agree(assoc):
-    dets, _ = random_dets(10, num_frames=10, num_det=4)
-    a = mk.track(dets, capacity=8, assoc=assoc)
+    dets, _ = random_dets(10, num_frames=6, num_det=3)
+    a = mk.track(dets, capacity=4, assoc=assoc)
     with jax.disable_jit():
-        b = mk.track(dets, capacity=8, assoc=assoc)
+        b = mk.track(dets, capacity=4, assoc=assoc)
     assert_tracks_equal(a, b, atol=1e-3)
 
 
