@@ -25,7 +25,7 @@ __version__ = "0.1.0"
 
 _LAZY_MODULES = {
     "reference", "synthetic", "io", "detect", "metrics", "groundtruth", "baselines", "sweep",
-    "video", "render", "trackio", "demo", "cli",
+    "video", "render", "trackio", "demo", "cli", "smooth", "fit", "multi",
 }
 _LAZY_ATTRS = {
     "load_detections": "io",
@@ -34,6 +34,8 @@ _LAZY_ATTRS = {
     "detect_frames": "detect",
     "load_groundtruth": "groundtruth",
     "evaluate": "metrics",
+    "track_many": "multi",
+    "stack_detections": "multi",
 }
 
 __all__ = [
@@ -46,16 +48,21 @@ __all__ = [
     "grid_params",
     "init",
     "evaluate",
+    "fit",
     "load_detections",
     "load_groundtruth",
     "make_config",
     "models",
+    "multi",
     "reference",
     "run",
     "save_detections",
+    "smooth",
+    "stack_detections",
     "step",
     "synthetic",
     "track",
+    "track_many",
 ]
 
 

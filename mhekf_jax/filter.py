@@ -30,9 +30,11 @@ from mhekf_jax.state import FilterState, Frame, Track
 __all__ = ["init", "step", "run", "track", "make_config", "state_covariances"]
 
 
-def make_config(capacity: int = 64, assoc: str = "pda", model=None) -> FilterConfig:
+def make_config(
+    capacity: int = 64, assoc: str = "pda", model=None, n_scan: int = 0
+) -> FilterConfig:
     """The static configuration (hashable, so jit caches on it)."""
-    return FilterConfig(capacity=capacity, assoc=assoc, model=get_model(model))
+    return FilterConfig(capacity=capacity, assoc=assoc, model=get_model(model), n_scan=n_scan)
 
 
 def _dtype_of(params: Params):
@@ -70,7 +72,13 @@ def init(params: Params, config: FilterConfig, init_box=None) -> FilterState:
         mean = mean.at[0].set(mu0.astype(dtype))
         cov = cov.at[0].set(p0.astype(dtype))
         log_w = log_w.at[0].set(0.0)
-    return FilterState(mean, cov, log_w, jnp.zeros((config.capacity,), jnp.int32))
+    return FilterState(
+        mean,
+        cov,
+        log_w,
+        jnp.zeros((config.capacity,), jnp.int32),
+        hypotheses.empty_ancestors(config.capacity, config.n_scan),
+    )
 
 
 def state_covariances(state: FilterState, config: FilterConfig):
@@ -129,9 +137,14 @@ def _branch_and_prune(state, used, scores, log_lik, d2, params, config):
         jnp.log(params.clutter_density), config.assoc,
     )
     born_c = hypotheses.birth_log_weights(used, scores, any_active)
+    cands = jnp.concatenate([c, born_c])
+    allowed = None
+    if config.n_scan > 0:  # N-scan (paper Fig. 4): keep only the best's family
+        b = hypotheses.children_per_parent(num_m, config.assoc)
+        anc = hypotheses.candidate_ancestors(_ancestors(state, config), b, num_m)
+        allowed = hypotheses.n_scan_allowed(cands, anc)
     sel = hypotheses.normalise_and_prune(
-        jnp.concatenate([c, born_c]), config.capacity, params.max_hypotheses,
-        params.prune_threshold,
+        cands, config.capacity, params.max_hypotheses, params.prune_threshold, allowed
     )
     org = hypotheses.decode(sel.index, config.capacity, num_m, config.assoc)
     z = jnp.where(any_active, sel.log_evidence, 0.0)
@@ -146,11 +159,17 @@ def _finish(state, sel, org, mean, cov, z, params, config):
     empty_mean, empty_cov = _empty_slots(config, dtype)
     keep = sel.keep
     cov_keep = keep.reshape((-1,) + (1,) * (cov.ndim - 1))
+    ancestors = state.ancestors
+    if config.n_scan > 0:
+        ancestors = hypotheses.shift_ancestors(
+            _ancestors(state, config), org.parent, org.born, keep
+        )
     new = FilterState(
         mean=jnp.where(keep[:, None], mean, empty_mean),
         cov=jnp.where(cov_keep, cov, empty_cov),
         log_weight=sel.log_weight,
         misses=jnp.where(keep, misses, 0).astype(jnp.int32),
+        ancestors=ancestors,
     )
     parent = jnp.where(org.born, -1, org.parent)
     det_index = jnp.where(fresh, org.det, -1)
@@ -163,8 +182,16 @@ def _finish(state, sel, org, mean, cov, z, params, config):
         cov=jnp.where(reset, empty_cov, new.cov),
         log_weight=jnp.where(reset, -jnp.inf, new.log_weight),
         misses=jnp.where(reset, 0, new.misses),
+        ancestors=None if ancestors is None else jnp.where(reset, -1, ancestors),
     )
     return new, info
+
+
+def _ancestors(state: FilterState, config: FilterConfig):
+    """The state's [H, N] ancestor ids (a state built without them has none yet: all −1)."""
+    if state.ancestors is None:
+        return hypotheses.empty_ancestors(config.capacity, config.n_scan)
+    return state.ancestors
 
 
 def _frame_inputs(frame: Frame, params: Params, dtype):
@@ -337,6 +364,7 @@ def track(
     init_box=None,
     model=None,
     outputs=None,
+    n_scan: int = 0,
 ) -> Track:
     """Run the MHEKF over a whole sequence in one jitted `lax.scan`.
 
@@ -350,6 +378,9 @@ def track(
         model: a `mhekf_jax.models.Model` or its name (default constant velocity).
         outputs: Track field names to keep (default all); the others are None and are
             neither computed nor stored, e.g. ``outputs=("map_box", "tracking")`` for sweeps.
+        n_scan: N-scan pruning depth N (static; 0 = off, the default). After each frame only
+            hypotheses whose ancestor N frames back is the best hypothesis's survive, then
+            top-k, threshold and renormalisation as usual (`mhekf_jax.hypotheses`).
 
     Returns:
         A `Track` of per-frame outputs with leading axis T.
@@ -364,7 +395,7 @@ def track(
     """
     if not isinstance(dets, Detections):
         raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
-    config = make_config(capacity, assoc, model)
+    config = make_config(capacity, assoc, model, n_scan)
     params = _check_params(params, dets)
     init_box = _check_init_box(init_box)
     has_init = init_box is not None

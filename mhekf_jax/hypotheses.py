@@ -4,6 +4,12 @@ Knows log-weights, flat child indices and slots; knows nothing of Gaussians, fil
 Children are flattened parent-major. Birth children (one per detection, only when no slot is
 active) are appended after the H·B regular children; the two sets are never alive together,
 so one `top_k` serves both and each keeps its SPEC order.
+
+N-scan pruning (paper Fig. 4; off unless ``FilterConfig.n_scan`` = N > 0): every slot carries
+its ancestor slot ids for the last N frames, ``ancestors`` [H, N] (newest first, -1 before its
+trajectory began). Before the top-k, the candidates whose ancestor N frames back differs from
+the best candidate's are dropped (`n_scan_allowed`); the rest are pruned as usual and
+renormalised, so the freed capacity goes to the best hypothesis's family.
 """
 
 from __future__ import annotations
@@ -76,13 +82,20 @@ class Selection(NamedTuple):
     log_evidence: jnp.ndarray  # Z = logsumexp of all children (−inf if none)
 
 
-def normalise_and_prune(c, capacity: int, max_hypotheses, prune_threshold) -> Selection:
+def normalise_and_prune(
+    c, capacity: int, max_hypotheses, prune_threshold, allowed=None
+) -> Selection:
     """SPEC §3 steps 4–5: normalise, top-k, threshold (always keep the best), renormalise.
 
     ``lax.top_k`` puts the lower index first among equal values, which is the SPEC's tie rule.
+    ``allowed`` (optional [K] bool, the N-scan mask) drops candidates after the normalisation:
+    Z and the thresholded c̃ = c − Z are those of all candidates, the survivors are
+    renormalised among themselves.
     """
     z = safe_logsumexp(c)
     c_norm = c - jnp.where(jnp.isfinite(z), z, 0.0)
+    if allowed is not None:
+        c_norm = jnp.where(allowed, c_norm, NEG_INF)
     if c.shape[0] < capacity:  # only possible for tiny birth-only candidate sets
         c_norm = jnp.concatenate([c_norm, jnp.full((capacity - c.shape[0],), NEG_INF, c.dtype)])
     vals, idx = jax.lax.top_k(c_norm, capacity)
@@ -119,3 +132,59 @@ def decode(index, num_h: int, num_m: int, assoc: str) -> Origin:
     det = jnp.where(born, index - n_regular, det)
     det = jnp.clip(det, 0, max(num_m - 1, 0))
     return Origin(parent, det, updated, born)
+
+
+# -- N-scan pruning -----------------------------------------------------------------------------
+
+
+def empty_ancestors(capacity: int, n_scan: int):
+    """[H, N] ancestor ids of empty (or just born / initialised) slots: all −1."""
+    return jnp.full((capacity, n_scan), -1, jnp.int32)
+
+
+def candidate_ancestors(ancestors, children_per_parent: int, num_birth: int):
+    """The slot N frames back that each candidate descends from, flat [H·B + M].
+
+    A child of parent slot k (frame t−1) descends at frame t−N from ``k`` itself when N = 1,
+    else from ``ancestors[k, N−2]``. Births have no ancestor (−1, shared by all of them).
+
+    Args:
+        ancestors: [H, N] the parents' ancestor ids, newest first (N ≥ 1).
+        children_per_parent: B.
+        num_birth: M, the number of birth candidates appended after the regular ones.
+    """
+    num_h, n = ancestors.shape
+    back = jnp.arange(num_h, dtype=jnp.int32) if n == 1 else ancestors[:, n - 2]
+    return jnp.concatenate(
+        [jnp.repeat(back, children_per_parent), jnp.full((num_birth,), -1, jnp.int32)]
+    )
+
+
+def n_scan_allowed(c, cand_ancestor):
+    """N-scan mask: candidates sharing the best candidate's ancestor N frames back.
+
+    best = argmax c (first index among ties, the SPEC §7 rule), allowed_j = (a_j = a_best).
+    The best candidate itself is always allowed.
+
+    Example:
+        >>> c = jnp.array([-1.0, 0.0, -0.5, -jnp.inf])
+        >>> n_scan_allowed(c, jnp.array([2, 0, 0, 2])).tolist()
+        [False, True, True, False]
+    """
+    return cand_ancestor == cand_ancestor[jnp.argmax(c)]
+
+
+def shift_ancestors(ancestors, parent, born, keep):
+    """The survivors' ancestor ids: (parent, parent's ids[: N−1]); −1 for births and empties.
+
+    Args:
+        ancestors: [H, N] of the previous frame's slots.
+        parent: [H] parent slot of each survivor (any valid slot for births).
+        born: [H] the survivor is a birth child.
+        keep: [H] the slot holds a survivor.
+    """
+    n = ancestors.shape[1]
+    if n == 0:
+        return ancestors
+    new = jnp.concatenate([parent[:, None].astype(jnp.int32), ancestors[parent, : n - 1]], 1)
+    return jnp.where((keep & ~born)[:, None], new, -1)

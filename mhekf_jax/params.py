@@ -162,18 +162,29 @@ class FilterConfig:
         capacity: number of hypothesis slots H.
         assoc: "pda" (default) or "paper" branching (SPEC §3 step 3).
         model: a `mhekf_jax.models.Model` (None = constant velocity).
+        n_scan: N-scan pruning depth N (0 = off, the default): after each frame only the
+            hypotheses whose ancestor N frames back is the best hypothesis's survive
+            (paper Fig. 4; see `mhekf_jax.hypotheses.n_scan_allowed`).
     """
 
     capacity: int = 64
     assoc: str = "pda"
     model: Any = None
+    n_scan: int = 0
 
     def __post_init__(self):
         if not isinstance(self.capacity, int | np.integer) or self.capacity < 1:
             raise ValueError(f"capacity must be a positive integer, got {self.capacity!r}")
         if self.assoc not in ASSOC_MODES:
             raise ValueError(f"assoc must be one of {ASSOC_MODES}, got {self.assoc!r}")
+        if (
+            isinstance(self.n_scan, bool)
+            or not isinstance(self.n_scan, int | np.integer)
+            or self.n_scan < 0
+        ):
+            raise ValueError(f"n_scan must be a non-negative integer, got {self.n_scan!r}")
         from mhekf_jax.models import get_model
 
         object.__setattr__(self, "model", get_model(self.model))
         object.__setattr__(self, "capacity", int(self.capacity))
+        object.__setattr__(self, "n_scan", int(self.n_scan))

@@ -28,6 +28,11 @@ Conventions fixed by the project where SPEC.md is silent (all of them are implem
   frame; Z_t = 0 on birth frames, on the ``init_box`` frame and on frames with no track.
 - The miss counter is 0 after an update, a birth or the init and parent's + 1 for a
   predict-only child; the ``max_misses`` reset empties all slots after the frame's outputs.
+- N-scan pruning (``n_scan`` = N > 0, off by default; paper Fig. 4): each slot keeps the slot
+  ids of its ancestors 1..N frames back (−1 before its trajectory began). After the
+  normalisation of step 4, every child whose ancestor N frames back differs from that of the
+  best child (the first of the largest c̃) gets c̃ = −∞; then step 5 as usual (the survivors
+  are renormalised among themselves; Z_t is that of all children).
 """
 
 from __future__ import annotations
@@ -251,6 +256,7 @@ class _Slots(NamedTuple):
     cov: np.ndarray  # [H, n, n]
     log_weight: np.ndarray  # [H]
     misses: np.ndarray  # [H] int64, consecutive predict-only frames
+    ancestors: np.ndarray  # [H, N] int64, slot ids 1..N frames back (−1: none)
 
 
 class _Child(NamedTuple):
@@ -262,6 +268,7 @@ class _Child(NamedTuple):
     parent: int  # slot of the previous frame; −1 for a birth
     det_index: int  # detection slot used to update it; −1 for predict-only
     misses: int
+    ancestors: tuple = ()  # its slot ids 1..N frames back, newest first (−1: none)
 
 
 class _Used(NamedTuple):
@@ -273,12 +280,13 @@ class _Used(NamedTuple):
     log_1m_gamma: float
 
 
-def _empty_slots(capacity: int, n: int) -> _Slots:
+def _empty_slots(capacity: int, n: int, n_scan: int = 0) -> _Slots:
     return _Slots(
         mean=np.zeros((capacity, n)),
         cov=np.tile(np.eye(n), (capacity, 1, 1)),
         log_weight=np.full(capacity, -np.inf),
         misses=np.zeros(capacity, dtype=np.int64),
+        ancestors=np.full((capacity, n_scan), -1, dtype=np.int64),
     )
 
 
@@ -327,6 +335,8 @@ def _branch(slots: _Slots, used: list[_Used], lin, p: dict[str, float], assoc: s
         y_hat, H = lin.measure(mean_bar)
         inn = innovate(mean_bar, cov_bar, y_hat, H, lin.R)
         miss = int(slots.misses[k]) + 1  # a predict-only child's miss count
+        # every child of parent k descends from k one frame back, then from k's ancestors
+        anc = (k, *slots.ancestors[k][:-1].tolist()) if slots.ancestors.shape[1] else ()
 
         # Step 3: branch (the table of SPEC §3 step 3, in the order of SPEC §7).
         for det in used:  # detection slots 0..M−1; unused/padding slots have no children
@@ -338,31 +348,47 @@ def _branch(slots: _Slots, used: list[_Used], lin, p: dict[str, float], assoc: s
                 lw = l_k + det.log_gamma + L
             if d2 > p["gate"]:
                 lw = -np.inf  # gating: an updated child with d² > gate gets −∞
-            children.append(_Child(float(lw), mean_i, inn.cov, k, det.slot, 0))
+            children.append(_Child(float(lw), mean_i, inn.cov, k, det.slot, 0, anc))
             if assoc == "paper":  # ... then its false-positive sibling (predict-only)
                 lw_fp = l_k + det.log_1m_gamma
-                children.append(_Child(float(lw_fp), mean_bar, cov_bar, k, -1, miss))
+                children.append(_Child(float(lw_fp), mean_bar, cov_bar, k, -1, miss, anc))
         if assoc == "pda" or not used:
             # pda: always one predict-only child; paper: the "none" child, only when the
             # frame has no used detection.
-            children.append(_Child(float(l_k), mean_bar, cov_bar, k, -1, miss))
+            children.append(_Child(float(l_k), mean_bar, cov_bar, k, -1, miss, anc))
     return children
 
 
-def _birth(used: list[_Used], lin) -> list[_Child]:
+def _birth(used: list[_Used], lin, n_scan: int = 0) -> list[_Child]:
     """Birth children, one per used detection (SPEC §3 "Birth", §7).
 
     Log-weights are already normalised: c̃_i = log γ_i − logsumexp(log γ_used).
+    A birth has no ancestors (all −1).
     """
     log_z = _logsumexp([d.log_gamma for d in used])
     children = []
     for det in used:
         mean, cov = lin.birth(det.y)
-        children.append(_Child(det.log_gamma - log_z, mean, cov, -1, det.slot, 0))
+        children.append(_Child(det.log_gamma - log_z, mean, cov, -1, det.slot, 0, (-1,) * n_scan))
     return children
 
 
-def _prune(children: list[_Child], p: dict[str, float], capacity: int, n: int):
+def _n_scan(children: list[_Child], n_scan: int) -> list[_Child]:
+    """N-scan pruning: c̃ = −∞ for children whose ancestor N frames back is not the best's.
+
+    The best child is the first one of the largest c̃ (the tie rule of SPEC §7).
+    """
+    if n_scan == 0 or not children:
+        return children
+    c = [ch.log_weight for ch in children]
+    best = children[int(np.argmax(c))]  # np.argmax: the first of the maxima
+    return [
+        ch if ch.ancestors[-1] == best.ancestors[-1] else ch._replace(log_weight=-np.inf)
+        for ch in children
+    ]
+
+
+def _prune(children: list[_Child], p: dict[str, float], capacity: int, n: int, n_scan: int = 0):
     """Top-k, threshold, renormalise, store best first (SPEC §3 step 5, §7).
 
     Args:
@@ -371,7 +397,7 @@ def _prune(children: list[_Child], p: dict[str, float], capacity: int, n: int):
     Returns:
         (slots, parent [H], det_index [H]).
     """
-    slots = _empty_slots(capacity, n)
+    slots = _empty_slots(capacity, n, n_scan)
     parent = np.full(capacity, -1, dtype=np.int64)
     det_index = np.full(capacity, -1, dtype=np.int64)
     if not children:
@@ -398,6 +424,7 @@ def _prune(children: list[_Child], p: dict[str, float], capacity: int, n: int):
         slots.cov[s] = ch.cov
         slots.log_weight[s] = c[j] - log_z
         slots.misses[s] = ch.misses
+        slots.ancestors[s] = ch.ancestors
         parent[s] = ch.parent
         det_index[s] = ch.det_index
     return slots, parent, det_index
@@ -471,6 +498,7 @@ def track(
     assoc: str = "pda",
     init_box: Sequence[float] | None = None,
     model: Model | str | None = None,
+    n_scan: int = 0,
 ) -> Track:
     """Run the MHEKF over a sequence in plain NumPy float64 (the oracle of SPEC.md).
 
@@ -485,6 +513,7 @@ def track(
         assoc: "pda" (default) or "paper" branching (SPEC §3 step 3).
         init_box: optional (cx, cy, w, h) target box given at frame 0 (SPEC §7).
         model: a `Model`, a model name, or None for the constant-velocity model of SPEC §2.
+        n_scan: N-scan pruning depth N (0 = off); see the module docstring.
 
     Returns:
         A `Track` of NumPy arrays with leading axis T (float64, bool, int64).
@@ -504,6 +533,9 @@ def track(
     if assoc not in ASSOC_MODES:
         raise ValueError(f"assoc must be one of {ASSOC_MODES}, got {assoc!r}")
     capacity = int(capacity)
+    if isinstance(n_scan, bool) or not isinstance(n_scan, int | np.integer) or n_scan < 0:
+        raise ValueError(f"n_scan must be a non-negative integer, got {n_scan!r}")
+    n_scan = int(n_scan)
     if params is None:
         params = Params.default(dets.image_size)
     p = {name: float(getattr(params, name)) for name in Params._fields}
@@ -517,13 +549,13 @@ def track(
     valid = np.asarray(dets.valid, dtype=bool)
     T = boxes.shape[0]
 
-    slots = _empty_slots(capacity, n)
+    slots = _empty_slots(capacity, n, n_scan)
     frames = []
     for t in range(T):
         if t == 0 and init_box is not None:
             # init_box: frame 0 is exactly the initial hypothesis; its detections are unused.
             mean, cov = lin.birth(np.asarray(init_box, dtype=np.float64).reshape(4))
-            slots = _empty_slots(capacity, n)
+            slots = _empty_slots(capacity, n, n_scan)
             slots.mean[0], slots.cov[0], slots.log_weight[0] = mean, cov, 0.0
             no_parent = np.full(capacity, -1, dtype=np.int64)
             out = _frame_outputs(slots, no_parent, no_parent.copy(), 0.0, lin)
@@ -531,18 +563,19 @@ def track(
             used = _used_detections(boxes[t], scores[t], valid[t], p["score_threshold"])
             if np.all(slots.log_weight == -np.inf):
                 # Birth (SPEC §3 "Birth"): Z_t = 0; no used detection -> no track.
-                children, log_z = _birth(used, lin), 0.0
+                children, log_z = _birth(used, lin, n_scan), 0.0
             else:
                 children = _branch(slots, used, lin, p, assoc)
                 # Step 4: normalise, Z_t = logsumexp(c), c̃ = c − Z_t.
                 log_z = _logsumexp([ch.log_weight for ch in children])
                 children = [ch._replace(log_weight=ch.log_weight - log_z) for ch in children]
-            slots, parent, det_index = _prune(children, p, capacity, n)
+            children = _n_scan(children, n_scan)
+            slots, parent, det_index = _prune(children, p, capacity, n, n_scan)
             out = _frame_outputs(slots, parent, det_index, log_z, lin)
         frames.append(out)
         # Reset (SPEC §7): after the outputs, if the MAP slot has missed max_misses frames.
         if out["tracking"] and slots.misses[0] >= p["max_misses"]:
-            slots = _empty_slots(capacity, n)
+            slots = _empty_slots(capacity, n, n_scan)
 
     return _stack(frames, capacity)
 

@@ -11,12 +11,17 @@ class FilterState(NamedTuple):
     """Hypothesis slots (SPEC §3). Empty slots have log_weight = -inf, mean 0, cov I.
 
     Slots are sorted by weight, best (MAP) in slot 0.
+
+    ``ancestors[k, j]`` is the slot, j + 1 frames back, that slot k descends from (-1 before
+    the slot's trajectory began, and for empty slots); its width is the static N-scan depth
+    N of the `FilterConfig` (0 when N-scan pruning is off). ``None`` is read as width 0.
     """
 
     mean: Float[Array, "H n"]
     cov: Float[Array, "H n n"]
     log_weight: Float[Array, " H"]
     misses: Int[Array, " H"]  # consecutive predict-only frames (SPEC §7)
+    ancestors: Int[Array, "H N"] | None = None  # N-scan history, newest first
 
 
 class Frame(NamedTuple):
