@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import shutil
 import sys
 import time
@@ -390,6 +391,8 @@ def cmd_track(args) -> int:
     _check_output(args.output, TRACK_SUFFIXES, "-o")
     changes = parse_set(args.set)
     image_size = args.image_size
+    if _is_multi_query(args.dets):
+        return _track_multi_query(args, changes)
     dets = _load_dets(args.dets, image_size=image_size, fps=args.fps)
     init_box = args.init_box
     if args.init_from_gt is not None:
@@ -415,6 +418,56 @@ def cmd_track(args) -> int:
     print(f"{args.output}: {dets.num_frames} frames, tracking in {int(tracking.sum())}, "
           f"mean live hypotheses {float(np.mean(np.asarray(out.n_active))):.1f}, "
           f"log evidence {float(np.sum(np.asarray(out.log_evidence))):.1f}")
+    return 0
+
+
+def _is_multi_query(path: str) -> bool:
+    from mhekf_jax import multi
+
+    p = Path(path)
+    return p.is_file() and p.suffix.lower() == ".npz" and multi.is_multi_query_file(p)
+
+
+def _query_output(output: str, query: str) -> str:
+    """track.json + "black hat" → track.black-hat.json"""
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "-", query).strip("-") or "query"
+    p = Path(output)
+    return str(p.with_name(f"{p.stem}.{slug}{p.suffix}"))
+
+
+def _track_multi_query(args, changes) -> int:
+    """`mhekf track` on a multi-query file: all queries in one vmapped call, a file each."""
+    import numpy as np
+
+    import mhekf_jax as mk
+    from mhekf_jax import multi
+    from mhekf_jax.trackio import save_track
+
+    if args.init_from_gt is not None or args.init_box is not None:
+        raise CLIError("--init-box/--init-from-gt name one target; a multi-query file has "
+                       "several queries: track without them, or split the file")
+    try:
+        stacked = multi.load_multi_detections(args.dets)
+    except Exception as e:
+        raise CLIError(_about("cannot load detections", args.dets, e)) from None
+    params = mk.Params.default(stacked.image_size).replace(**changes)
+    prog = Progress("mhekf track", quiet=args.quiet)
+    prog.note(f"{stacked.num_queries} queries {list(stacked.queries)} in one call; "
+              f"capacity {args.capacity}, assoc {args.assoc}, model {args.model}")
+    out = multi.track_many(stacked, params, capacity=args.capacity, assoc=args.assoc,
+                           model=MODELS[args.model])
+    for query, one in zip(stacked.queries, multi.unstack(out, stacked), strict=True):
+        path = _query_output(args.output, query)
+        meta = {
+            "image_size": list(stacked.image_size), "fps": stacked.fps, "query": query,
+            "detector": stacked.detector, "capacity": args.capacity, "assoc": args.assoc,
+            "model": MODELS[args.model], "params": params.to_dict(),
+            "detections": os.path.abspath(args.dets),
+        }
+        save_track(one, path, metadata=meta)
+        tracking = np.asarray(one.tracking)
+        print(f"{path}: query {query!r}, {tracking.shape[0]} frames, tracking in "
+              f"{int(tracking.sum())}")
     return 0
 
 

@@ -250,3 +250,25 @@ def test_docstring_examples_run():
 
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_track_multi_query_file_writes_one_track_per_query(files, tmp_path, capsys):
+    from mhekf_jax import multi
+
+    a, _ = mk.synthetic.make_scenario("clutter", seed=3, num_frames=T, image_size=SIZE,
+                                      max_detections=6)
+    b, _ = mk.synthetic.make_scenario("easy", seed=4, num_frames=T - 4, image_size=SIZE,
+                                      max_detections=6)
+    stacked = multi.stack_detections([a, b], queries=["person", "black hat"])
+    multi.save_multi_detections(stacked, tmp_path / "multi.npz")
+    rc, out, err = run(["track", tmp_path / "multi.npz", "-o", tmp_path / "t.json",
+                        "--capacity", "8", "-q"], capsys)
+    assert rc == 0, err
+    one = load_track(tmp_path / "t.person.json")
+    two = load_track(tmp_path / "t.black-hat.json")
+    assert len(one.map_box) == T and len(two.map_box) == T - 4
+    want = mk.track(b, capacity=8)
+    np.testing.assert_allclose(two.map_box, np.asarray(want.map_box), atol=1e-3, equal_nan=True)
+    rc, _, err = run(["track", tmp_path / "multi.npz", "-o", tmp_path / "x.json",
+                      "--init-box", "1,2,3,4"], capsys)
+    assert rc == 2 and "multi-query" in err
