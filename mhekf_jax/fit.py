@@ -41,9 +41,7 @@ Example:
 from __future__ import annotations
 
 import math
-import sys
 import time
-import types
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -51,6 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mhekf_jax.callable_module import make_module_callable
 from mhekf_jax.detections import Detections
 from mhekf_jax.metrics import iou
 from mhekf_jax.models import get_model
@@ -430,12 +429,4 @@ def fit(
     )
 
 
-class _CallableModule(types.ModuleType):
-    """This module's type: calling the module calls `fit` (so ``mhekf_jax.fit(...)`` works
-    whether the package attribute resolves to the module or to the function)."""
-
-    def __call__(self, *args, **kwargs) -> FitResult:
-        return fit(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
+make_module_callable(__name__, "fit")

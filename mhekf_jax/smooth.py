@@ -42,8 +42,6 @@ Example:
 from __future__ import annotations
 
 import functools
-import sys
-import types
 from typing import NamedTuple
 
 import jax
@@ -53,6 +51,7 @@ from jax.scipy.linalg import cho_solve
 from jaxtyping import Array, Bool, Float, Int
 
 from mhekf_jax import gaussian
+from mhekf_jax.callable_module import make_module_callable
 from mhekf_jax.detections import Detections
 from mhekf_jax.models import Model, get_model
 from mhekf_jax.params import Params
@@ -426,12 +425,4 @@ def _check_no_init(track: Track):
         raise ValueError("the track starts from an init box: pass the same init_box to smooth")
 
 
-class _CallableModule(types.ModuleType):
-    """This module's type: calling the module calls `smooth` (so ``mhekf_jax.smooth(...)`` works
-    whether the package attribute resolves to the module or to the function)."""
-
-    def __call__(self, *args, **kwargs) -> SmoothResult:
-        return smooth(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
+make_module_callable(__name__, "smooth")

@@ -45,9 +45,7 @@ import dataclasses
 import functools
 import io
 import math
-import sys
 import time
-import types
 from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
@@ -58,6 +56,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from mhekf_jax import metrics
+from mhekf_jax.callable_module import make_module_callable
 from mhekf_jax.detections import Detections
 from mhekf_jax.params import Params, grid_params
 
@@ -498,11 +497,4 @@ def sweep(
     )
 
 
-class _CallableModule(types.ModuleType):
-    """This module's type: calling the module calls `sweep`."""
-
-    def __call__(self, *args, **kwargs) -> SweepResult:
-        return sweep(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
+make_module_callable(__name__, "sweep")
