@@ -25,7 +25,7 @@ __version__ = "0.1.0"
 
 _LAZY_MODULES = {
     "reference", "synthetic", "io", "detect", "metrics", "groundtruth", "baselines", "sweep",
-    "video", "render", "trackio", "demo", "cli", "smooth", "fit", "multi",
+    "video", "render", "trackio", "demo", "cli", "smooth", "fit", "multi", "appearance",
 }
 _LAZY_ATTRS = {
     "load_detections": "io",
@@ -40,6 +40,7 @@ _LAZY_ATTRS = {
 
 __all__ = [
     "Detections",
+    "appearance",
     "FilterConfig",
     "FilterState",
     "Frame",

@@ -106,6 +106,29 @@ def validate_arrays(boxes: np.ndarray, scores: np.ndarray, valid: np.ndarray) ->
         first((scores < 0) | (scores > 1), "is outside [0, 1]", "scores")
 
 
+def validate_embeddings(embeddings, valid: np.ndarray) -> np.ndarray:
+    """[T, M, D] float64 embeddings, finite on valid slots, zeroed on padding.
+
+    Raises ValueError naming the frame and slot of the first non-finite valid embedding.
+    """
+    try:
+        e = np.asarray(embeddings, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"field 'embeddings' must be a numeric array: {err}") from None
+    t_len, m = valid.shape
+    if e.ndim != 3 or e.shape[:2] != (t_len, m):
+        raise ValueError(
+            f"field 'embeddings' must have shape [T, M, D] with [T, M] = {[t_len, m]}, "
+            f"got {list(e.shape)}"
+        )
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(e).all(-1) & valid
+    if bad.any():
+        t, i = np.argwhere(bad)[0]
+        raise ValueError(f"frame {t}, detection {i}: field 'embeddings' is not finite")
+    return np.where(valid[..., None], e, 0.0)
+
+
 @jax.tree_util.register_pytree_node_class
 @dataclasses.dataclass(frozen=True, eq=False)
 class Detections:
@@ -122,6 +145,9 @@ class Detections:
         fps: frames per second of the source video.
         query: the text query the detector answered.
         detector: name of the detector.
+        embeddings: optional [T, M, D] appearance embeddings of the boxes (e.g.
+            `mhekf_jax.appearance.color_histograms`), zero on padding; None (the default)
+            means no appearance term in the filter.
 
     Example:
         >>> d = Detections.from_frames([([[10, 10, 4, 4]], [0.9]), ([], [])], image_size=(64, 48))
@@ -136,19 +162,19 @@ class Detections:
     fps: float = 30.0
     query: str = ""
     detector: str = ""
+    embeddings: np.ndarray | None = None
 
     # -- pytree (arrays are leaves, metadata is static) --------------------------------
     def tree_flatten(self):
-        return (self.boxes, self.scores, self.valid), (
-            self.image_size,
-            self.fps,
-            self.query,
-            self.detector,
-        )
+        leaves = (self.boxes, self.scores, self.valid)
+        if self.embeddings is not None:
+            leaves = (*leaves, self.embeddings)
+        return leaves, (self.image_size, self.fps, self.query, self.detector)
 
     @classmethod
     def tree_unflatten(cls, aux, leaves):
-        return cls(*leaves, *aux)
+        emb = leaves[3] if len(leaves) > 3 else None
+        return cls(*leaves[:3], *aux, embeddings=emb)
 
     # -- shape -------------------------------------------------------------------------
     @property
@@ -182,6 +208,7 @@ class Detections:
         fps: float = 30.0,
         query: str = "",
         detector: str = "",
+        embeddings=None,
     ) -> Detections:
         """Validate padded arrays and build a `Detections`.
 
@@ -191,6 +218,7 @@ class Detections:
             valid: [T, M] bool; default all True.
             image_size: (W, H) in pixels.
             box_format: "cxcywh" (default), "xyxy" or "xywh".
+            embeddings: optional [T, M, D] appearance embeddings (finite on valid slots).
 
         Raises:
             ValueError: naming the frame, detection slot and field of the first bad input.
@@ -221,7 +249,11 @@ class Detections:
         validate_arrays(boxes, scores, valid)
         boxes = np.where(valid[..., None], boxes, 0.0)
         scores = np.where(valid, scores, 0.0)
-        return cls(boxes, scores, valid, image_size, float(fps), str(query), str(detector))
+        if embeddings is not None:
+            embeddings = validate_embeddings(embeddings, valid)
+        return cls(
+            boxes, scores, valid, image_size, float(fps), str(query), str(detector), embeddings
+        )
 
     @classmethod
     def from_frames(
@@ -313,9 +345,16 @@ class Detections:
     def replace(self, **changes) -> Detections:
         return dataclasses.replace(self, **changes)
 
+    def with_embeddings(self, embeddings) -> Detections:
+        """A copy carrying validated ``embeddings`` [T, M, D] (None removes them)."""
+        if embeddings is not None:
+            embeddings = validate_embeddings(embeddings, np.asarray(self.valid))
+        return self.replace(embeddings=embeddings)
+
     def slice_frames(self, start: int, stop: int) -> Detections:
         """Frames [start, stop) as a new `Detections` (same M)."""
+        emb = None if self.embeddings is None else self.embeddings[start:stop]
         return self.replace(
             boxes=self.boxes[start:stop], scores=self.scores[start:stop],
-            valid=self.valid[start:stop],
+            valid=self.valid[start:stop], embeddings=emb,
         )

@@ -49,8 +49,12 @@ def _empty_slots(config: FilterConfig, dtype):
     return mean, jnp.broadcast_to(jnp.eye(n, dtype=dtype), (h, n, n))
 
 
-def init(params: Params, config: FilterConfig, init_box=None) -> FilterState:
+def init(params: Params, config: FilterConfig, init_box=None, emb_dim=None) -> FilterState:
     """Initial state: all slots empty, or one hypothesis of weight 1 at ``init_box`` (cxcywh).
+
+    ``emb_dim`` D (detections with embeddings only) adds all-zero appearance templates [H, D];
+    the ``init_box`` slot's template is also zero, so its first update sets it to that
+    detection's (unit) embedding, and its first updated children get no appearance term.
 
     For a separable model (`constant_velocity`) ``cov`` holds per-coordinate 2x2 blocks
     [H, 4, 3] (see `mhekf_jax.separable`); otherwise full matrices [H, n, n].
@@ -72,12 +76,14 @@ def init(params: Params, config: FilterConfig, init_box=None) -> FilterState:
         mean = mean.at[0].set(mu0.astype(dtype))
         cov = cov.at[0].set(p0.astype(dtype))
         log_w = log_w.at[0].set(0.0)
+    template = None if emb_dim is None else jnp.zeros((config.capacity, emb_dim), dtype)
     return FilterState(
         mean,
         cov,
         log_w,
         jnp.zeros((config.capacity,), jnp.int32),
         hypotheses.empty_ancestors(config.capacity, config.n_scan),
+        template,
     )
 
 
@@ -128,13 +134,20 @@ def initial_outputs(state: FilterState, config: FilterConfig) -> Track:
     return _outputs(state, config, minus, minus, jnp.zeros((), state.mean.dtype))
 
 
-def _branch_and_prune(state, used, scores, log_lik, d2, params, config):
-    """SPEC §3 steps 3–5 plus birth: one candidate vector, one top_k."""
+def _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb=None):
+    """SPEC §3 steps 3–5 plus birth: one candidate vector, one top_k.
+
+    With appearance (``emb`` [M, D] unit embeddings and templates in the state), every updated
+    child of parent k and detection i gets + appearance_weight · cos(template_k, ê_i).
+    """
     num_m = used.shape[0]
     any_active = jnp.any(jnp.isfinite(state.log_weight))
+    app = None
+    if emb is not None and state.template is not None:
+        app = hypotheses.appearance_scores(state.template, emb, params.appearance_weight)
     c = hypotheses.child_log_weights(
         state.log_weight, log_lik, d2, used, scores, params.gate,
-        jnp.log(params.clutter_density), config.assoc,
+        jnp.log(params.clutter_density), config.assoc, app,
     )
     born_c = hypotheses.birth_log_weights(used, scores, any_active)
     cands = jnp.concatenate([c, born_c])
@@ -151,7 +164,23 @@ def _branch_and_prune(state, used, scores, log_lik, d2, params, config):
     return sel, org, z
 
 
-def _finish(state, sel, org, mean, cov, z, params, config):
+def _survivor_templates(state, org, emb, params):
+    """Templates of the survivors: updated → normalise((1−ρ)·T_k + ρ·ê_i), born → ê_i,
+    predict-only → T_k (None without appearance)."""
+    if state.template is None:
+        return None
+    dtype = state.template.dtype
+    if emb is None or emb.shape[0] == 0:  # no embeddings this frame: as zero vectors
+        e = jnp.zeros(state.template.shape, dtype)
+    else:
+        e = emb[org.det]
+    parent_t = state.template[org.parent]
+    upd = hypotheses.update_template(parent_t, e, params.template_rate.astype(dtype))
+    t = jnp.where(org.updated[:, None], upd, parent_t)
+    return jnp.where(org.born[:, None], e, t)
+
+
+def _finish(state, sel, org, mean, cov, z, params, config, template=None):
     """Assemble the pruned state, write the frame's outputs, then apply the reset."""
     dtype = state.mean.dtype
     fresh = org.updated | org.born
@@ -170,6 +199,7 @@ def _finish(state, sel, org, mean, cov, z, params, config):
         log_weight=sel.log_weight,
         misses=jnp.where(keep, misses, 0).astype(jnp.int32),
         ancestors=ancestors,
+        template=None if template is None else jnp.where(keep[:, None], template, 0.0),
     )
     parent = jnp.where(org.born, -1, org.parent)
     det_index = jnp.where(fresh, org.det, -1)
@@ -183,6 +213,7 @@ def _finish(state, sel, org, mean, cov, z, params, config):
         log_weight=jnp.where(reset, -jnp.inf, new.log_weight),
         misses=jnp.where(reset, 0, new.misses),
         ancestors=None if ancestors is None else jnp.where(reset, -1, ancestors),
+        template=None if new.template is None else jnp.where(reset, 0.0, new.template),
     )
     return new, info
 
@@ -200,6 +231,14 @@ def _frame_inputs(frame: Frame, params: Params, dtype):
     y = jnp.where(used[:, None], frame.boxes.astype(dtype), 0.0)
     scores = jnp.where(used, frame.scores.astype(dtype), 0.5)
     return used, y, scores
+
+
+def _frame_embeddings(frame: Frame, used, dtype):
+    """Unit embeddings [M, D] of the used detections (zeros elsewhere); None without them."""
+    if frame.embeddings is None:
+        return None
+    e = jnp.where(used[:, None], frame.embeddings.astype(dtype), 0.0)
+    return jnp.where(used[:, None], hypotheses.unit(e), 0.0)
 
 
 def _gather_y(y, org, num_h, dtype):
@@ -222,7 +261,9 @@ def _step_general(state: FilterState, frame: Frame, params: Params, config: Filt
     innov = jax.vmap(gaussian.innovate, in_axes=(0, 0, None, None))(mean_bar, cov_bar, model.h, r)
     log_lik, d2 = jax.vmap(gaussian.log_likelihood, in_axes=(0, None))(innov, y)  # [H, M]
 
-    sel, org, z = _branch_and_prune(state, used, scores, log_lik, d2, params, config)
+    emb = _frame_embeddings(frame, used, dtype)
+    sel, org, z = _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb)
+    template = _survivor_templates(state, org, emb, params)
 
     # Gather the survivors' Gaussians.
     y_sel = _gather_y(y, org, num_h, dtype)
@@ -235,7 +276,7 @@ def _step_general(state: FilterState, frame: Frame, params: Params, config: Filt
     cov = jnp.where(org.updated[:, None, None], innov.cov_post[p], cov_bar[p])
     mean = jnp.where(org.born[:, None], born_mean.astype(dtype), mean)
     cov = jnp.where(org.born[:, None, None], born_cov.astype(dtype), cov)
-    return _finish(state, sel, org, mean, cov, z, params, config)
+    return _finish(state, sel, org, mean, cov, z, params, config, template)
 
 
 def _step_separable(state: FilterState, frame: Frame, params: Params, config: FilterConfig):
@@ -248,7 +289,9 @@ def _step_separable(state: FilterState, frame: Frame, params: Params, config: Fi
     s, kp, kv, blocks_post = separable.innovate(blocks_bar, meas_std**2)
     log_lik, d2 = separable.log_likelihood(y, mean_bar[:, :4], s)
 
-    sel, org, z = _branch_and_prune(state, used, scores, log_lik, d2, params, config)
+    emb = _frame_embeddings(frame, used, dtype)
+    sel, org, z = _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb)
+    template = _survivor_templates(state, org, emb, params)
 
     y_sel = _gather_y(y, org, num_h, dtype)
     p = org.parent
@@ -262,7 +305,7 @@ def _step_separable(state: FilterState, frame: Frame, params: Params, config: Fi
         org.born[:, None, None], born_blocks,
         jnp.where(upd[:, :, None], blocks_post[p], blocks_bar[p]),
     )
-    return _finish(state, sel, org, mean, cov, z, params, config)
+    return _finish(state, sel, org, mean, cov, z, params, config, template)
 
 
 def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig):
@@ -306,16 +349,22 @@ def run(state: FilterState, frames: Frame, params: Params, config: FilterConfig,
 
 
 @functools.partial(jax.jit, static_argnames=("config", "has_init", "outputs"))
-def _track_arrays(boxes, scores, valid, params, init_box, config, has_init, outputs=None):
+def _track_arrays(
+    boxes, scores, valid, params, init_box, config, has_init, outputs=None, embeddings=None
+):
     dtype = _dtype_of(params)
-    frames = Frame(boxes.astype(dtype), scores.astype(dtype), valid)
+    emb_dim = None
+    if embeddings is not None:  # a pytree None: appearance-free calls trace exactly as before
+        embeddings = embeddings.astype(dtype)
+        emb_dim = embeddings.shape[-1]
+    frames = Frame(boxes.astype(dtype), scores.astype(dtype), valid, embeddings)
     if has_init:
-        state0 = init(params, config, init_box)
+        state0 = init(params, config, init_box, emb_dim)
         first = select_outputs(initial_outputs(state0, config), outputs)
         rest = jax.tree.map(lambda a: a[1:], frames)
         _, outs = run(state0, rest, params, config, outputs)
         return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, outs)
-    _, outs = run(init(params, config), frames, params, config, outputs)
+    _, outs = run(init(params, config, None, emb_dim), frames, params, config, outputs)
     return outs
 
 
@@ -382,6 +431,12 @@ def track(
             hypotheses whose ancestor N frames back is the best hypothesis's survive, then
             top-k, threshold and renormalisation as usual (`mhekf_jax.hypotheses`).
 
+    Appearance: when ``dets.embeddings`` is set, each hypothesis carries a unit template and
+    an updated child gets + ``params.appearance_weight`` · cos(template, ê_i) in its
+    log-weight (templates: ê_i at birth, zero for ``init_box`` until its first update,
+    normalise((1 − ρ)·T + ρ·ê_i) on update, ρ = ``params.template_rate``). Without
+    embeddings the computation is exactly the appearance-free one.
+
     Returns:
         A `Track` of per-frame outputs with leading axis T.
 
@@ -404,5 +459,5 @@ def track(
     box0 = _NO_BOX if init_box is None else init_box
     return _track_arrays(
         dets.boxes, dets.scores, dets.valid, params, box0, config=config, has_init=has_init,
-        outputs=_check_outputs(outputs),
+        outputs=_check_outputs(outputs), embeddings=dets.embeddings,
     )

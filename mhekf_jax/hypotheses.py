@@ -33,7 +33,9 @@ def score_terms(scores):
     return jnp.log(gamma), jnp.log1p(-gamma)
 
 
-def child_log_weights(log_w, log_lik, d2, used, scores, gate, log_clutter, assoc: str):
+def child_log_weights(
+    log_w, log_lik, d2, used, scores, gate, log_clutter, assoc: str, appearance=None
+):
     """Unnormalised log-weights of all regular children, flat [H·B], parent-major.
 
     Args:
@@ -44,10 +46,14 @@ def child_log_weights(log_w, log_lik, d2, used, scores, gate, log_clutter, assoc
         scores: [M] raw scores.
         gate, log_clutter: scalars (gate on d², log κ).
         assoc: "pda" or "paper" (static).
+        appearance: optional [H, M] term added to every updated child's log-weight
+            (λ·cos(template_k, e_i), see `appearance_scores`); None adds nothing.
     """
     num_h, num_m = log_lik.shape
     log_g, log_1mg = score_terms(scores)
     lik_ratio = log_lik - log_clutter  # L_ki
+    if appearance is not None:
+        lik_ratio = lik_ratio + appearance
     ok = used[None, :] & ~(d2 > gate)
     parent = log_w[:, None]
     if assoc == "pda":
@@ -60,6 +66,25 @@ def child_log_weights(log_w, log_lik, d2, used, scores, gate, log_clutter, assoc
         none = jnp.where(jnp.any(used), NEG_INF, parent)
         c = jnp.concatenate([pairs, none], axis=1)
     return c.reshape(-1)
+
+
+def unit(x, axis=-1):
+    """x / ‖x‖ along ``axis``; exactly 0 where ‖x‖ = 0 (never NaN)."""
+    norm = jnp.sqrt(jnp.sum(x * x, axis=axis, keepdims=True))
+    return jnp.where(norm > 0, x / jnp.where(norm > 0, norm, 1.0), 0.0)
+
+
+def appearance_scores(template, emb, weight):
+    """[H, M] λ·cos(template_k, ê_i) for unit (or zero) templates [H, D] and embeddings [M, D].
+
+    A zero template or embedding has cosine 0 (the term is then 0, not NaN).
+    """
+    return weight * (template @ emb.T)
+
+
+def update_template(template, emb, rate):
+    """normalise((1 − ρ)·template + ρ·ê) row by row ([..., D]; a zero template gives ê)."""
+    return unit((1 - rate) * template + rate * emb)
 
 
 def birth_log_weights(used, scores, any_active):

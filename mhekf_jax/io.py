@@ -277,7 +277,8 @@ def save_detections(
 ) -> Path:
     """Write detections atomically (see `atomic_path`) and return the path.
 
-    ``npz`` keeps everything (arrays, padding layout, metadata) bit for bit. ``coco`` writes
+    ``npz`` keeps everything (arrays, padding layout, metadata and, when present, the
+    appearance ``embeddings``) bit for bit. ``coco`` writes
     ``{"info": {...metadata...}, "detections": [{"frame", "bbox", "score"}, ...]}``, which
     `load_detections` reads back with metadata, T and M. ``mot`` writes
     ``frame,-1,x,y,w,h,score,-1,-1,-1`` lines (1-based frames) and no metadata. Both text
@@ -302,9 +303,13 @@ def save_detections(
     path = Path(path)
     fmt = _resolve_format(path, format)
     if fmt == "npz":
+        extra = {}
+        if dets.embeddings is not None:  # optional; files without it load as before
+            extra["embeddings"] = np.asarray(dets.embeddings, dtype=np.float64)
         with atomic_open(path, "wb") as f:  # a file object: np.savez adds no ".npz"
             np.savez_compressed(
                 f,
+                **extra,
                 boxes=np.asarray(dets.boxes, dtype=np.float64),
                 scores=np.asarray(dets.scores, dtype=np.float64),
                 valid=np.asarray(dets.valid, dtype=bool),
@@ -566,6 +571,7 @@ def _load_npz(path: Path, meta: dict, num_frames, score_transform) -> Detections
             raise ValueError(f"{path}: missing array(s) {missing}; not a detections .npz")
         try:
             data = {k: archive[k] for k in (*_NPZ_KEYS, "format_version")}
+            emb = archive["embeddings"] if "embeddings" in archive.files else None
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
             raise ValueError(f"{path}: corrupt .npz archive ({e})") from None
     version = int(data["format_version"])
@@ -593,6 +599,8 @@ def _load_npz(path: Path, meta: dict, num_frames, score_transform) -> Detections
         boxes = np.concatenate([boxes, np.zeros((extra, m, 4))])
         scores = np.concatenate([scores, np.zeros((extra, m))])
         valid = np.concatenate([valid, np.zeros((extra, m), dtype=bool)])
+        if emb is not None and emb.ndim == 3:
+            emb = np.concatenate([emb, np.zeros((extra, m, emb.shape[-1]))])
     stored = {
         "image_size": tuple(data["image_size"].tolist()),
         "fps": float(data["fps"]),
@@ -600,7 +608,7 @@ def _load_npz(path: Path, meta: dict, num_frames, score_transform) -> Detections
         "detector": str(data["detector"]),
     }
     try:
-        return Detections.from_arrays(boxes, scores, valid, **(stored | meta))
+        return Detections.from_arrays(boxes, scores, valid, embeddings=emb, **(stored | meta))
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
 

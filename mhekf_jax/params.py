@@ -36,6 +36,10 @@ class Params(NamedTuple):
         prune_threshold: children of normalised weight below this are dropped (best is kept).
         max_misses: reset after this many consecutive predict-only frames of the MAP
             hypothesis (inf = never).
+        appearance_weight: weight λ of the appearance term λ·cos(template_k, e_i) added to
+            the log-weight of an updated child (0 = off, the default; only used when the
+            detections carry embeddings, see `mhekf_jax.appearance`).
+        template_rate: ρ of the template update normalise((1 − ρ)·template + ρ·ê_i).
 
     Example:
         >>> p = Params.default((640, 480)).replace(meas_std_pos=4.0)
@@ -55,6 +59,8 @@ class Params(NamedTuple):
     max_hypotheses: Any
     prune_threshold: Any
     max_misses: Any
+    appearance_weight: Any
+    template_rate: Any
 
     @classmethod
     def default(cls, image_size=(640, 480), dtype=None) -> Params:
@@ -63,7 +69,8 @@ class Params(NamedTuple):
         accel_std_pos = D/400, accel_std_size = D/800, meas_std_pos = D/100,
         meas_std_size = D/50, init_vel_std = D/100, score_threshold = 0.3 (the paper's),
         clutter_density = 1/(W·H)², gate = inf, max_hypotheses = inf, prune_threshold = 1e-4,
-        max_misses = inf. dtype defaults to JAX's default float (float32 unless x64 is on).
+        max_misses = inf, appearance_weight = 0 (off), template_rate = 0.1. dtype defaults to
+        JAX's default float (float32 unless x64 is on).
         """
         w, h = (float(v) for v in image_size)
         if not (w > 0 and h > 0):
@@ -82,11 +89,15 @@ class Params(NamedTuple):
             max_hypotheses=math.inf,
             prune_threshold=1e-4,
             max_misses=math.inf,
+            appearance_weight=0.0,
+            template_rate=0.1,
         )
         return cls.from_dict(values, dtype=dtype)
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], dtype=None) -> Params:
+        """Every field from ``values``; the appearance fields may be absent (older files)."""
+        values = {**_OPTIONAL_DEFAULTS, **values}
         missing = set(cls._fields) - set(values)
         unknown = set(values) - set(cls._fields)
         if unknown:
@@ -120,6 +131,10 @@ class Params(NamedTuple):
     def stack(self, n: int) -> Params:
         """The same settings repeated n times along a new leading axis."""
         return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))), self)
+
+
+# Fields added after the first release: absent from older saved settings, filled in on load.
+_OPTIONAL_DEFAULTS = {"appearance_weight": 0.0, "template_rate": 0.1}
 
 
 def grid_params(base: Params, grid: Mapping[str, Sequence[float]]) -> tuple[Params, list[dict]]:

@@ -33,6 +33,12 @@ Conventions fixed by the project where SPEC.md is silent (all of them are implem
   normalisation of step 4, every child whose ancestor N frames back differs from that of the
   best child (the first of the largest c̃) gets c̃ = −∞; then step 5 as usual (the survivors
   are renormalised among themselves; Z_t is that of all children).
+- Appearance (only when ``dets.embeddings`` is set): every embedding is L2-normalised, ê_i
+  (zero stays zero). Each slot carries a template T_k (unit or zero): ê_i for a birth, zero for
+  the ``init_box`` slot and empty slots. An updated child of parent k and detection i adds
+  λ·(T_k · ê_i) to its log-weight (λ = ``appearance_weight``; a zero vector has cosine 0) and
+  carries normalise((1 − ρ)·T_k + ρ·ê_i), ρ = ``template_rate``; predict-only children keep
+  T_k.
 """
 
 from __future__ import annotations
@@ -257,6 +263,7 @@ class _Slots(NamedTuple):
     log_weight: np.ndarray  # [H]
     misses: np.ndarray  # [H] int64, consecutive predict-only frames
     ancestors: np.ndarray  # [H, N] int64, slot ids 1..N frames back (−1: none)
+    template: np.ndarray  # [H, D] appearance templates (D = 0 without embeddings)
 
 
 class _Child(NamedTuple):
@@ -269,6 +276,7 @@ class _Child(NamedTuple):
     det_index: int  # detection slot used to update it; −1 for predict-only
     misses: int
     ancestors: tuple = ()  # its slot ids 1..N frames back, newest first (−1: none)
+    template: np.ndarray | None = None  # appearance template [D] (None: no embeddings)
 
 
 class _Used(NamedTuple):
@@ -278,15 +286,23 @@ class _Used(NamedTuple):
     y: np.ndarray
     log_gamma: float
     log_1m_gamma: float
+    e: np.ndarray | None = None  # unit embedding ê_i (None: no embeddings)
 
 
-def _empty_slots(capacity: int, n: int, n_scan: int = 0) -> _Slots:
+def _unit(x: np.ndarray) -> np.ndarray:
+    """x / ‖x‖, or zeros when ‖x‖ = 0."""
+    norm = float(np.sqrt(np.sum(x * x)))
+    return x / norm if norm > 0 else np.zeros_like(x)
+
+
+def _empty_slots(capacity: int, n: int, n_scan: int = 0, emb_dim: int = 0) -> _Slots:
     return _Slots(
         mean=np.zeros((capacity, n)),
         cov=np.tile(np.eye(n), (capacity, 1, 1)),
         log_weight=np.full(capacity, -np.inf),
         misses=np.zeros(capacity, dtype=np.int64),
         ancestors=np.full((capacity, n_scan), -1, dtype=np.int64),
+        template=np.zeros((capacity, emb_dim)),
     )
 
 
@@ -300,7 +316,7 @@ def _logsumexp(c: Sequence[float]) -> float:
     return float(m + np.log(np.sum(np.exp(c - m))))
 
 
-def _used_detections(boxes, scores, valid, score_threshold: float) -> list[_Used]:
+def _used_detections(boxes, scores, valid, score_threshold: float, emb=None) -> list[_Used]:
     """Used detections of one frame, in slot order (SPEC §1; padding never looked at)."""
     used = []
     for i in range(len(scores)):
@@ -312,6 +328,7 @@ def _used_detections(boxes, scores, valid, score_threshold: float) -> list[_Used
                     np.asarray(boxes[i], np.float64),
                     float(np.log(gamma)),
                     float(np.log1p(-gamma)),
+                    None if emb is None else _unit(np.asarray(emb[i], np.float64)),
                 )
             )
     return used
@@ -339,23 +356,31 @@ def _branch(slots: _Slots, used: list[_Used], lin, p: dict[str, float], assoc: s
         anc = (k, *slots.ancestors[k][:-1].tolist()) if slots.ancestors.shape[1] else ()
 
         # Step 3: branch (the table of SPEC §3 step 3, in the order of SPEC §7).
+        tmpl = slots.template[k] if slots.template.shape[1] else None
         for det in used:  # detection slots 0..M−1; unused/padding slots have no children
             mean_i, d2, log_n = update(mean_bar, inn, det.y)
             L = log_n - log_kappa  # L_ki = log N_ki − log κ
+            tmpl_i = None
+            if tmpl is not None:  # appearance: + λ·cos(T_k, ê_i); T ← normalise((1−ρ)T + ρê)
+                L = L + p["appearance_weight"] * float(tmpl @ det.e)
+                rho = p["template_rate"]
+                tmpl_i = _unit((1 - rho) * tmpl + rho * det.e)
             if assoc == "pda":
                 lw = l_k + det.log_gamma - det.log_1m_gamma + L
             else:  # "paper": the true child ...
                 lw = l_k + det.log_gamma + L
             if d2 > p["gate"]:
                 lw = -np.inf  # gating: an updated child with d² > gate gets −∞
-            children.append(_Child(float(lw), mean_i, inn.cov, k, det.slot, 0, anc))
+            children.append(_Child(float(lw), mean_i, inn.cov, k, det.slot, 0, anc, tmpl_i))
             if assoc == "paper":  # ... then its false-positive sibling (predict-only)
                 lw_fp = l_k + det.log_1m_gamma
-                children.append(_Child(float(lw_fp), mean_bar, cov_bar, k, -1, miss, anc))
+                children.append(
+                    _Child(float(lw_fp), mean_bar, cov_bar, k, -1, miss, anc, tmpl)
+                )
         if assoc == "pda" or not used:
             # pda: always one predict-only child; paper: the "none" child, only when the
             # frame has no used detection.
-            children.append(_Child(float(l_k), mean_bar, cov_bar, k, -1, miss, anc))
+            children.append(_Child(float(l_k), mean_bar, cov_bar, k, -1, miss, anc, tmpl))
     return children
 
 
@@ -369,7 +394,9 @@ def _birth(used: list[_Used], lin, n_scan: int = 0) -> list[_Child]:
     children = []
     for det in used:
         mean, cov = lin.birth(det.y)
-        children.append(_Child(det.log_gamma - log_z, mean, cov, -1, det.slot, 0, (-1,) * n_scan))
+        children.append(
+            _Child(det.log_gamma - log_z, mean, cov, -1, det.slot, 0, (-1,) * n_scan, det.e)
+        )
     return children
 
 
@@ -388,7 +415,10 @@ def _n_scan(children: list[_Child], n_scan: int) -> list[_Child]:
     ]
 
 
-def _prune(children: list[_Child], p: dict[str, float], capacity: int, n: int, n_scan: int = 0):
+def _prune(
+    children: list[_Child], p: dict[str, float], capacity: int, n: int, n_scan: int = 0,
+    emb_dim: int = 0,
+):
     """Top-k, threshold, renormalise, store best first (SPEC §3 step 5, §7).
 
     Args:
@@ -397,7 +427,7 @@ def _prune(children: list[_Child], p: dict[str, float], capacity: int, n: int, n
     Returns:
         (slots, parent [H], det_index [H]).
     """
-    slots = _empty_slots(capacity, n, n_scan)
+    slots = _empty_slots(capacity, n, n_scan, emb_dim)
     parent = np.full(capacity, -1, dtype=np.int64)
     det_index = np.full(capacity, -1, dtype=np.int64)
     if not children:
@@ -425,6 +455,8 @@ def _prune(children: list[_Child], p: dict[str, float], capacity: int, n: int, n
         slots.log_weight[s] = c[j] - log_z
         slots.misses[s] = ch.misses
         slots.ancestors[s] = ch.ancestors
+        if emb_dim:
+            slots.template[s] = ch.template
         parent[s] = ch.parent
         det_index[s] = ch.det_index
     return slots, parent, det_index
@@ -548,19 +580,24 @@ def track(
     scores = np.asarray(dets.scores, dtype=np.float64)
     valid = np.asarray(dets.valid, dtype=bool)
     T = boxes.shape[0]
+    emb = None if dets.embeddings is None else np.asarray(dets.embeddings, dtype=np.float64)
+    d_emb = 0 if emb is None else emb.shape[-1]
 
-    slots = _empty_slots(capacity, n, n_scan)
+    slots = _empty_slots(capacity, n, n_scan, d_emb)
     frames = []
     for t in range(T):
         if t == 0 and init_box is not None:
             # init_box: frame 0 is exactly the initial hypothesis; its detections are unused.
             mean, cov = lin.birth(np.asarray(init_box, dtype=np.float64).reshape(4))
-            slots = _empty_slots(capacity, n, n_scan)
+            slots = _empty_slots(capacity, n, n_scan, d_emb)  # template 0: set by 1st update
             slots.mean[0], slots.cov[0], slots.log_weight[0] = mean, cov, 0.0
             no_parent = np.full(capacity, -1, dtype=np.int64)
             out = _frame_outputs(slots, no_parent, no_parent.copy(), 0.0, lin)
         else:
-            used = _used_detections(boxes[t], scores[t], valid[t], p["score_threshold"])
+            used = _used_detections(
+                boxes[t], scores[t], valid[t], p["score_threshold"],
+                None if emb is None else emb[t],
+            )
             if np.all(slots.log_weight == -np.inf):
                 # Birth (SPEC §3 "Birth"): Z_t = 0; no used detection -> no track.
                 children, log_z = _birth(used, lin, n_scan), 0.0
@@ -570,12 +607,12 @@ def track(
                 log_z = _logsumexp([ch.log_weight for ch in children])
                 children = [ch._replace(log_weight=ch.log_weight - log_z) for ch in children]
             children = _n_scan(children, n_scan)
-            slots, parent, det_index = _prune(children, p, capacity, n, n_scan)
+            slots, parent, det_index = _prune(children, p, capacity, n, n_scan, d_emb)
             out = _frame_outputs(slots, parent, det_index, log_z, lin)
         frames.append(out)
         # Reset (SPEC §7): after the outputs, if the MAP slot has missed max_misses frames.
         if out["tracking"] and slots.misses[0] >= p["max_misses"]:
-            slots = _empty_slots(capacity, n, n_scan)
+            slots = _empty_slots(capacity, n, n_scan, d_emb)
 
     return _stack(frames, capacity)
 

@@ -15,6 +15,10 @@ class FilterState(NamedTuple):
     ``ancestors[k, j]`` is the slot, j + 1 frames back, that slot k descends from (-1 before
     the slot's trajectory began, and for empty slots); its width is the static N-scan depth
     N of the `FilterConfig` (0 when N-scan pruning is off). ``None`` is read as width 0.
+
+    ``template`` [H, D] is each slot's unit appearance template (zeros when unset: empty slots,
+    and the ``init_box`` slot until its first update). It is present only when the detections
+    carry embeddings (``None`` otherwise, so appearance-free runs are unchanged).
     """
 
     mean: Float[Array, "H n"]
@@ -22,6 +26,7 @@ class FilterState(NamedTuple):
     log_weight: Float[Array, " H"]
     misses: Int[Array, " H"]  # consecutive predict-only frames (SPEC §7)
     ancestors: Int[Array, "H N"] | None = None  # N-scan history, newest first
+    template: Float[Array, "H D"] | None = None  # appearance templates (unit norm or zero)
 
 
 class Frame(NamedTuple):
@@ -30,6 +35,7 @@ class Frame(NamedTuple):
     boxes: Float[Array, "M 4"]
     scores: Float[Array, " M"]
     valid: Bool[Array, " M"]
+    embeddings: Float[Array, "M D"] | None = None  # appearance embeddings, if any
 
 
 class Track(NamedTuple):
