@@ -121,7 +121,7 @@ def normalise_and_prune(
     c_norm = c - jnp.where(jnp.isfinite(z), z, 0.0)
     if allowed is not None:
         c_norm = jnp.where(allowed, c_norm, NEG_INF)
-    if c.shape[0] < capacity:  # only possible for tiny birth-only candidate sets
+    if c.shape[0] < capacity:  # a caller with fewer candidates than slots (`step` never is)
         c_norm = jnp.concatenate([c_norm, jnp.full((capacity - c.shape[0],), NEG_INF, c.dtype)])
     vals, idx = jax.lax.top_k(c_norm, capacity)
     rank = jnp.arange(capacity)

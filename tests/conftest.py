@@ -49,3 +49,13 @@ def random_dets(seed: int, num_frames: int = 30, num_det: int = 5, *, pad: int =
         scores[t, slot] = rng.uniform(0.5, 1, num_frames)
     valid[:, num_det:] = False
     return Detections.from_arrays(boxes, scores, valid, image_size=image_size), gt
+
+
+def clean_sequence(num_frames: int = 40, seed: int = 0):
+    """One detection per frame (score 1) on a smooth path with 2 px noise: (dets, boxes [T, 4])."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(num_frames)
+    gt = np.stack([100 + 4 * t, 200 + 2 * t + 0.05 * t**2, 50 + 0.2 * t, 80 - 0.1 * t], -1)
+    boxes = gt + rng.normal(0, 2.0, gt.shape)
+    dets = Detections.from_arrays(boxes[:, None], np.ones((num_frames, 1)), image_size=IMAGE)
+    return dets, boxes

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import IMAGE, random_dets
+from conftest import IMAGE, clean_sequence, random_dets
 
 import mhekf_jax as mk
 from mhekf_jax.filter import _track_arrays, state_covariances
@@ -60,15 +60,6 @@ def test_weights_sorted_best_first():
 
 
 # -- §6.2 -----------------------------------------------------------------------------------
-def clean_sequence(num_frames=40, seed=0):
-    rng = np.random.default_rng(seed)
-    t = np.arange(num_frames)
-    gt = np.stack([100 + 4 * t, 200 + 2 * t + 0.05 * t**2, 50 + 0.2 * t, 80 - 0.1 * t], -1)
-    boxes = gt + rng.normal(0, 2.0, gt.shape)
-    dets = mk.Detections.from_arrays(boxes[:, None], np.ones((num_frames, 1)), image_size=IMAGE)
-    return dets, boxes
-
-
 def filterpy_track(boxes, p):
     from filterpy.kalman import KalmanFilter
 

@@ -4,19 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import IMAGE, random_dets
+from conftest import IMAGE, clean_sequence, random_dets
 
 import mhekf_jax as mk
 from mhekf_jax.smooth import backtrace, smooth
-
-
-def clean_sequence(num_frames=30, seed=0):
-    rng = np.random.default_rng(seed)
-    t = np.arange(num_frames)
-    gt = np.stack([100 + 4 * t, 200 + 2 * t + 0.05 * t**2, 50 + 0.2 * t, 80 - 0.1 * t], -1)
-    boxes = gt + rng.normal(0, 2.0, gt.shape)
-    dets = mk.Detections.from_arrays(boxes[:, None], np.ones((num_frames, 1)), image_size=IMAGE)
-    return dets, boxes
 
 
 def numpy_rts(ys, p):
@@ -64,7 +55,7 @@ def numpy_backtrace(parent, tracking):
 
 @pytest.mark.parametrize("capacity", [1, 4])
 def test_smoothed_single_detection_track_equals_numpy_rts(x64, capacity):
-    dets, boxes = clean_sequence()
+    dets, boxes = clean_sequence(num_frames=30)
     p = mk.Params.default(IMAGE).replace(max_hypotheses=1.0)
     out = mk.track(dets, p, capacity=capacity)
     res = smooth(out, dets, p)
