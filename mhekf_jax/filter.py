@@ -15,13 +15,12 @@ Example:
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mhekf_jax import gaussian, hypotheses, separable
+from mhekf_jax.compile import jit
 from mhekf_jax.detections import Detections
 from mhekf_jax.models import get_model
 from mhekf_jax.params import FilterConfig, Params
@@ -348,7 +347,7 @@ def run(state: FilterState, frames: Frame, params: Params, config: FilterConfig,
     return jax.lax.scan(body, state, frames)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "has_init", "outputs"))
+@jit(static_argnames=("config", "has_init", "outputs"))
 def _track_arrays(
     boxes, scores, valid, params, init_box, config, has_init, outputs=None, embeddings=None
 ):

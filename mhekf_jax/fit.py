@@ -50,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mhekf_jax.callable_module import make_module_callable
+from mhekf_jax.compile import jit
 from mhekf_jax.detections import Detections
 from mhekf_jax.metrics import iou
 from mhekf_jax.models import get_model
@@ -208,8 +209,8 @@ _STATIC = (
     "has_gt",
     "use_map",
 )
-_value_and_grad = jax.jit(jax.value_and_grad(_objective, has_aux=True), static_argnames=_STATIC)
-_value = jax.jit(_objective, static_argnames=_STATIC)
+_value_and_grad = jit(jax.value_and_grad(_objective, has_aux=True), static_argnames=_STATIC)
+_value = jit(_objective, static_argnames=_STATIC)
 
 
 @jax.jit

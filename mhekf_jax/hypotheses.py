@@ -16,8 +16,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
+
+from mhekf_jax.selection import top_k
 
 NEG_INF = -jnp.inf
 
@@ -112,7 +113,8 @@ def normalise_and_prune(
 ) -> Selection:
     """SPEC §3 steps 4–5: normalise, top-k, threshold (always keep the best), renormalise.
 
-    ``lax.top_k`` puts the lower index first among equal values, which is the SPEC's tie rule.
+    `top_k` (``lax.top_k``'s result, see `mhekf_jax.selection`) puts the lower index first among
+    equal values, which is the SPEC's tie rule.
     ``allowed`` (optional [K] bool, the N-scan mask) drops candidates after the normalisation:
     Z and the thresholded c̃ = c − Z are those of all candidates, the survivors are
     renormalised among themselves.
@@ -123,7 +125,7 @@ def normalise_and_prune(
         c_norm = jnp.where(allowed, c_norm, NEG_INF)
     if c.shape[0] < capacity:  # a caller with fewer candidates than slots (`step` never is)
         c_norm = jnp.concatenate([c_norm, jnp.full((capacity - c.shape[0],), NEG_INF, c.dtype)])
-    vals, idx = jax.lax.top_k(c_norm, capacity)
+    vals, idx = top_k(c_norm, capacity)
     rank = jnp.arange(capacity)
     k = jnp.floor(jnp.clip(max_hypotheses, 1, capacity))
     above = vals >= jnp.log(prune_threshold)

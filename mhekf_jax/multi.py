@@ -31,7 +31,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import functools
 import os
 import zipfile
 from collections.abc import Sequence
@@ -41,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mhekf_jax.compile import jit
 from mhekf_jax.detections import Detections
 from mhekf_jax.params import Params
 from mhekf_jax.state import Track
@@ -215,8 +215,7 @@ def stack_detections(
     )
 
 
-@functools.partial(
-    jax.jit,
+@jit(
     static_argnames=(
         "image_size",
         "capacity",

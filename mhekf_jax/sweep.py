@@ -42,7 +42,6 @@ from __future__ import annotations
 import collections
 import csv
 import dataclasses
-import functools
 import io
 import math
 import time
@@ -57,6 +56,7 @@ from jax.sharding import PartitionSpec as P
 
 from mhekf_jax import metrics
 from mhekf_jax.callable_module import make_module_callable
+from mhekf_jax.compile import jit
 from mhekf_jax.detections import Detections
 from mhekf_jax.params import Params, grid_params
 
@@ -319,7 +319,7 @@ def _batched_params(grid, base: Params | None, image_size) -> tuple[Params, list
 # -- the compiled computation ----------------------------------------------------------------
 
 
-@functools.partial(jax.jit, static_argnames=("capacity", "assoc", "model", "has_init"))
+@jit(static_argnames=("capacity", "assoc", "model", "has_init"))
 def _sweep_chunk(
     params, boxes, scores, valid, gt, counted, init, *, capacity, assoc, model, has_init
 ):

@@ -1,0 +1,160 @@
+"""`top_k` with exactly `lax.top_k`'s result, and a faster selection kernel on the CPU.
+
+XLA's CPU TopK is a ``std::partial_sort`` over indices with a data-dependent comparator. At the
+filter's sizes (capacity × (M + 1) children, k = capacity) it is the largest single cost of a
+step: about 15 µs of 1,104 children at capacity 64, 75 µs at capacity 256 (this 2-core Xeon).
+``native/topk.cc`` does the same selection on packed integer keys (a lower bound from block
+maxima, a branch-free compaction, then ``nth_element`` and a sort of the few left), 5-7x faster
+there. It is called through ``jax.ffi`` and returns only indices; the values are gathered in
+JAX, so results are bit-identical to ``lax.top_k`` (same order, lower index first among equal
+values, the same total order of floats) and gradients flow as before.
+
+The kernel is compiled on first use with the machine's C++ compiler (``$CXX`` or ``c++``)
+against the headers that ship with jaxlib, and cached (``$MHEKF_JAX_CACHE``, else
+``$XDG_CACHE_HOME/mhekf-jax``, else ``~/.cache/mhekf-jax``). It serves the CPU only:
+`lax.platform_dependent` sends every other backend to ``lax.top_k``. ``MHEKF_TOPK`` chooses:
+
+- ``auto`` (default): the kernel where it builds, else ``lax.top_k`` with one warning;
+- ``xla``: always ``lax.top_k``;
+- ``native``: the kernel, and an error if it cannot be built.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+_SOURCE = Path(__file__).with_name("native") / "topk.cc"
+_TARGETS = {jnp.dtype(jnp.float32): "mhekf_topk_f32", jnp.dtype(jnp.float64): "mhekf_topk_f64"}
+_SYMBOLS = {"mhekf_topk_f32": "MhekfTopKF32", "mhekf_topk_f64": "MhekfTopKF64"}
+
+_lock = threading.Lock()
+_state: dict = {}  # "ok": bool once decided; "error": why the kernel is not there
+
+
+class NativeUnavailable(RuntimeError):
+    """The native top-k kernel could not be built or loaded (``MHEKF_TOPK=native``)."""
+
+
+def _mode() -> str:
+    mode = os.environ.get("MHEKF_TOPK", "auto").strip().lower() or "auto"
+    if mode not in ("auto", "xla", "native"):
+        raise ValueError(f"MHEKF_TOPK must be auto, xla or native, got {mode!r}")
+    return mode
+
+
+def cache_dir() -> Path:
+    """Where the compiled kernel is kept."""
+    if os.environ.get("MHEKF_JAX_CACHE"):
+        return Path(os.environ["MHEKF_JAX_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mhekf-jax"
+
+
+def _compiler() -> str | None:
+    return shutil.which(os.environ.get("CXX", "c++")) or shutil.which("g++")
+
+
+def _library_path(compiler: str) -> Path:
+    import jaxlib
+
+    tag = hashlib.sha256()
+    for part in (_SOURCE.read_bytes(), jaxlib.__version__.encode(), compiler.encode()):
+        tag.update(part)
+        tag.update(b"\0")
+    return cache_dir() / f"libmhekf_topk-{tag.hexdigest()[:16]}.so"
+
+
+def _build(compiler: str, target: Path) -> None:
+    """Compile the kernel into ``target``, atomically (concurrent builders are safe)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    cmd = [compiler, "-O3", "-std=c++17", "-shared", "-fPIC", "-w",
+           "-I", jax.ffi.include_dir(), str(_SOURCE), "-o", tmp]
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        if done.returncode != 0:
+            lines = (done.stderr or done.stdout).strip().splitlines()
+            raise NativeUnavailable(
+                f"{compiler} failed on {_SOURCE.name}: {lines[-1] if lines else done.returncode}")
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _load() -> None:
+    compiler = _compiler()
+    if compiler is None:
+        raise NativeUnavailable("no C++ compiler found (set $CXX)")
+    path = _library_path(compiler)
+    if not path.exists():
+        _build(compiler, path)
+    lib = ctypes.cdll.LoadLibrary(str(path))
+    for name, symbol in _SYMBOLS.items():
+        jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, symbol)), platform="cpu")
+
+
+def native_available() -> bool:
+    """Whether the native kernel is in use (builds and loads it on the first call)."""
+    mode = _mode()
+    if mode == "xla":
+        return False
+    with _lock:
+        if "ok" not in _state:
+            try:
+                _load()
+                _state["ok"] = True
+            except (NativeUnavailable, OSError, subprocess.SubprocessError, AttributeError) as e:
+                _state["ok"] = False
+                _state["error"] = str(e)
+                if mode == "auto":
+                    warnings.warn(f"mhekf_jax: native top-k unavailable ({e}); using lax.top_k",
+                                  RuntimeWarning, stacklevel=3)
+    if not _state["ok"] and mode == "native":
+        raise NativeUnavailable(_state["error"])
+    return _state["ok"]
+
+
+def _native_indices(x, k: int):
+    out = jax.ShapeDtypeStruct(x.shape[:-1] + (k,), jnp.int32)
+    call = jax.ffi.ffi_call(_TARGETS[jnp.dtype(x.dtype)], out, vmap_method="broadcast_all")
+    return call(jax.lax.stop_gradient(x))
+
+
+def _xla_indices(x, k: int):
+    return jax.lax.top_k(x, k)[1]
+
+
+def top_k(x, k: int):
+    """``(values, indices)`` of the k largest entries along the last axis, as `lax.top_k`.
+
+    Descending; among equal values the lower index first. Float32 and float64 use the native
+    kernel on the CPU when it is available; any other dtype, backend or ``MHEKF_TOPK=xla``
+    uses ``lax.top_k``. Differentiable in ``x`` (through the gather of the values).
+
+    Example:
+        >>> vals, idx = top_k(jnp.array([1.0, 3.0, 3.0, -jnp.inf]), 2)
+        >>> idx.tolist(), vals.tolist()
+        ([1, 2], [3.0, 3.0])
+    """
+    x = jnp.asarray(x)
+    if not 1 <= k <= x.shape[-1]:
+        raise ValueError(f"top_k needs 1 <= k <= {x.shape[-1]}, got k={k}")
+    if jnp.dtype(x.dtype) in _TARGETS and native_available():
+        idx = jax.lax.platform_dependent(
+            x, cpu=lambda v: _native_indices(v, k), default=lambda v: _xla_indices(v, k))
+    else:
+        idx = _xla_indices(x, k)
+    return jnp.take_along_axis(x, idx, axis=-1), idx

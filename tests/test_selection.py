@@ -1,0 +1,192 @@
+"""`mhekf_jax.selection.top_k` (native CPU kernel) against `lax.top_k`, bit for bit."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import random_dets
+
+import mhekf_jax as mk
+from mhekf_jax import compile as mk_compile
+from mhekf_jax import filter as mk_filter
+from mhekf_jax import selection
+
+NATIVE = selection.native_available()
+needs_native = pytest.mark.skipif(not NATIVE, reason="native top-k did not build here")
+
+
+def awkward(rng, shape, dtype, nan=False):
+    """Random values with many exact ties, ±0, ±inf and (optionally) NaN of both signs."""
+    x = rng.normal(size=shape).astype(dtype)
+    u = rng.uniform(size=shape)
+    x[u < 0.25] = -np.inf
+    x[(u >= 0.25) & (u < 0.35)] = 1.5
+    x[(u >= 0.35) & (u < 0.40)] = 0.0
+    x[(u >= 0.40) & (u < 0.45)] = -0.0
+    x[(u >= 0.45) & (u < 0.47)] = np.inf
+    if nan:
+        x[(u >= 0.47) & (u < 0.49)] = np.nan
+        x[(u >= 0.49) & (u < 0.50)] = -np.nan
+    return x
+
+
+def assert_same(x, k):
+    want_v, want_i = jax.lax.top_k(x, k)
+    got_v, got_i = jax.jit(lambda v: selection.top_k(v, k))(x)
+    np.testing.assert_array_equal(np.asarray(got_i), np.asarray(want_i))
+    itype = np.int32 if x.dtype == np.float32 else np.int64
+    np.testing.assert_array_equal(np.asarray(got_v).view(itype), np.asarray(want_v).view(itype))
+
+
+@pytest.mark.parametrize("n,k", [(1, 1), (2, 1), (5, 5), (17, 3), (272, 16), (300, 200),
+                                 (1104, 64), (4368, 256), (5000, 1)])
+def test_equals_lax_top_k_float32(n, k):
+    rng = np.random.default_rng(n * 7 + k)
+    for trial in range(6):
+        assert_same(awkward(rng, (3, n), np.float32, nan=trial % 2 == 1), k)
+
+
+@pytest.mark.parametrize("n,k", [(3, 2), (272, 16), (1104, 64)])
+def test_equals_lax_top_k_float64(x64, n, k):
+    rng = np.random.default_rng(n)
+    for trial in range(4):
+        assert_same(awkward(rng, (2, n), np.float64, nan=trial % 2 == 1), k)
+
+
+def test_pivot_too_high_falls_back_to_the_whole_row():
+    """The sampled positions hold the largest values, so the sample's pivot leaves < k keys."""
+    n, k = 4096, 1000
+    x = np.linspace(-1.0, 0.0, n).astype(np.float32)
+    x[(np.arange(128) * n) >> 7] = np.linspace(10, 20, 128)
+    assert_same(x, k)
+
+
+def test_row_of_all_equal_values_keeps_index_order():
+    x = np.full((1, 3000), -2.0, np.float32)
+    assert_same(x, 64)
+    _, idx = selection.top_k(x, 64)
+    assert np.asarray(idx)[0].tolist() == list(range(64))
+
+
+def test_vmap_and_many_rows_in_parallel():
+    """64 rows of 1,104 (enough work for the kernel to share rows with the thread pool)."""
+    rng = np.random.default_rng(3)
+    x = awkward(rng, (64, 1104), np.float32)
+    want = jax.lax.top_k(x, 64)
+    got = jax.jit(jax.vmap(lambda v: selection.top_k(v, 64)))(x)
+    np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(want[1]))
+    got2 = jax.jit(jax.vmap(jax.vmap(lambda v: selection.top_k(v, 64))))(x.reshape(8, 8, -1))
+    np.testing.assert_array_equal(np.asarray(got2[1]).reshape(64, 64), np.asarray(want[1]))
+
+
+def test_gradient_flows_through_the_values():
+    rng = np.random.default_rng(4)
+    x = jnp.asarray(rng.normal(size=50).astype(np.float32))
+    w = jnp.arange(5.0)
+    g_got = jax.grad(lambda v: jnp.sum(w * selection.top_k(v, 5)[0]))(x)
+    g_want = jax.grad(lambda v: jnp.sum(w * jax.lax.top_k(v, 5)[0]))(x)
+    np.testing.assert_array_equal(np.asarray(g_got), np.asarray(g_want))
+    assert float(jnp.sum(g_got)) == pytest.approx(10.0)
+
+
+def test_bad_k_is_a_clear_error():
+    with pytest.raises(ValueError, match="1 <= k <= 3"):
+        selection.top_k(jnp.zeros(3), 4)
+
+
+@needs_native
+def test_filter_uses_the_kernel_and_matches_xla_top_k(monkeypatch):
+    """The filter's HLO calls the kernel; forcing lax.top_k gives the identical Track."""
+    dets, _ = random_dets(2, num_frames=40, num_det=6)
+    p = mk.Params.default(dets.image_size)
+    cfg = mk_filter.make_config(16)
+    inner = mk_filter._track_arrays.__wrapped__
+
+    def traced():
+        return jax.jit(lambda b, s, v, q: inner(b, s, v, q, np.zeros(4), cfg, False))
+
+    args = (dets.boxes, dets.scores, dets.valid, p)
+    assert "mhekf_topk_f32" in traced().lower(*args).as_text()
+    native = traced()(*args)
+    monkeypatch.setenv("MHEKF_TOPK", "xla")
+    assert "mhekf_topk" not in traced().lower(*args).as_text()
+    xla = traced()(*args)
+    for name, a, b in zip(native._fields, native, xla, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+
+
+def test_ci_builds_the_kernel():
+    """CI machines have a compiler: there the fast path must really be in use."""
+    if not os.environ.get("CI"):
+        pytest.skip("only required in CI")
+    assert NATIVE, selection._state.get("error")
+
+
+def run_python(code, **env):
+    full = {**os.environ, **env}
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=full,
+                          capture_output=True, text=True, timeout=300)
+
+
+PROBE = """
+    import warnings, jax, jax.numpy as jnp
+    from mhekf_jax import selection
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ok = selection.native_available()
+    v, i = selection.top_k(jnp.array([1.0, 3.0, 3.0, 2.0]), 2)
+    print(ok, i.tolist(), len(caught), caught[0].message if caught else "")
+"""
+
+
+def test_no_compiler_falls_back_with_one_warning(tmp_path):
+    done = run_python(PROBE, CXX="/nonexistent/c++", PATH="/nonexistent",
+                      MHEKF_JAX_CACHE=str(tmp_path), MHEKF_TOPK="auto")
+    assert done.returncode == 0, done.stderr
+    ok, rest = done.stdout.split(" ", 1)
+    assert ok == "False"
+    assert rest.startswith("[1, 2] 1 ") and "no C++ compiler" in rest
+
+
+def test_native_mode_without_a_compiler_is_an_error(tmp_path):
+    done = run_python(PROBE, CXX="/nonexistent/c++", PATH="/nonexistent",
+                      MHEKF_JAX_CACHE=str(tmp_path), MHEKF_TOPK="native")
+    assert done.returncode != 0
+    assert "NativeUnavailable" in done.stderr and "no C++ compiler" in done.stderr
+
+
+def test_xla_mode_never_builds(tmp_path):
+    done = run_python(PROBE, MHEKF_JAX_CACHE=str(tmp_path), MHEKF_TOPK="xla")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["False", "[1,", "2]", "0"]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unknown_mode_is_an_error(tmp_path):
+    done = run_python(PROBE, MHEKF_TOPK="fastest")
+    assert done.returncode != 0 and "MHEKF_TOPK must be auto, xla or native" in done.stderr
+
+
+@needs_native
+def test_builds_into_an_empty_cache(tmp_path):
+    """A fresh cache directory gets exactly one library, built atomically (no temp left)."""
+    done = run_python(PROBE, MHEKF_JAX_CACHE=str(tmp_path), MHEKF_TOPK="native")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[:3] == ["True", "[1,", "2]"]
+    names = [p.name for p in tmp_path.iterdir()]
+    assert len(names) == 1 and names[0].startswith("libmhekf_topk-") and names[0].endswith(".so")
+
+
+def test_compiler_options_on_and_off():
+    assert dict(mk_compile.compiler_options()) == mk_compile.CPU_OPTIONS
+    done = run_python("from mhekf_jax import compile as c; print(c.compiler_options())",
+                      MHEKF_XLA_DEFAULTS="1")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "()"
