@@ -61,8 +61,14 @@ FULL = dict(
     ref_budget_s=8.0,
     vmap_cells=((1, 1), (16, 16), (64, 16)),
     vmap_sizes=(64, 1024),
-    vmap_variants=("eager", "eager_outputs", "jit"),
+    vmap_variants=("eager", "eager_outputs", "jit", "tuned_jit"),
     vmap_full_cells=((64, 16, 1024),),
+    scale_cells=((4, 16), (1024, 16)),
+    ablation_cells=((1, 1), (16, 16), (64, 16), (256, 16)),
+    ablation_pinned=(False, True),
+    ablation_repeats=15,
+    scale_frames=(100, 1000, 10_000, 100_000),
+    scale_frames_cell=(64, 16),
     steady_budget_s=3.0,
     vmap_budget_s=8.0,
     case_limit_s=120.0,
@@ -84,6 +90,12 @@ QUICK = dict(
     vmap_sizes=(64,),
     vmap_variants=("eager",),
     vmap_full_cells=(),
+    scale_cells=(),
+    ablation_cells=((16, 4),),
+    ablation_pinned=(False,),
+    ablation_repeats=3,
+    scale_frames=(100, 1000),
+    scale_frames_cell=(16, 4),
     steady_budget_s=0.3,
     vmap_budget_s=1.0,
     case_limit_s=20.0,
@@ -461,6 +473,10 @@ def bench_vmap(spec: dict) -> dict:
     batched = base.stack(n).replace(meas_std_pos=jnp.linspace(2.0, 20.0, n))
     if spec["variant"] == "jit_full":  # the whole Track of every setting, jitted
         fn = jax.jit(jax.vmap(lambda p: mk.track(dets, p, capacity=cap)))
+    elif spec["variant"] == "tuned_jit":  # the library's own jit (as `sweep` uses), map_box only
+        from mhekf_jax.compile import jit
+
+        fn = jit(jax.vmap(lambda p: mk.track(dets, p, capacity=cap, outputs=("map_box",)).map_box))
     elif spec["variant"] == "eager_outputs":  # only map_box computed and stored
         if "outputs" not in inspect.signature(mk.track).parameters:
             return dict(spec, skipped="this version of track has no outputs= argument")
@@ -497,8 +513,96 @@ def bench_vmap(spec: dict) -> dict:
     return res
 
 
+ABLATION_VARIANTS = (
+    ("now", "native", True),  # what `track` runs: native top-k, tuned XLA options
+    ("xla_top_k", "xla", True),  # lax.top_k instead of the native kernel
+    ("xla_options", "native", False),  # XLA's default options (MLIR fusion emitters)
+    ("neither", "xla", False),  # lax.top_k and XLA's defaults: the state before both changes
+)
+
+
+def bench_ablation(spec: dict) -> dict:
+    """One cell, four builds of `track` side by side in one process, repeats interleaved.
+
+    Each variant is a fresh ``jax.jit`` of the same inner function, traced with the top-k
+    implementation forced through ``MHEKF_TOPK`` and compiled with or without the tuned XLA
+    options, so the only differences are those two switches. Whole `Track` outputs, T frames.
+    """
+    import jax
+
+    import mhekf_jax as mk
+    from mhekf_jax import compile as mk_compile
+    from mhekf_jax import filter as mk_filter
+
+    cap, m, n_frames = spec["capacity"], spec["num_dets"], spec["num_frames"]
+    dets, _ = make_detections(n_frames, m, seed=spec["seed"])
+    params = mk.Params.default(dets.image_size)
+    config = mk.make_config(cap)
+    inner = mk_filter._track_arrays.__wrapped__
+    args = (dets.boxes, dets.scores, dets.valid, params, np.zeros(4))
+    options = dict(mk_compile.compiler_options())
+    fns, outs = {}, {}
+    for name, topk, tuned in ABLATION_VARIANTS:
+        os.environ["MHEKF_TOPK"] = topk
+        kw = dict(compiler_options=options) if tuned and options else {}
+        fn = jax.jit(lambda *a: inner(*a, config, False), **kw)
+        t0 = time.perf_counter()
+        outs[name] = jax.block_until_ready(fn(*args))  # traced now, with this MHEKF_TOPK
+        fns[name] = (fn, time.perf_counter() - t0)
+    os.environ.pop("MHEKF_TOPK", None)
+    times: dict = {name: [] for name in fns}
+    for _ in range(spec["repeats"]):
+        for name, (fn, _) in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            times[name].append(time.perf_counter() - t0)
+    ref = outs["neither"]
+    res = dict(spec, package_sha256=package_hash()[1], options=options,
+               affinity=sorted(os.sched_getaffinity(0)))
+    res["variants"] = {
+        name: dict(per_frame=summarize(times[name], n_frames), first_call_s=fns[name][1],
+                   same_parent_as_neither=bool(np.array_equal(outs[name].parent, ref.parent)),
+                   max_abs_map_diff_vs_neither=_map_diff(outs[name].map_box, ref.map_box))
+        for name in fns
+    }
+    return res
+
+
+def bench_scale_t(spec: dict) -> dict:
+    """One sequence length T at a fixed cell: µs/frame and peak memory, map_box or all."""
+    import jax
+
+    import mhekf_jax as mk
+
+    cap, m, n_frames = spec["capacity"], spec["num_dets"], spec["num_frames"]
+    dets, _ = make_detections(n_frames, m, seed=spec["seed"])
+    params = mk.Params.default(dets.image_size)
+    outputs = tuple(spec["outputs"]) if spec["outputs"] else None
+    jax.block_until_ready(jax.numpy.zeros(4) + 1.0)
+
+    def run():
+        return jax.block_until_ready(mk.track(dets, params, capacity=cap, outputs=outputs))
+
+    res = dict(spec, package_sha256=package_hash()[1])
+    mem = PeakRSS()
+    mem.start()
+    t0 = time.perf_counter()
+    out = run()
+    res["first_call_s"] = time.perf_counter() - t0
+    res["steady"] = summarize(repeat_timed(run, min_repeats=3, max_repeats=50,
+                                           budget_s=spec["budget_s"]), n_frames)
+    res["memory"] = mem.stop()
+    res["output_bytes"] = tree_nbytes(out)
+    res["input_bytes"] = int(dets.boxes.nbytes + dets.scores.nbytes + dets.valid.nbytes)
+    return res
+
+
 def worker_main(spec: dict) -> None:
-    res = bench_track(spec) if spec["kind"] == "track" else bench_vmap(spec)
+    if spec.get("pin_cpu") is not None:  # before JAX starts: its thread pool sees one core
+        os.sched_setaffinity(0, {spec["pin_cpu"]})
+    run = dict(track=bench_track, vmap=bench_vmap, ablation=bench_ablation,
+               scale_t=bench_scale_t)[spec["kind"]]
+    res = run(spec)
     res["load1_at_end"] = os.getloadavg()[0]
     print(RESULT_PREFIX + json.dumps(res), flush=True)
 
@@ -621,6 +725,7 @@ def plan_cases(cfg: dict) -> list[dict]:
                   steady_budget_s=cfg["steady_budget_s"], ref_frames=cfg["ref_frames"],
                   ref_limit_s=cfg["ref_limit_s"], ref_budget_s=cfg["ref_budget_s"])
     cells = [("pda", c, m) for c in cfg["capacities"] for m in cfg["num_dets"]]
+    cells += [("pda", c, m) for c, m in cfg["scale_cells"]]
     cells += [("paper", c, m) for c, m in cfg["paper_cells"]]
     cases = []
     for assoc, c, m in cells:
@@ -636,6 +741,18 @@ def plan_cases(cfg: dict) -> list[dict]:
         cases.append(dict(kind="vmap", capacity=c, num_dets=m, n=n, variant=variant,
                           num_frames=cfg["num_frames"], seed=0,
                           vmap_budget_s=cfg["vmap_budget_s"]))
+    for pinned in cfg["ablation_pinned"]:
+        for c, m in cfg["ablation_cells"]:
+            cases.append(dict(kind="ablation", capacity=c, num_dets=m, seed=0,
+                              num_frames=cfg["num_frames"], repeats=cfg["ablation_repeats"],
+                              pin_cpu=0 if pinned else None))
+    c, m = cfg["scale_frames_cell"]
+    for outputs in (("map_box",), None):
+        for t in cfg["scale_frames"]:
+            if outputs is None and t != cfg["scale_frames"][-1]:
+                continue  # the whole Track only at the longest T: what the outputs cost
+            cases.append(dict(kind="scale_t", capacity=c, num_dets=m, num_frames=t, seed=0,
+                              outputs=outputs, budget_s=cfg["steady_budget_s"]))
     return cases
 
 
@@ -652,6 +769,12 @@ def _predicted_vmap_call_s(case: dict, done: list[dict]) -> float | None:
 
 def _describe(case: dict) -> str:
     base = f"H={case['capacity']:<3} M={case['num_dets']:<2}"
+    if case["kind"] == "ablation":
+        return f"ablation {base}" + (" pinned to one core" if case.get("pin_cpu") is not None
+                                     else "")
+    if case["kind"] == "scale_t":
+        return f"scale_t {base} T={case['num_frames']:<6} " + (
+            "map_box" if case["outputs"] else "whole Track")
     if case["kind"] == "track":
         extra = " +reference" if case["with_reference"] else ""
         extra += " +filterpy" if case["with_filterpy"] else ""
@@ -662,6 +785,12 @@ def _describe(case: dict) -> str:
 def _result_line(r: dict) -> str:
     if "skipped" in r:
         return f"SKIPPED ({r['skipped']})"
+    if r["kind"] == "ablation":
+        return ", ".join(f"{k} {v['per_frame']['median_us']:.1f}"
+                         for k, v in r["variants"].items()) + " µs/frame"
+    if r["kind"] == "scale_t":
+        return (f"{r['steady']['median_us']:.1f} µs/frame, peak RSS "
+                f"+{r['memory']['peak_rss_growth_bytes'] / MIB:.0f} MiB")
     if r["kind"] == "track":
         s = (f"{r['steady']['median_us']:.1f} µs/frame, first call {r['first_call_s']:.2f} s, "
              f"compile {r['compile_s']:.2f} s")
@@ -732,6 +861,8 @@ def render_markdown(report: dict) -> str:
     m = report["machine"]
     tracks = [r for r in report["results"] if r["kind"] == "track"]
     vmaps = [r for r in report["results"] if r["kind"] == "vmap"]
+    ablations = [r for r in report["results"] if r["kind"] == "ablation"]
+    scale_ts = [r for r in report["results"] if r["kind"] == "scale_t"]
     ok_tracks = [r for r in tracks if "skipped" not in r]
     flag = " --quick" if report["mode"] == "quick" else ""
     single = {(r["assoc"], r["capacity"], r["num_dets"]): r for r in ok_tracks}
@@ -866,7 +997,10 @@ def render_markdown(report: dict) -> str:
         "`batched = Params.default(...).stack(n).replace(meas_std_pos=jnp.linspace(2, 20, n))`"
         f", T = {report['config']['num_frames']}. *eager*: exactly that; *jit*: wrapped in "
         "`jax.jit`; *eager_outputs*: eager, with `track(..., outputs=(\"map_box\",))` so the "
-        "other fields are neither computed nor stored; *jit_full*: "
+        "other fields are neither computed nor stored; *tuned_jit*: the same with `outputs`, "
+        "wrapped in `mhekf_jax.compile.jit` (the library's jit, with its XLA options, as "
+        "`sweep` runs it; a user's own `jax.jit` or eager `vmap` compiles with XLA's "
+        "defaults); *jit_full*: "
         "`jax.jit(jax.vmap(lambda p: track(dets, p, capacity=H)))`, returning the whole "
         "`Track` (what the unused outputs cost). "
         "µs/frame/setting = call time ÷ (T · n). *vs single*: single-sequence "
@@ -893,11 +1027,95 @@ def render_markdown(report: dict) -> str:
             f"| {_mib(r['memory']['peak_rss_growth_bytes'])} | {_bytes(r['output_bytes'])} "
             f"| {_bytes(r['full_track_bytes'])} |"
         )
+    lines += render_scaling(single, ablations, scale_ts, report)
     notes = report["notes"]
     if notes:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     lines.append("")
     return "\n".join(lines)
+
+
+def render_scaling(single: dict, ablations: list, scale_ts: list, report: dict) -> list[str]:
+    """Sections 4 (what each speed change bought) and 5 (scaling in H·M and in T)."""
+    lines = [
+        "",
+        "## 4. What each change bought (same cell, same process, repeats interleaved)",
+        "",
+        "Four builds of the same `track` computation, whole `Track` outputs, T = "
+        f"{report['config']['num_frames']}: *now* (the native top-k kernel and the tuned XLA "
+        "options, what `track` runs), *xla_top_k* (`lax.top_k` instead of the kernel), "
+        "*xla_options* (XLA's default options: MLIR fusion emitters), *neither* (both off: "
+        "the code before these two changes). Each variant's repeats alternate with the "
+        "others', so all see the same load. Median µs/frame (minimum); *speed-up* = neither ÷ "
+        "now. *same parents*: every variant chose the same hypotheses as *neither* on every "
+        "frame (the kernel is bit-identical to `lax.top_k`; the options change float32 "
+        "rounding only). *pinned*: the worker process restricted to one core "
+        "(`os.sched_setaffinity`) before JAX started, so XLA's thread pool has one thread.",
+        "",
+        "| H | M | cores | now | xla_top_k | xla_options | neither | speed-up | same parents "
+        "| max \\|Δ map\\| (px) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in ablations:
+        cores = "1 (pinned)" if r.get("pin_cpu") is not None else "all"
+        head = f"| {r['capacity']} | {r['num_dets']} | {cores} "
+        if "skipped" in r:
+            lines.append(head + f"| skipped: {r['skipped']} |" + " |" * 6)
+            continue
+        v = r["variants"]
+        cells = [f"{_us(v[k]['per_frame']['median_us'])} ({_us(v[k]['per_frame']['min_us'])})"
+                 for k in ("now", "xla_top_k", "xla_options", "neither")]
+        gain = v["neither"]["per_frame"]["median_us"] / v["now"]["per_frame"]["median_us"]
+        same = all(x["same_parent_as_neither"] for x in v.values())
+        diffs = [x["max_abs_map_diff_vs_neither"] or 0.0 for x in v.values()]
+        lines.append(head + "| " + " | ".join(cells) + f" | {gain:.2f}× | "
+                     f"{'yes' if same else 'no'} | {max(diffs):.1e} |")
+    m16 = sorted((c, r) for (a, c, mm), r in single.items() if a == "pda" and mm == 16)
+    lines += [
+        "",
+        "## 5. Scaling",
+        "",
+        "### 5a. In capacity (M = 16, T = "
+        f"{report['config']['num_frames']}, whole `Track`)",
+        "",
+        "*per child*: µs/frame ÷ (H · (M + 1)), the H·(M+1) children branched, weighed and "
+        "selected every frame. Linear cost in H·M shows as a flat column once the fixed "
+        "per-frame cost is amortised.",
+        "",
+        "| H | children per frame | µs/frame | min | ns per child | peak RSS (MiB) | output |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c, r in m16:
+        kids = c * 17
+        lines.append(f"| {c} | {kids:,} | {_us(r['steady']['median_us'])} "
+                     f"| {_us(r['steady']['min_us'])} "
+                     f"| {r['steady']['median_us'] * 1000 / kids:.1f} "
+                     f"| {_mib(r['memory']['peak_rss_growth_bytes'])} "
+                     f"| {_bytes(r['output_bytes'])} |")
+    lines += [
+        "",
+        "### 5b. In sequence length T",
+        "",
+        "One sequence of T frames at the cell below, `track(..., outputs=(\"map_box\",))` "
+        "and, at the longest T, the whole `Track`. Per-frame time should not grow with T, "
+        "and memory only by the inputs and the outputs asked for.",
+        "",
+        "| H | M | T | outputs | µs/frame | min | repeats | first call (s) | peak RSS (MiB) "
+        "| inputs | output |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in scale_ts:
+        outs = "map_box" if r["outputs"] else "whole Track"
+        head = f"| {r['capacity']} | {r['num_dets']} | {r['num_frames']:,} | {outs} "
+        if "skipped" in r:
+            lines.append(head + f"| skipped: {r['skipped']} |" + " |" * 6)
+            continue
+        s = r["steady"]
+        lines.append(head + f"| {_us(s['median_us'])} | {_us(s['min_us'])} | {s['repeats']} "
+                     f"| {r['first_call_s']:.2f} "
+                     f"| {_mib(r['memory']['peak_rss_growth_bytes'])} "
+                     f"| {_bytes(r['input_bytes'])} | {_bytes(r['output_bytes'])} |")
+    return lines
 
 
 def build_notes(report: dict) -> list[str]:

@@ -137,12 +137,22 @@ def _xla_indices(x, k: int):
     return jax.lax.top_k(x, k)[1]
 
 
+def _argmax_index(x):
+    """[..., 1] index of the largest entry in `lax.top_k`'s total order (first among ties)."""
+    bits = jax.lax.bitcast_convert_type(x, jnp.int32 if x.dtype == jnp.float32 else jnp.int64)
+    info = jnp.iinfo(bits.dtype)
+    # Negative floats (sign bit set) order backwards: flip them below every positive one.
+    key = jnp.where(bits < 0, info.min - bits - 1, bits)
+    return jnp.argmax(key, axis=-1, keepdims=True).astype(jnp.int32)
+
+
 def top_k(x, k: int):
     """``(values, indices)`` of the k largest entries along the last axis, as `lax.top_k`.
 
     Descending; among equal values the lower index first. Float32 and float64 use the native
     kernel on the CPU when it is available; any other dtype, backend or ``MHEKF_TOPK=xla``
-    uses ``lax.top_k``. Differentiable in ``x`` (through the gather of the values).
+    uses ``lax.top_k``; k = 1 is an argmax over the floats' order keys. Differentiable in
+    ``x`` (through the gather of the values).
 
     Example:
         >>> vals, idx = top_k(jnp.array([1.0, 3.0, 3.0, -jnp.inf]), 2)
@@ -152,7 +162,9 @@ def top_k(x, k: int):
     x = jnp.asarray(x)
     if not 1 <= k <= x.shape[-1]:
         raise ValueError(f"top_k needs 1 <= k <= {x.shape[-1]}, got k={k}")
-    if jnp.dtype(x.dtype) in _TARGETS and native_available():
+    if k == 1 and jnp.dtype(x.dtype) in _TARGETS:  # capacity 1: one fused argmax
+        idx = _argmax_index(x)
+    elif jnp.dtype(x.dtype) in _TARGETS and native_available():
         idx = jax.lax.platform_dependent(
             x, cpu=lambda v: _native_indices(v, k), default=lambda v: _xla_indices(v, k))
     else:
