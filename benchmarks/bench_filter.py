@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/bench_filter.py            # full grid (about 10 minutes on 2 cores)
+    python benchmarks/bench_filter.py            # full grid (about 15 minutes on 2 cores)
     python benchmarks/bench_filter.py --quick    # small grid (under a minute)
 
 and read ``benchmarks/results/bench_filter.md`` (``bench_filter_quick.md`` for ``--quick``);
@@ -22,7 +22,10 @@ What is measured (see ``benchmarks/README.md``):
 3. **vmap throughput.** ``jax.vmap(lambda p: track(dets, p, capacity=H).map_box)`` over 64
    and 1024 parameter settings (``meas_std_pos`` swept), as written (eager) and wrapped in
    ``jax.jit``: time per frame per setting.
-4. **Memory.** Every case runs in its own subprocess; the peak RSS growth over the case
+4. **What each speed change bought.** Four builds of `track` side by side in one process
+   (native top-k on/off, tuned XLA options on/off), with all cores and pinned to one.
+5. **Scaling.** Capacity up to 1024 (M = 16) and sequence length up to T = 100,000.
+6. **Memory.** Every case runs in its own subprocess; the peak RSS growth over the case
    (``VmHWM`` after resetting it through ``/proc/self/clear_refs``) and the output size are
    recorded. A watchdog kills a case above the memory or time limit and records why.
 """

@@ -190,3 +190,17 @@ def test_compiler_options_on_and_off():
                       MHEKF_XLA_DEFAULTS="1")
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "()"
+
+
+def test_track_inside_a_users_jit_and_grad_compiles_without_the_options():
+    """JAX allows compiler options only at top level: nested calls must still work."""
+    dets, _ = random_dets(5, num_frames=20, num_det=4)
+    p = mk.Params.default(dets.image_size)
+    top = mk.track(dets, p, capacity=8).map_box
+    closed = jax.jit(lambda: mk.track(dets, p, capacity=8).map_box)()  # no tracer arguments
+    traced = jax.jit(lambda q: mk.track(dets, q, capacity=8).map_box)(p)
+    for got in (closed, traced):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(top), rtol=1e-5, atol=1e-3)
+    g = jax.grad(lambda s: mk.track(dets, p.replace(meas_std_pos=s), capacity=8)
+                 .log_evidence.sum())(p.meas_std_pos)
+    assert np.isfinite(float(g))
