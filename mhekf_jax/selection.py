@@ -11,7 +11,8 @@ values, the same total order of floats) and gradients flow as before.
 
 The kernel is compiled on first use with the machine's C++ compiler (``$CXX`` or ``c++``)
 against the headers that ship with jaxlib, and cached (``$MHEKF_JAX_CACHE``, else
-``$XDG_CACHE_HOME/mhekf-jax``, else ``~/.cache/mhekf-jax``). It serves the CPU only:
+``$XDG_CACHE_HOME/mhekf-jax``, else ``~/.cache/mhekf-jax``; the temporary directory if that is
+not writable). It serves the CPU only:
 `lax.platform_dependent` sends every other backend to ``lax.top_k``. ``MHEKF_TOPK`` chooses:
 
 - ``auto`` (default): the kernel where it builds, else ``lax.top_k`` with one warning;
@@ -100,7 +101,12 @@ def _load() -> None:
         raise NativeUnavailable("no C++ compiler found (set $CXX)")
     path = _library_path(compiler)
     if not path.exists():
-        _build(compiler, path)
+        try:
+            _build(compiler, path)
+        except OSError:  # the cache is not writable: build into the temporary directory
+            path = Path(tempfile.gettempdir()) / f"mhekf-jax-{os.getuid()}" / path.name
+            if not path.exists():
+                _build(compiler, path)
     lib = ctypes.cdll.LoadLibrary(str(path))
     for name, symbol in _SYMBOLS.items():
         jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, symbol)), platform="cpu")

@@ -204,3 +204,16 @@ def test_track_inside_a_users_jit_and_grad_compiles_without_the_options():
     g = jax.grad(lambda s: mk.track(dets, p.replace(meas_std_pos=s), capacity=8)
                  .log_evidence.sum())(p.meas_std_pos)
     assert np.isfinite(float(g))
+
+
+@needs_native
+def test_unwritable_cache_builds_in_the_temporary_directory(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    (tmp_path / "tmp").mkdir()
+    done = run_python(PROBE, MHEKF_JAX_CACHE=str(blocker / "cache"), MHEKF_TOPK="native",
+                      TMPDIR=str(tmp_path / "tmp"))
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[0] == "True"
+    built = list((tmp_path / "tmp").glob("mhekf-jax-*/libmhekf_topk-*.so"))
+    assert len(built) == 1
