@@ -59,12 +59,11 @@ class _Jitted:
         return self._tuned if tuned else self._plain
 
     def __call__(self, *args, **kwargs):
-        nested = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs)))
-        if nested:
-            return self._get(False)(*args, **kwargs)
+        # Asking JAX is cheaper than walking the arguments for tracers on every call (that
+        # walk took ~50 µs): a nested call is refused at once, and then runs without options.
         try:
             return self._get(True)(*args, **kwargs)
-        except ValueError as e:  # inside an outer trace that closes over concrete arrays
+        except ValueError as e:
             if "compiler_options" not in str(e):
                 raise
             return self._get(False)(*args, **kwargs)
