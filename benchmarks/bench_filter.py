@@ -133,7 +133,7 @@ def make_detections(num_frames: int, num_dets: int, seed: int = 0, image_size=IM
     Returns:
         (`Detections` [T, M], target boxes [T, 4] cxcywh).
     """
-    from mhekf_jax.detections import Detections
+    from mhekf_jax.core.detections import Detections
 
     rng = np.random.default_rng(seed)
     w_img, h_img = image_size
@@ -391,8 +391,8 @@ def bench_track(spec: dict) -> dict:
     import jax.numpy as jnp
 
     import mhekf_jax as mk
-    from mhekf_jax import filter as mk_filter
     from mhekf_jax import reference
+    from mhekf_jax.core import filter as mk_filter
 
     code_sha = package_hash()[1]
     cap, m, assoc, n_frames = spec["capacity"], spec["num_dets"], spec["assoc"], spec["num_frames"]
@@ -547,7 +547,7 @@ def bench_ablation(spec: dict) -> dict:
 
     import mhekf_jax as mk
     from mhekf_jax import compile as mk_compile
-    from mhekf_jax import filter as mk_filter
+    from mhekf_jax.core import filter as mk_filter
 
     cap, m, n_frames = spec["capacity"], spec["num_dets"], spec["num_frames"]
     dets, _ = make_detections(n_frames, m, seed=spec["seed"])

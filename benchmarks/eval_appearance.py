@@ -2,7 +2,7 @@
 
 The cached offline OpenCV detections of ``benchmarks/eval_real.py`` (Haar faces on Soccer, HOG
 people on breakdance, in ``benchmarks/results/eval_real_dets/``) get an 8x8x8 HSV colour
-histogram per box (`mhekf_jax.appearance.color_histograms`); the MHEKF (pda, capacity 16,
+histogram per box (`mhekf_jax.analysis.appearance.color_histograms`); the MHEKF (pda, capacity 16,
 default parameters, init at the first ground-truth box) then runs with
 ``appearance_weight`` in {0, 2, 5, 10} (``template_rate`` 0.1). Weight 0 is checked to be
 bit-identical to the run without embeddings.
@@ -37,10 +37,11 @@ import cv2  # noqa: E402
 import jax  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
-from mhekf_jax import appearance, metrics  # noqa: E402
-from mhekf_jax.groundtruth import load_groundtruth  # noqa: E402
+from mhekf_jax import metrics  # noqa: E402
+from mhekf_jax.analysis import appearance
+from mhekf_jax.analysis.sweep import single_target  # noqa: E402
+from mhekf_jax.data.groundtruth import load_groundtruth  # noqa: E402
 from mhekf_jax.io import atomic_write_text, load_detections  # noqa: E402
-from mhekf_jax.sweep import single_target  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 if not DATA.exists():

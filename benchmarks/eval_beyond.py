@@ -11,19 +11,19 @@ Sections:
    capacity 16), each scored on its MAP-type box:
 
    - ``filtered``: the filter's MAP box (`mhekf_jax.track`), the baseline;
-   - ``smoothed``: backtrace of the final MAP hypothesis + RTS (`mhekf_jax.smooth.smooth`);
+   - ``smoothed``: backtrace of the final MAP hypothesis + RTS (`mhekf_jax.analysis.smooth.smooth`);
    - ``lag5``: fixed-lag smoother, online with delay 5 frames (``smooth(..., lag=5)``);
    - ``nscan3``: the filter with N-scan pruning, N = 3 (``track(..., n_scan=3)``);
    - ``nscan3+smoothed``: both.
 
    With `Params.default` and with the Campus-tuned setting of ``eval_real.py``'s sweep (read
    from ``eval_real.json`` when present, else the setting it reported).
-2. The synthetic presets (`mhekf_jax.synthetic`), default parameters, init at the first box.
-3. Gradient tuning (`mhekf_jax.fit.fit`) of the six fields the sweep tuned, from
+2. The synthetic presets (`mhekf_jax.data.synthetic`), default parameters, init at the first box.
+3. Gradient tuning (`mhekf_jax.analysis.fit.fit`) of the six fields the sweep tuned, from
    `Params.default`: (a) log-evidence fit on Campus (no labels), (b) log-evidence fit on
    Stadtmitte (no labels, so fitting on it is legitimate), (c) ground-truth loss fit on Campus
    only, then Stadtmitte untouched. Each fit's pick is its lowest training loss. The Campus AUC
-   of every iterate (scored with `mhekf_jax.sweep.sweep`, outside the fit) shows after how
+   of every iterate (scored with `mhekf_jax.analysis.sweep.sweep`, outside the fit) shows after how
    many filter evaluations the path first reaches the sweep's pick.
 
 Sequences of a group are padded to one (T, M) (empty frames appended, padding slots): the
@@ -56,12 +56,12 @@ import jax  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
 from mhekf_jax import metrics  # noqa: E402
-from mhekf_jax.fit import fit  # noqa: E402
-from mhekf_jax.groundtruth import load_groundtruth, mot_track_lengths  # noqa: E402
+from mhekf_jax.analysis.fit import fit  # noqa: E402
+from mhekf_jax.analysis.multi import stack_detections, track_many  # noqa: E402
+from mhekf_jax.analysis.smooth import smooth  # noqa: E402
+from mhekf_jax.analysis.sweep import single_target, sweep  # noqa: E402
+from mhekf_jax.data.groundtruth import load_groundtruth, mot_track_lengths  # noqa: E402
 from mhekf_jax.io import atomic_write_text, load_detections  # noqa: E402
-from mhekf_jax.multi import stack_detections, track_many  # noqa: E402
-from mhekf_jax.smooth import smooth  # noqa: E402
-from mhekf_jax.sweep import single_target, sweep  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 if not DATA.exists():

@@ -1,7 +1,11 @@
 """mhekf-jax: a Multi-Hypothesis Extended Kalman Filter in JAX for open-vocabulary tracking.
 
 Noisy per-frame detections of one text query go in (`Detections`); one smooth, consistent
-track comes out (`track` -> `Track`). See SPEC.md for the filter's contract.
+track comes out (`track` -> `Track`). See SPEC.md for the filter's contract and
+docs/DESIGN.md for the layers of this package.
+
+Every public name is imported here explicitly, except the modules that need OpenCV, torch or
+transformers (`video`, `render`, `demo`, `detect`, `cli`), which load on first use.
 
 Example:
     >>> import mhekf_jax as mk
@@ -14,63 +18,93 @@ Example:
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
-from mhekf_jax import models
-from mhekf_jax.detections import Detections
-from mhekf_jax.filter import init, make_config, run, step, track
-from mhekf_jax.params import FilterConfig, Params, grid_params
-from mhekf_jax.state import FilterState, Frame, Track
+from mhekf_jax import io, reference
+from mhekf_jax.analysis import appearance, multi
+from mhekf_jax.analysis.fit import fit
+from mhekf_jax.analysis.multi import stack_detections, track_many
+from mhekf_jax.analysis.smooth import smooth
+from mhekf_jax.analysis.sweep import sweep
+from mhekf_jax.core import models
+from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.filter import init, make_config, run, step, track
+from mhekf_jax.core.params import FilterConfig, Params, grid_params
+from mhekf_jax.core.types import FilterState, Frame, Track
+from mhekf_jax.data import groundtruth, synthetic
+from mhekf_jax.data.groundtruth import load_groundtruth
+from mhekf_jax.eval import baselines, metrics
+from mhekf_jax.eval.metrics import evaluate
+from mhekf_jax.io import load_detections, save_detections
+from mhekf_jax.io import tracks as trackio
+from mhekf_jax.native import topk_backend
+
+if TYPE_CHECKING:  # for editors and type checkers; at run time these load on first use
+    from mhekf_jax import cli, detect
+    from mhekf_jax.detect import detect_frames, make_detector
+    from mhekf_jax.viz import demo, render, video
 
 __version__ = "0.1.0"
 
 _LAZY_MODULES = {
-    "reference", "synthetic", "io", "detect", "metrics", "groundtruth", "baselines", "sweep",
-    "video", "render", "trackio", "demo", "cli", "smooth", "fit", "multi", "appearance",
+    "video": "mhekf_jax.viz.video",
+    "render": "mhekf_jax.viz.render",
+    "demo": "mhekf_jax.viz.demo",
+    "detect": "mhekf_jax.detect",
+    "cli": "mhekf_jax.cli",
 }
-_LAZY_ATTRS = {
-    "load_detections": "io",
-    "save_detections": "io",
-    "make_detector": "detect",
-    "detect_frames": "detect",
-    "load_groundtruth": "groundtruth",
-    "evaluate": "metrics",
-    "track_many": "multi",
-    "stack_detections": "multi",
-}
+_LAZY_ATTRS = {"make_detector": "mhekf_jax.detect", "detect_frames": "mhekf_jax.detect"}
 
 __all__ = [
     "Detections",
-    "appearance",
     "FilterConfig",
     "FilterState",
     "Frame",
     "Params",
     "Track",
-    "grid_params",
-    "init",
+    "appearance",
+    "baselines",
+    "cli",
+    "demo",
+    "detect",
+    "detect_frames",
     "evaluate",
     "fit",
+    "grid_params",
+    "groundtruth",
+    "init",
+    "io",
     "load_detections",
     "load_groundtruth",
     "make_config",
+    "make_detector",
+    "metrics",
     "models",
     "multi",
     "reference",
+    "render",
     "run",
     "save_detections",
     "smooth",
     "stack_detections",
     "step",
+    "sweep",
     "synthetic",
+    "topk_backend",
     "track",
     "track_many",
+    "trackio",
+    "video",
 ]
 
 
 def __getattr__(name):
-    # Submodules that pull in more than the core are imported on first use.
     if name in _LAZY_MODULES:
-        return importlib.import_module(f"mhekf_jax.{name}")
+        return importlib.import_module(_LAZY_MODULES[name])
     if name in _LAZY_ATTRS:
-        return getattr(importlib.import_module(f"mhekf_jax.{_LAZY_ATTRS[name]}"), name)
+        return getattr(importlib.import_module(_LAZY_ATTRS[name]), name)
     raise AttributeError(f"module 'mhekf_jax' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -2,6 +2,6 @@
 
 import sys
 
-from mhekf_jax.cli import main
+from mhekf_jax.cli.main import main
 
 sys.exit(main())

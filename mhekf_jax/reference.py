@@ -49,10 +49,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mhekf_jax.detections import Detections
-from mhekf_jax.models import Model, constant_velocity, get_model
-from mhekf_jax.params import ASSOC_MODES, Params
-from mhekf_jax.state import Track
+from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.models import Model, constant_velocity, get_model
+from mhekf_jax.core.params import ASSOC_MODES, Params
+from mhekf_jax.core.types import Track
 
 __all__ = ["Innovation", "innovate", "predict", "track", "update"]
 

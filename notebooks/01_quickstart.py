@@ -34,9 +34,9 @@ import numpy as np
 from IPython.display import Image, display
 
 import mhekf_jax as mk
-from mhekf_jax import metrics
-from mhekf_jax.demo import DEMO_SCENARIO, DEMO_SEED, SceneRenderer
-from mhekf_jax.render import render_frame, top_detection_boxes
+from mhekf_jax.eval import metrics
+from mhekf_jax.viz.demo import DEMO_SCENARIO, DEMO_SEED, SceneRenderer
+from mhekf_jax.viz.render import render_frame, top_detection_boxes
 
 plt.rcParams.update({"figure.dpi": 72, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9})
 

@@ -34,11 +34,11 @@ import numpy as np
 from IPython.display import Image, display
 
 import mhekf_jax as mk
-from mhekf_jax import baselines, metrics
+from mhekf_jax.data.groundtruth import load_groundtruth
 from mhekf_jax.detect import detect_frames, make_detector
-from mhekf_jax.groundtruth import load_groundtruth
-from mhekf_jax.render import render_frame
-from mhekf_jax.video import open_video
+from mhekf_jax.eval import baselines, metrics
+from mhekf_jax.viz.render import render_frame
+from mhekf_jax.viz.video import open_video
 
 plt.rcParams.update({"figure.dpi": 72, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9})
 

@@ -34,8 +34,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import mhekf_jax as mk
-from mhekf_jax.groundtruth import load_groundtruth, mot_track_lengths
-from mhekf_jax.sweep import single_target, sweep
+from mhekf_jax.analysis.sweep import single_target, sweep
+from mhekf_jax.data.groundtruth import load_groundtruth, mot_track_lengths
 
 plt.rcParams.update({"figure.dpi": 72, "font.size": 9})
 

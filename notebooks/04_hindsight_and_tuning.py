@@ -37,14 +37,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import mhekf_jax as mk
-from mhekf_jax import metrics
-from mhekf_jax.demo import DEMO_SCENARIO, DEMO_SEED
-from mhekf_jax.detections import Detections
-from mhekf_jax.fit import fit
-from mhekf_jax.groundtruth import load_groundtruth, mot_track_lengths
-from mhekf_jax.multi import pad_arrays
-from mhekf_jax.smooth import smooth
-from mhekf_jax.sweep import single_target, sweep
+from mhekf_jax.analysis.fit import fit
+from mhekf_jax.analysis.multi import pad_arrays
+from mhekf_jax.analysis.smooth import smooth
+from mhekf_jax.analysis.sweep import single_target, sweep
+from mhekf_jax.core.detections import Detections
+from mhekf_jax.data.groundtruth import load_groundtruth, mot_track_lengths
+from mhekf_jax.eval import metrics
+from mhekf_jax.viz.demo import DEMO_SCENARIO, DEMO_SEED
 
 plt.rcParams.update({"figure.dpi": 72, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9})
 

@@ -41,10 +41,10 @@ import numpy as np
 from IPython.display import Image, display
 
 import mhekf_jax as mk
-from mhekf_jax import metrics
+from mhekf_jax.data.groundtruth import load_groundtruth
 from mhekf_jax.detect import DetectorUnavailable, detect_frames, make_detector
-from mhekf_jax.groundtruth import load_groundtruth
-from mhekf_jax.video import open_video
+from mhekf_jax.eval import metrics
+from mhekf_jax.viz.video import open_video
 
 plt.rcParams.update({"figure.dpi": 72, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9})
 with warnings.catch_warnings():  # tqdm's note that ipywidgets is missing

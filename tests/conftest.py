@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from mhekf_jax.detections import Detections
+from mhekf_jax.core.detections import Detections
 
 IMAGE = (640, 480)
 
@@ -16,17 +16,6 @@ def x64():
     """float64 on for one test (the library never switches it itself)."""
     with jax.enable_x64(True):
         yield
-
-
-@pytest.fixture
-def jax_step(monkeypatch):
-    """The JAX step for one test (``MHEKF_STEP=xla``), for properties of that code itself:
-    the native kernel (`mhekf_jax.native_step`) rounds a little differently."""
-    monkeypatch.setenv("MHEKF_STEP", "xla")
-    jax.clear_caches()
-    yield
-    monkeypatch.delenv("MHEKF_STEP")
-    jax.clear_caches()
 
 
 def random_dets(seed: int, num_frames: int = 30, num_det: int = 5, *, pad: int = 0,

@@ -18,8 +18,8 @@ from typing import TextIO
 
 import numpy as np
 
+from mhekf_jax.core.detections import Detections
 from mhekf_jax.detect.detector import Detector, check_frame
-from mhekf_jax.detections import Detections
 
 
 class ProgressBar:

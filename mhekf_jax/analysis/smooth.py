@@ -1,0 +1,426 @@
+"""Hindsight trajectories: backtrace the best hypothesis, then a Rauch–Tung–Striebel smoother.
+
+The filter keeps, per frame, each survivor's ``parent`` slot and ``det_index`` (SPEC §4). From
+the best hypothesis of the last frame, `backtrace` follows ``parent`` backwards (one reverse
+`lax.scan`) to its whole assignment history: per frame, which detection it absorbed (or none)
+and where its trajectory began (a birth, or the ``init_box``). `smooth` then runs a Kalman
+filter forward over exactly those measurements (predict-only where none) and the RTS pass
+backwards, for one smoothed box per frame.
+
+Frames, segments, restarts. A frame with no track gives NaN. A new trajectory starts at every
+birth: after a reset (``max_misses``) or a gap with no track, the backtrace continues from the
+best hypothesis of the last frame before the birth, and the smoother never passes information
+across that boundary. Each segment is smoothed on its own.
+
+Formulas (extended RTS; F_t = ∂f/∂μ at the filtered mean μ_t|t, as in the filter):
+
+    forward:   μ_t+1|t = f(μ_t|t),  P_t+1|t = F_t P_t|t F_tᵀ + Q,  then the update with y_t+1
+               if assigned (K = P Hᵀ S⁻¹, Joseph form), else μ_t+1|t+1 = μ_t+1|t.
+    backward:  G_t = P_t|t F_tᵀ P_t+1|t⁻¹,
+               μ_t|T = μ_t|t + G_t (μ_t+1|T − μ_t+1|t),
+               P_t|T = P_t|t + G_t (P_t+1|T − P_t+1|t) G_tᵀ.
+
+Fixed lag (``lag=L``, static): online with delay L. The output at frame t is computed at frame
+s = min(t + L, T − 1) from data up to s only: the best hypothesis *at frame s* is traced back
+to t and smoothed over the window [t, s] (the filtered slot states of the window are those of
+the filter, recomputed from ``parent``/``det_index``). L = 0 gives the filter's own MAP estimate;
+L ≥ T − 1 gives the full smoother (tested).
+
+Example:
+    >>> import mhekf_jax as mk
+    >>> dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=40)
+    >>> p = mk.Params.default(dets.image_size)
+    >>> out = mk.track(dets, p, capacity=16, init_box=gt[0])
+    >>> res = smooth(out, dets, p, init_box=gt[0])
+    >>> res.box.shape, bool(res.tracking.all())
+    ((40, 4), True)
+    >>> lag5 = smooth(out, dets, p, init_box=gt[0], lag=5)
+    >>> lag5.box.shape
+    (40, 4)
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import cho_solve
+from jaxtyping import Array, Bool, Float, Int
+
+from mhekf_jax.core import gaussian
+from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.models import Model, get_model
+from mhekf_jax.core.params import Params
+from mhekf_jax.core.types import Track
+
+__all__ = ["Backtrace", "SmoothResult", "backtrace", "smooth"]
+
+
+class Backtrace(NamedTuple):
+    """The assignment history of one traced hypothesis.
+
+    Attributes:
+        slot: [T] the hypothesis slot it occupied at each frame (-1: no track).
+        det_index: [T] the detection slot it absorbed (-1: predict-only, init or no track).
+        start: [T] the frame where a trajectory begins (a birth or the ``init_box`` frame).
+        tracking: [T] whether the frame has a track.
+    """
+
+    slot: Int[Array, " T"]
+    det_index: Int[Array, " T"]
+    start: Bool[Array, " T"]
+    tracking: Bool[Array, " T"]
+
+
+class SmoothResult(NamedTuple):
+    """Smoothed trajectory. Boxes (cx, cy, w, h) are NaN on frames with no track.
+
+    Attributes:
+        box: [T, 4] smoothed box h(μ_t|T) (fixed lag: h(μ_t|t+L)).
+        cov: [T, 4, 4] its covariance H P Hᵀ.
+        mean: [T, n] smoothed state.
+        state_cov: [T, n, n] smoothed state covariance.
+        filtered_box: [T, 4] the forward-filtered box of the same hypothesis, h(μ_t|t).
+        det_index: [T] detection slot assigned at each frame (-1: none).
+        slot: [T] slot of the traced hypothesis (-1: no track).
+        start: [T] first frame of a trajectory (birth or init).
+        tracking: [T] the frame has a track.
+    """
+
+    box: Float[Array, "T 4"]
+    cov: Float[Array, "T 4 4"]
+    mean: Float[Array, "T n"]
+    state_cov: Float[Array, "T n n"]
+    filtered_box: Float[Array, "T 4"]
+    det_index: Int[Array, " T"]
+    slot: Int[Array, " T"]
+    start: Bool[Array, " T"]
+    tracking: Bool[Array, " T"]
+
+
+# -- backtrace ---------------------------------------------------------------------------------
+
+
+def _trace_step(cur, par, det, tr):
+    """One frame of the backtrace: (slot at this frame, its det, start flag, slot one back)."""
+    # Nothing being traced yet (the end, or just before a birth): take this frame's best.
+    cur = jnp.where(tr, jnp.where(cur < 0, 0, cur), -1)
+    ok = cur >= 0
+    c = jnp.maximum(cur, 0)
+    d = jnp.where(ok, det[c], -1)
+    p = jnp.where(ok, par[c], -1)
+    return cur, d, ok & (p < 0), p
+
+
+@jax.jit
+def backtrace(parent, det_index, tracking) -> Backtrace:
+    """Trace the best hypothesis of the last frame back to its assignment history.
+
+    One reverse `lax.scan`: k_T−1 = 0 (the MAP slot), k_t−1 = parent[t, k_t]. Where the
+    trace ends (a birth or the init, parent = −1) or the frame has no track, the next
+    tracking frame back starts again from its own best slot 0.
+
+    Args:
+        parent: [T, H] from a `Track`.
+        det_index: [T, H] from a `Track`.
+        tracking: [T] from a `Track`.
+
+    Returns:
+        A `Backtrace`.
+
+    Example:
+        >>> par = jnp.array([[-1, -1], [1, 0], [0, 1]])
+        >>> det = jnp.array([[0, 1], [-1, 0], [2, -1]])
+        >>> bt = backtrace(par, det, jnp.array([True, True, True]))
+        >>> bt.slot.tolist(), bt.det_index.tolist(), bt.start.tolist()
+        ([1, 0, 0], [1, -1, 2], [True, False, False])
+    """
+    tracking = jnp.asarray(tracking, bool)
+
+    def body(cur, xs):
+        cur, d, start, p = _trace_step(cur, *xs)
+        return p, (cur, d, start)
+
+    _, (slot, det, start) = jax.lax.scan(
+        body,
+        jnp.int32(-1),
+        (jnp.asarray(parent, jnp.int32), jnp.asarray(det_index, jnp.int32), tracking),
+        reverse=True,
+    )
+    return Backtrace(slot, det, start, tracking)
+
+
+# -- one Gaussian along a chain ----------------------------------------------------------------
+
+
+def _kf_frame(prev_mean, prev_cov, y, det, start, tracking, init_state, params, model: Model):
+    """Filtered (μ_t|t, P_t|t) of one hypothesis at one frame, from its state one frame back.
+
+    start & det ≥ 0: birth at y; start & det < 0: the init state; else predict, then update
+    with y when det ≥ 0. Frames with no track get the placeholder (0, I).
+    """
+    dtype = prev_mean.dtype
+    q = model.process_noise(prev_mean, params)
+    mean_bar, cov_bar = gaussian.predict(prev_mean, prev_cov, model.f, q.astype(dtype), params.dt)
+    innov = gaussian.innovate(mean_bar, cov_bar, model.h, model.meas_noise(params).astype(dtype))
+    upd_mean = gaussian.update_mean(mean_bar, innov, y)
+    born_mean, born_cov = model.init(y, params)
+    init_mean, init_cov = init_state
+    upd = det >= 0
+    mean = jnp.where(upd, upd_mean, mean_bar)
+    cov = jnp.where(upd, innov.cov_post, cov_bar)
+    mean = jnp.where(start, jnp.where(upd, born_mean.astype(dtype), init_mean), mean)
+    cov = jnp.where(start, jnp.where(upd, born_cov.astype(dtype), init_cov), cov)
+    n = mean.shape[-1]
+    mean = jnp.where(tracking, mean, jnp.zeros_like(mean))
+    cov = jnp.where(tracking, cov, jnp.eye(n, dtype=dtype))
+    return mean, cov
+
+
+def _rts_step(mean_f, cov_f, mean_next, cov_next, cont, params, model: Model):
+    """One backward RTS step; where the next frame does not continue this one, the filter."""
+    dtype = mean_f.dtype
+    q = model.process_noise(mean_f, params).astype(dtype)
+    mean_p, cov_p = gaussian.predict(mean_f, cov_f, model.f, q, params.dt)
+    jac = jax.jacfwd(model.f)(mean_f, params.dt)
+    # G = P_f Fᵀ P_p⁻¹  ⇔  P_p Gᵀ = F P_f
+    gain = cho_solve((jnp.linalg.cholesky(cov_p), True), jac @ cov_f).T
+    mean_s = mean_f + gain @ (mean_next - mean_p)
+    cov_s = gaussian.symmetrize(cov_f + gain @ (cov_next - cov_p) @ gain.T)
+    return jnp.where(cont, mean_s, mean_f), jnp.where(cont, cov_s, cov_f)
+
+
+def _init_state(init_box, params, model: Model, dtype):
+    mean, cov = model.init(jnp.asarray(init_box, dtype), params)
+    return mean.astype(dtype), cov.astype(dtype)
+
+
+def _boxes(mean, cov, tracking, model: Model):
+    box, box_cov = jax.vmap(gaussian.observe, in_axes=(0, 0, None))(mean, cov, model.h)
+    nan = jnp.asarray(jnp.nan, box.dtype)
+    return (
+        jnp.where(tracking[:, None], box, nan),
+        jnp.where(tracking[:, None, None], box_cov, nan),
+    )
+
+
+def _measurements(boxes, det, dtype):
+    """y_t = boxes[t, det_t] (zeros where det_t < 0, so nothing unused reaches arithmetic)."""
+    t_len, m = boxes.shape[:2]
+    if m == 0:
+        return jnp.zeros((t_len, 4), dtype)
+    y = boxes[jnp.arange(t_len), jnp.clip(det, 0, m - 1)].astype(dtype)
+    return jnp.where((det >= 0)[:, None], y, 0.0)
+
+
+# -- the full smoother -------------------------------------------------------------------------
+
+
+def _full(bt: Backtrace, boxes, params, init_box, model: Model):
+    dtype = jnp.result_type(params.dt)
+    n = model.state_dim
+    init_state = _init_state(init_box, params, model, dtype)
+    y = _measurements(boxes, bt.det_index, dtype)
+
+    def forward(carry, xs):
+        mean, cov = _kf_frame(*carry, *xs, init_state, params, model)
+        return (mean, cov), (mean, cov)
+
+    carry0 = (jnp.zeros((n,), dtype), jnp.eye(n, dtype=dtype))
+    _, (mean_f, cov_f) = jax.lax.scan(forward, carry0, (y, bt.det_index, bt.start, bt.tracking))
+
+    # frame t+1 continues frame t's trajectory
+    cont = jnp.concatenate([bt.tracking[1:] & ~bt.start[1:], jnp.zeros((1,), bool)])
+    cont = cont & bt.tracking
+
+    def backward(carry, xs):
+        mean, cov = _rts_step(*xs[:2], *carry, xs[2], params, model)
+        return (mean, cov), (mean, cov)
+
+    _, (mean_s, cov_s) = jax.lax.scan(backward, carry0, (mean_f, cov_f, cont), reverse=True)
+    return mean_f, cov_f, mean_s, cov_s
+
+
+# -- fixed lag ---------------------------------------------------------------------------------
+
+
+def _slot_states(track_arrays, boxes, params, init_box, model: Model):
+    """Every slot's filtered (μ, P) at every frame, [T, H, n] and [T, H, n, n].
+
+    Recomputed from ``parent``/``det_index``: a survivor is its parent's state, predicted and
+    updated with its detection, or a birth / the init. This is the filter's own recursion.
+    """
+    parent, det_index, tracking, n_active = track_arrays
+    dtype = jnp.result_type(params.dt)
+    num_h, n = parent.shape[1], model.state_dim
+    init_state = _init_state(init_box, params, model, dtype)
+    slots = jnp.arange(num_h)
+
+    def forward(carry, xs):
+        par, det, na, bx = xs
+        alive = slots < na
+        y = _measurements(jnp.broadcast_to(bx, (num_h, *bx.shape)), det, dtype)
+        prev_mean, prev_cov = carry[0][jnp.maximum(par, 0)], carry[1][jnp.maximum(par, 0)]
+        mean, cov = jax.vmap(_kf_frame, in_axes=(0, 0, 0, 0, 0, 0, None, None, None))(
+            prev_mean, prev_cov, y, det, par < 0, alive, init_state, params, model
+        )
+        return (mean, cov), (mean, cov)
+
+    carry0 = (
+        jnp.zeros((num_h, n), dtype),
+        jnp.broadcast_to(jnp.eye(n, dtype=dtype), (num_h, n, n)),
+    )
+    _, out = jax.lax.scan(forward, carry0, (parent, det_index, n_active, boxes))
+    return out
+
+
+def _fixed_lag(track_arrays, boxes, params, init_box, model: Model, lag: int):
+    parent, det_index, tracking, _ = track_arrays
+    slot_mean, slot_cov = _slot_states(track_arrays, boxes, params, init_box, model)
+    t_len = parent.shape[0]
+    dtype = slot_mean.dtype
+    n = model.state_dim
+
+    def window(t):
+        s = jnp.minimum(t + lag, t_len - 1)
+
+        def body(carry, j):
+            cur, mean_n, cov_n, cont_n, out = carry
+            f = jnp.maximum(s - j, 0)
+            active = s - j >= t
+            cur, d, start, p = _trace_step(cur, parent[f], det_index[f], tracking[f])
+            c = jnp.maximum(cur, 0)
+            mean_f, cov_f = slot_mean[f, c], slot_cov[f, c]
+            mean_s, cov_s = _rts_step(mean_f, cov_f, mean_n, cov_n, cont_n, params, model)
+            new_out = (mean_s, cov_s, mean_f, cov_f, cur, d, start, tracking[f])
+            out = jax.tree.map(lambda a, b: jnp.where(active, a, b), new_out, out)
+            # frame f continues frame f − 1 iff it is tracked and not a trajectory start
+            carry = (p, mean_s, cov_s, (cur >= 0) & ~start, out)
+            return carry, None
+
+        zeros, eye = jnp.zeros((n,), dtype), jnp.eye(n, dtype=dtype)
+        out0 = (zeros, eye, zeros, eye, jnp.int32(-1), jnp.int32(-1), False, False)
+        carry0 = (jnp.int32(-1), zeros, eye, False, out0)
+        (_, _, _, _, out), _ = jax.lax.scan(body, carry0, jnp.arange(lag + 1))
+        return out
+
+    return jax.vmap(window)(jnp.arange(t_len))
+
+
+# -- public entry point ------------------------------------------------------------------------
+
+
+@functools.partial(jax.jit, static_argnames=("model", "lag"))
+def _smooth_arrays(parent, det_index, tracking, n_active, boxes, params, init_box, model, lag):
+    tracking = jnp.asarray(tracking, bool)
+    if lag is None:
+        bt = backtrace(parent, det_index, tracking)
+        mean_f, cov_f, mean_s, cov_s = _full(bt, boxes, params, init_box, model)
+        slot, det, start = bt.slot, bt.det_index, bt.start
+    else:
+        arrays = (parent, det_index, tracking, n_active)
+        mean_s, cov_s, mean_f, cov_f, slot, det, start, tracking = _fixed_lag(
+            arrays, boxes, params, init_box, model, lag
+        )
+    box, box_cov = _boxes(mean_s, cov_s, tracking, model)
+    filtered_box, _ = _boxes(mean_f, cov_f, tracking, model)
+    nan = jnp.asarray(jnp.nan, mean_s.dtype)
+    return SmoothResult(
+        box=box,
+        cov=box_cov,
+        mean=jnp.where(tracking[:, None], mean_s, nan),
+        state_cov=jnp.where(tracking[:, None, None], cov_s, nan),
+        filtered_box=filtered_box,
+        det_index=det,
+        slot=slot,
+        start=start,
+        tracking=tracking,
+    )
+
+
+def smooth(
+    track: Track,
+    dets: Detections,
+    params: Params | None = None,
+    *,
+    lag: int | None = None,
+    model=None,
+    init_box=None,
+) -> SmoothResult:
+    """Hindsight trajectory of a filtered sequence: backtrace + RTS smoother (jitted).
+
+    Args:
+        track: the `Track` of `mhekf_jax.track` on ``dets`` (needs ``parent``,
+            ``det_index``, ``tracking``, ``n_active``).
+        dets: the same `Detections`.
+        params: the same `Params` (default `Params.default(dets.image_size)`).
+        lag: None (default): the full smoother, every frame uses all T frames. An int L ≥ 0
+            (static): fixed-lag, online with delay L, the output at frame t uses frames up to
+            min(t + L, T − 1) only, the assignment included (see the module docstring).
+        model: the filter's model (default constant velocity).
+        init_box: the ``init_box`` the track was run with (needed to restart its trajectory).
+
+    Returns:
+        A `SmoothResult`.
+
+    Raises:
+        ValueError: a Track without the needed fields, a length mismatch, a negative lag, or
+            a track that starts from an init box when ``init_box`` is not given.
+
+    Example:
+        >>> import mhekf_jax as mk
+        >>> dets, gt = mk.synthetic.make_scenario("occlusion", seed=1, num_frames=30)
+        >>> out = mk.track(dets, capacity=8)
+        >>> res = smooth(out, dets)
+        >>> bool(np.isfinite(np.asarray(res.box)[np.asarray(res.tracking)]).all())
+        True
+    """
+    if not isinstance(dets, Detections):
+        raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
+    needed = ("parent", "det_index", "tracking", "n_active")
+    missing = [f for f in needed if getattr(track, f, None) is None]
+    if missing:
+        raise ValueError(f"smooth needs the Track fields {missing} (run track without outputs=)")
+    if np.shape(track.parent)[0] != dets.num_frames:
+        raise ValueError(
+            f"track has {np.shape(track.parent)[0]} frames, dets has {dets.num_frames}"
+        )
+    if lag is not None and (
+        isinstance(lag, bool) or not isinstance(lag, int | np.integer) or lag < 0
+    ):
+        raise ValueError(f"lag must be None or a non-negative integer, got {lag!r}")
+    if params is None:
+        params = Params.default(dets.image_size)
+    model = get_model(model)
+    dtype = jnp.result_type(params.dt)
+    if init_box is None:
+        _check_no_init(track)
+        init_box = jnp.zeros(4, dtype)
+    return _smooth_arrays(
+        track.parent,
+        track.det_index,
+        track.tracking,
+        track.n_active,
+        jnp.asarray(dets.boxes, dtype),
+        params,
+        jnp.asarray(init_box, dtype),
+        model=model,
+        lag=None if lag is None else int(lag),
+    )
+
+
+def _check_no_init(track: Track):
+    """A trajectory start without a detection is an init box: it must be given."""
+    try:
+        par = np.asarray(track.parent)
+        det = np.asarray(track.det_index)
+        tr = np.asarray(track.tracking)
+    except jax.errors.TracerArrayConversionError:
+        return
+    if par.shape[0] and tr[0] and par[0, 0] == -1 and det[0, 0] == -1:
+        raise ValueError("the track starts from an init box: pass the same init_box to smooth")
+
+

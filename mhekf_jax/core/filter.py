@@ -1,0 +1,422 @@
+"""The MHEKF as pure functions: `init`, `step`, the `run` driver, and the public `track`.
+
+``step(state, frame, params, config) -> (state, info)`` is one frame of SPEC §3, written
+once for every model: predict every slot, innovate once per parent, branch on every used
+detection, normalise, prune to the capacity with one `top_k`, gather the survivors. The
+model (`mhekf_jax.core.models.Model`) owns the covariance layout — dense matrices or the
+constant-velocity model's exact 2x2 blocks — behind the small interface `step` calls
+(``empty``, ``birth``, ``predict``, ``innovate``, ``log_likelihood``, ``update_mean``,
+``observe``); the hypothesis bookkeeping is `mhekf_jax.core.hypotheses`. `run` drives `step`
+with `lax.scan`; `track` is the jitted entry point on a `Detections`.
+
+Example:
+    >>> import mhekf_jax as mk
+    >>> dets, gt = mk.synthetic.make_scenario("easy", seed=0)
+    >>> out = mk.track(dets, capacity=16)
+    >>> out.map_box.shape
+    (150, 4)
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mhekf_jax.core import gaussian, hypotheses
+from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.models import get_model
+from mhekf_jax.core.params import FilterConfig, Params
+from mhekf_jax.core.types import FilterState, Frame, Track
+
+__all__ = ["init", "step", "run", "track", "make_config", "state_covariances"]
+
+
+def make_config(
+    capacity: int = 64, assoc: str = "pda", model=None, n_scan: int = 0, topk: str = "auto"
+) -> FilterConfig:
+    """The static configuration (hashable, so jit caches on it)."""
+    return FilterConfig(
+        capacity=capacity, assoc=assoc, model=get_model(model), n_scan=n_scan, topk=topk
+    )
+
+
+def _dtype_of(params: Params):
+    return jnp.result_type(params.dt)
+
+
+def init(params: Params, config: FilterConfig, init_box=None, emb_dim=None) -> FilterState:
+    """Initial state: all slots empty, or one hypothesis of weight 1 at ``init_box`` (cxcywh).
+
+    ``emb_dim`` D (detections with embeddings only) adds all-zero appearance templates [H, D];
+    the ``init_box`` slot's template is also zero, so its first update sets it to that
+    detection's (unit) embedding, and its first updated children get no appearance term.
+
+    ``cov`` is in the model's layout: per-coordinate 2x2 blocks [H, 4, 3] for
+    `constant_velocity` (`mhekf_jax.core.blocks`), full matrices [H, n, n] otherwise.
+
+    Example:
+        >>> s = init(Params.default(), make_config(4), init_box=jnp.array([50., 50, 10, 10]))
+        >>> s.log_weight.tolist()
+        [0.0, -inf, -inf, -inf]
+    """
+    dtype = _dtype_of(params)
+    mean, cov = config.model.empty(config.capacity, dtype)
+    log_w = jnp.full((config.capacity,), -jnp.inf, dtype)
+    if init_box is not None:
+        mu0, p0 = config.model.birth(jnp.asarray(init_box, dtype), params)
+        mean = mean.at[0].set(mu0.astype(dtype))
+        cov = cov.at[0].set(p0.astype(dtype))
+        log_w = log_w.at[0].set(0.0)
+    template = None if emb_dim is None else jnp.zeros((config.capacity, emb_dim), dtype)
+    return FilterState(
+        mean,
+        cov,
+        log_w,
+        jnp.zeros((config.capacity,), jnp.int32),
+        hypotheses.empty_ancestors(config.capacity, config.n_scan),
+        template,
+    )
+
+
+def state_covariances(state: FilterState, config: FilterConfig):
+    """Full [H, n, n] covariances of a state, whichever layout its model stores."""
+    return config.model.to_dense(state.cov)
+
+
+def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_evidence) -> Track:
+    """SPEC §3 step 6 and §4 for one frame, from the (pruned, sorted) state."""
+    boxes, box_covs = config.model.observe(state.mean, state.cov)
+    alive = jnp.isfinite(state.log_weight)
+    tracking = alive[0]
+    w = jnp.where(alive, jnp.exp(state.log_weight), 0.0)
+    mix = jnp.sum(w[:, None] * boxes, axis=0)
+    dev = boxes - mix
+    mix_cov = jnp.sum(
+        w[:, None, None] * (box_covs + dev[:, :, None] * dev[:, None, :]), axis=0
+    )
+    nan = jnp.asarray(jnp.nan, boxes.dtype)
+    return Track(
+        map_box=jnp.where(tracking, boxes[0], nan),
+        map_cov=jnp.where(tracking, box_covs[0], nan),
+        mixture_box=jnp.where(tracking, mix, nan),
+        mixture_cov=jnp.where(tracking, gaussian.symmetrize(mix_cov), nan),
+        tracking=tracking,
+        n_active=jnp.sum(alive).astype(jnp.int32),
+        weights=w,
+        parent=jnp.where(alive, parent, -1).astype(jnp.int32),
+        det_index=jnp.where(alive, det_index, -1).astype(jnp.int32),
+        log_evidence=jnp.where(tracking, log_evidence, 0.0).astype(boxes.dtype),
+    )
+
+
+def initial_outputs(state: FilterState, config: FilterConfig) -> Track:
+    """Outputs of the ``init_box`` frame: the initial hypothesis, Z = 0 (SPEC §7)."""
+    minus = jnp.full((config.capacity,), -1, jnp.int32)
+    return _outputs(state, config, minus, minus, jnp.zeros((), state.mean.dtype))
+
+
+def _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb=None):
+    """SPEC §3 steps 3–5 plus birth: one candidate vector, one top_k.
+
+    With appearance (``emb`` [M, D] unit embeddings and templates in the state), every updated
+    child of parent k and detection i gets + appearance_weight · cos(template_k, ê_i).
+    """
+    num_m = used.shape[0]
+    any_active = jnp.any(jnp.isfinite(state.log_weight))
+    app = None
+    if emb is not None and state.template is not None:
+        app = hypotheses.appearance_scores(state.template, emb, params.appearance_weight)
+    c = hypotheses.child_log_weights(
+        state.log_weight, log_lik, d2, used, scores, params.gate,
+        jnp.log(params.clutter_density), config.assoc, app,
+    )
+    born_c = hypotheses.birth_log_weights(used, scores, any_active)
+    cands = jnp.concatenate([c, born_c])
+    allowed = None
+    if config.n_scan > 0:  # N-scan (paper Fig. 4): keep only the best's family
+        b = hypotheses.children_per_parent(num_m, config.assoc)
+        anc = hypotheses.candidate_ancestors(_ancestors(state, config), b, num_m)
+        allowed = hypotheses.n_scan_allowed(cands, anc)
+    sel = hypotheses.normalise_and_prune(
+        cands, config.capacity, params.max_hypotheses, params.prune_threshold, allowed,
+        config.topk,
+    )
+    org = hypotheses.decode(sel.index, config.capacity, num_m, config.assoc)
+    z = jnp.where(any_active, sel.log_evidence, 0.0)
+    return sel, org, z
+
+
+def _survivor_templates(state, org, emb, params):
+    """Templates of the survivors: updated → normalise((1−ρ)·T_k + ρ·ê_i), born → ê_i,
+    predict-only → T_k (None without appearance)."""
+    if state.template is None:
+        return None
+    dtype = state.template.dtype
+    if emb is None or emb.shape[0] == 0:  # no embeddings this frame: as zero vectors
+        e = jnp.zeros(state.template.shape, dtype)
+    else:
+        e = emb[org.det]
+    parent_t = state.template[org.parent]
+    upd = hypotheses.update_template(parent_t, e, params.template_rate.astype(dtype))
+    t = jnp.where(org.updated[:, None], upd, parent_t)
+    return jnp.where(org.born[:, None], e, t)
+
+
+def _finish(state, sel, org, mean, cov, z, params, config, template=None):
+    """Assemble the pruned state, write the frame's outputs, then apply the reset."""
+    dtype = state.mean.dtype
+    fresh = org.updated | org.born
+    misses = jnp.where(fresh, 0, state.misses[org.parent] + 1)
+    empty_mean, empty_cov = config.model.empty(config.capacity, dtype)
+    keep = sel.keep
+    cov_keep = keep.reshape((-1,) + (1,) * (cov.ndim - 1))
+    ancestors = state.ancestors
+    if config.n_scan > 0:
+        ancestors = hypotheses.shift_ancestors(
+            _ancestors(state, config), org.parent, org.born, keep
+        )
+    new = FilterState(
+        mean=jnp.where(keep[:, None], mean, empty_mean),
+        cov=jnp.where(cov_keep, cov, empty_cov),
+        log_weight=sel.log_weight,
+        misses=jnp.where(keep, misses, 0).astype(jnp.int32),
+        ancestors=ancestors,
+        template=None if template is None else jnp.where(keep[:, None], template, 0.0),
+    )
+    parent = jnp.where(org.born, -1, org.parent)
+    det_index = jnp.where(fresh, org.det, -1)
+    info = _outputs(new, config, parent, det_index, z)
+
+    # Reset (SPEC §7): after the outputs are written, empty every slot.
+    reset = info.tracking & (new.misses[0] >= params.max_misses)
+    new = FilterState(
+        mean=jnp.where(reset, empty_mean, new.mean),
+        cov=jnp.where(reset, empty_cov, new.cov),
+        log_weight=jnp.where(reset, -jnp.inf, new.log_weight),
+        misses=jnp.where(reset, 0, new.misses),
+        ancestors=None if ancestors is None else jnp.where(reset, -1, ancestors),
+        template=None if new.template is None else jnp.where(reset, 0.0, new.template),
+    )
+    return new, info
+
+
+def _ancestors(state: FilterState, config: FilterConfig):
+    """The state's [H, N] ancestor ids (a state built without them has none yet: all −1)."""
+    if state.ancestors is None:
+        return hypotheses.empty_ancestors(config.capacity, config.n_scan)
+    return state.ancestors
+
+
+def _frame_inputs(frame: Frame, params: Params, dtype):
+    used = frame.valid & (frame.scores >= params.score_threshold)
+    # Padding and unused slots must not reach any arithmetic (SPEC §1).
+    y = jnp.where(used[:, None], frame.boxes.astype(dtype), 0.0)
+    scores = jnp.where(used, frame.scores.astype(dtype), 0.5)
+    return used, y, scores
+
+
+def _frame_embeddings(frame: Frame, used, dtype):
+    """Unit embeddings [M, D] of the used detections (zeros elsewhere); None without them."""
+    if frame.embeddings is None:
+        return None
+    e = jnp.where(used[:, None], frame.embeddings.astype(dtype), 0.0)
+    return jnp.where(used[:, None], hypotheses.unit(e), 0.0)
+
+
+def _gather_y(y, org, num_h, dtype):
+    if y.shape[0] == 0:
+        return jnp.zeros((num_h, 4), dtype)
+    return y[org.det]
+
+
+def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig):
+    """One frame of SPEC §3. Returns ``(new_state, info)`` with ``info`` a per-frame `Track`.
+
+    Every model runs this one function; ``config.model`` supplies the Gaussian maths in its
+    covariance layout (`mhekf_jax.core.models.Model`).
+
+    Example:
+        >>> cfg = make_config(4)
+        >>> p = Params.default()
+        >>> fr = Frame(jnp.array([[50., 50, 10, 10]]), jnp.array([0.9]), jnp.array([True]))
+        >>> s, info = step(init(p, cfg), fr, p, cfg)
+        >>> bool(info.tracking), int(info.n_active)
+        (True, 1)
+    """
+    model = config.model
+    dtype = state.mean.dtype
+    used, y, scores = _frame_inputs(frame, params, dtype)
+
+    # 1. predict, 2. innovate once per parent, 3. score every (parent, detection) pair
+    mean_bar, cov_bar = model.predict(state.mean, state.cov, params)
+    innov = model.innovate(mean_bar, cov_bar, params)
+    log_lik, d2 = model.log_likelihood(innov, y)  # [H, M]
+
+    # 3.–5. branch, normalise, prune (births included)
+    emb = _frame_embeddings(frame, used, dtype)
+    sel, org, z = _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb)
+    template = _survivor_templates(state, org, emb, params)
+
+    # The survivors' Gaussians: born, updated with their detection, or predict-only.
+    y_sel = _gather_y(y, org, config.capacity, dtype)
+    p = org.parent
+    prior_mean, prior_cov = mean_bar[p], cov_bar[p]
+    innov_p = jax.tree.map(lambda a: a[p], innov)
+    upd_mean = model.update_mean(prior_mean, innov_p, y_sel)
+    born_mean, born_cov = model.birth(y_sel, params)
+    upd, born = org.updated[:, None], org.born[:, None]
+    cov_upd, cov_born = _expand(org.updated, cov_bar), _expand(org.born, cov_bar)
+    mean = jnp.where(born, born_mean, jnp.where(upd, upd_mean, prior_mean))
+    cov = jnp.where(cov_born, born_cov, jnp.where(cov_upd, innov_p.cov_post, prior_cov))
+    return _finish(state, sel, org, mean, cov, z, params, config, template)
+
+
+def _expand(mask, like):
+    """[H] mask broadcastable against ``like`` [H, ...]."""
+    return mask.reshape((-1,) + (1,) * (like.ndim - 1))
+
+
+def select_outputs(info: Track, outputs) -> Track:
+    """Keep only the named Track fields; the others become None (nothing is stored for them)."""
+    if outputs is None:
+        return info
+    return info._replace(**{f: None for f in Track._fields if f not in outputs})
+
+
+def run(state: FilterState, frames: Frame, params: Params, config: FilterConfig, outputs=None):
+    """Scan `step` over frames [T, ...]. Returns ``(final_state, Track)``.
+
+    ``outputs`` (a tuple of Track field names, default all) chooses what is stacked per
+    frame; XLA then never computes or stores the rest.
+    """
+
+    def body(s, fr):
+        s, info = step(s, fr, params, config)
+        return s, select_outputs(info, outputs)
+
+    return jax.lax.scan(body, state, frames)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "has_init", "outputs"))
+def _track_arrays(
+    boxes, scores, valid, params, init_box, config, has_init, outputs=None, embeddings=None
+):
+    dtype = _dtype_of(params)
+    emb_dim = None
+    if embeddings is not None:  # a pytree None: appearance-free calls trace exactly as before
+        embeddings = embeddings.astype(dtype)
+        emb_dim = embeddings.shape[-1]
+    frames = Frame(boxes.astype(dtype), scores.astype(dtype), valid, embeddings)
+    if has_init:
+        state0 = init(params, config, init_box, emb_dim)
+        first = select_outputs(initial_outputs(state0, config), outputs)
+        rest = jax.tree.map(lambda a: a[1:], frames)
+        _, outs = run(state0, rest, params, config, outputs)
+        return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, outs)
+    _, outs = run(init(params, config, None, emb_dim), frames, params, config, outputs)
+    return outs
+
+
+def _check_outputs(outputs):
+    if outputs is None:
+        return None
+    if isinstance(outputs, str):
+        outputs = (outputs,)
+    outputs = tuple(outputs)
+    unknown = [o for o in outputs if o not in Track._fields]
+    if unknown:
+        raise ValueError(f"unknown Track output(s) {unknown}; known: {list(Track._fields)}")
+    return tuple(f for f in Track._fields if f in outputs)
+
+
+_NO_BOX = np.zeros(4)  # placeholder init box when there is none (a host array: no dispatch)
+
+
+def _check_params(params, dets: Detections):
+    if params is None:
+        return Params.default(dets.image_size)
+    if not isinstance(params, Params):
+        raise TypeError(f"params must be a mhekf_jax.Params, got {type(params).__name__}")
+    return params
+
+
+def _check_init_box(init_box):
+    if init_box is None:
+        return None
+    if isinstance(init_box, jax.core.Tracer):
+        return init_box
+    b = np.asarray(init_box, dtype=np.float64)
+    if b.shape != (4,) or not np.isfinite(b).all() or (b[2:] < 0).any():
+        raise ValueError(
+            f"init_box must be a finite (cx, cy, w, h) box with w, h >= 0, got {init_box!r}"
+        )
+    return b
+
+
+def track(
+    dets: Detections,
+    params: Params | None = None,
+    *,
+    capacity: int = 64,
+    assoc: str = "pda",
+    init_box=None,
+    model=None,
+    outputs=None,
+    n_scan: int = 0,
+    topk: str = "auto",
+) -> Track:
+    """Run the MHEKF over a whole sequence in one jitted `lax.scan`.
+
+    Args:
+        dets: validated `Detections` (T frames, M slots).
+        params: traced `Params` (default `Params.default(dets.image_size)`); may be traced,
+            e.g. under ``jax.vmap`` over a batched Params.
+        capacity: hypothesis slots H (static).
+        assoc: "pda" (default) or "paper" branching (static).
+        init_box: optional (cx, cy, w, h) target box at frame 0 (single-object protocol).
+        model: a `mhekf_jax.models.Model` or its name (default constant velocity).
+        outputs: Track field names to keep (default all); the others are None and are
+            neither computed nor stored, e.g. ``outputs=("map_box", "tracking")`` for sweeps.
+        n_scan: N-scan pruning depth N (static; 0 = off, the default). After each frame only
+            hypotheses whose ancestor N frames back is the best hypothesis's survive, then
+            top-k, threshold and renormalisation as usual (`mhekf_jax.core.hypotheses`).
+        topk: top-k backend of the pruning (static): "auto" (default), "native" or "xla";
+            all give the same result (`mhekf_jax.core.params.FilterConfig`).
+
+    Appearance: when ``dets.embeddings`` is set, each hypothesis carries a unit template and
+    an updated child gets + ``params.appearance_weight`` · cos(template, ê_i) in its
+    log-weight (templates: ê_i at birth, zero for ``init_box`` until its first update,
+    normalise((1 − ρ)·T + ρ·ê_i) on update, ρ = ``params.template_rate``). Without
+    embeddings the computation is exactly the appearance-free one.
+
+    Under a caller's ``jax.jit``/``jax.vmap``/``jax.grad`` this is the same computation:
+    `track` is an ordinary jitted function with static ``capacity``, ``assoc``, ``model``,
+    ``outputs``, ``n_scan`` and ``topk``.
+
+    Returns:
+        A `Track` of per-frame outputs with leading axis T.
+
+    Example:
+        >>> import mhekf_jax as mk
+        >>> dets, gt = mk.synthetic.make_scenario("clutter", seed=1)
+        >>> p = mk.Params.default(dets.image_size)
+        >>> out = mk.track(dets, p, capacity=16, init_box=gt[0])
+        >>> bool(out.tracking.all())
+        True
+    """
+    if not isinstance(dets, Detections):
+        raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
+    config = make_config(capacity, assoc, model, n_scan, topk)
+    params = _check_params(params, dets)
+    init_box = _check_init_box(init_box)
+    has_init = init_box is not None
+    if has_init and dets.num_frames == 0:
+        has_init = False
+    box0 = _NO_BOX if init_box is None else init_box
+    return _track_arrays(
+        dets.boxes, dets.scores, dets.valid, params, box0, config=config, has_init=has_init,
+        outputs=_check_outputs(outputs), embeddings=dets.embeddings,
+    )

@@ -1,0 +1,295 @@
+"""Motion and measurement models (SPEC §2).
+
+A `Model` is static configuration: the filter takes the Jacobians of ``f`` and ``h`` with
+`jax.jacfwd` at the prior / predicted mean, so any differentiable pair plugs in.
+
+- ``f(mu, dt) -> mu'``: motion, state [n] -> state [n].
+- ``h(mu) -> y``: measurement, state [n] -> box (cx, cy, w, h) [4]. The box a hypothesis
+  reports is ``h(mu)``, its covariance ``H Σ Hᵀ``.
+- ``process_noise(mu, params) -> Q`` [n, n] and ``meas_noise(params) -> R`` [4, 4].
+- ``init(y, params) -> (mu, P0)``: the birth state of a detection box y (SPEC §3 "Birth").
+
+`constant_velocity()` is the default (the SPEC's linear model, in the exact 2x2-block layout); `log_size()` keeps log-width
+and log-height in the state so boxes stay positive. `custom(f, h)` wraps a user's pair of
+functions with the constant-velocity noise and birth of an 8-dimensional state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from mhekf_jax.core import blocks, gaussian
+
+LAYOUTS = ("dense", "blocks")
+
+
+@dataclasses.dataclass(frozen=True)
+class Model:
+    """A motion/measurement model and the covariance layout the filter stores it in.
+
+    Hashable, so it is static jit configuration: a new Model object means a new compilation.
+
+    Attributes:
+        name: short name used in reprs and files.
+        f: motion function ``f(mu, dt)``.
+        h: measurement function ``h(mu)`` returning a (cx, cy, w, h) box.
+        process_noise: ``Q(mu, params)``.
+        meas_noise: ``R(params)``.
+        init: ``(mu, P0) = init(y, params)``.
+        state_dim: n, the length of the state.
+        layout: how each slot's covariance is stored (a static choice):
+
+            - ``"dense"``: full [n, n] matrices; F and H are the Jacobians of f and h
+              (`jax.jacfwd`), so any differentiable pair works (`mhekf_jax.core.gaussian`).
+            - ``"blocks"``: the constant-velocity model's exact per-coordinate 2x2 blocks,
+              [4, 3] per slot (`mhekf_jax.core.blocks`). Only valid with this module's
+              constant-velocity f, h, Q, R and birth: a Model that names other functions with
+              this layout is refused, so replacing ``f`` or ``h`` can never keep the old maths.
+
+    The methods below are the one interface `mhekf_jax.core.filter.step` uses; each takes
+    all H slots at once (leading axis H).
+    """
+
+    name: str
+    f: Callable
+    h: Callable
+    process_noise: Callable
+    meas_noise: Callable
+    init: Callable
+    state_dim: int = 8
+    layout: str = "dense"
+
+    def __post_init__(self):
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
+        cv = (_cv_f, _cv_h, _cv_q, _cv_r, _cv_init)
+        mine = (self.f, self.h, self.process_noise, self.meas_noise, self.init)
+        if self.layout == "blocks" and (mine != cv or self.state_dim != 8):
+            raise ValueError(
+                f"model {self.name!r}: layout='blocks' is exact only for the constant-velocity "
+                "f, h, process_noise, meas_noise and init of mhekf_jax.core.models; a model "
+                "with other functions needs layout='dense'"
+            )
+
+    @property
+    def separable(self) -> bool:
+        """True for the ``"blocks"`` layout (the name earlier versions used)."""
+        return self.layout == "blocks"
+
+    # -- the layout interface -------------------------------------------------------------
+
+    def empty(self, capacity: int, dtype):
+        """Placeholder mean [H, n] (zeros) and covariance (identity) of empty slots."""
+        mean = jnp.zeros((capacity, self.state_dim), dtype)
+        if self.layout == "blocks":
+            return mean, blocks.empty(capacity, dtype)
+        return mean, jnp.broadcast_to(jnp.eye(self.state_dim, dtype=dtype),
+                                      (capacity, self.state_dim, self.state_dim))
+
+    def birth(self, y, params):
+        """Birth state (μ, P0) of boxes y [..., 4] (SPEC §3 "Birth")."""
+        if self.layout == "blocks":
+            return blocks.birth(y, params)
+        if y.ndim == 1:
+            mu, p0 = self.init(y, params)
+            return mu.astype(y.dtype), p0.astype(y.dtype)
+        mu, p0 = jax.vmap(self.init, in_axes=(0, None))(y, params)
+        return mu.astype(y.dtype), p0.astype(y.dtype)
+
+    def predict(self, mean, cov, params):
+        """Predict every slot (SPEC §3 step 1): μ̄ = f(μ), Σ̄ = F Σ Fᵀ + Q."""
+        if self.layout == "blocks":
+            accel_std, _ = blocks.stds(params)
+            return blocks.predict(mean, cov, params.dt, accel_std)
+        q = jax.vmap(self.process_noise, in_axes=(0, None))(mean, params)
+        return jax.vmap(gaussian.predict, in_axes=(0, 0, None, 0, None))(
+            mean, cov, self.f, q, params.dt
+        )
+
+    def innovate(self, mean_bar, cov_bar, params):
+        """Innovate every slot once (SPEC §3 step 2): ŷ, S, K and the updated covariance.
+
+        Returns a per-slot pytree (leading axis H) with a ``cov_post`` field:
+        `mhekf_jax.core.gaussian.Innovation` or `mhekf_jax.core.blocks.Innovation`.
+        """
+        if self.layout == "blocks":
+            _, meas_std = blocks.stds(params)
+            return blocks.innovate(mean_bar, cov_bar, meas_std**2)
+        r = self.meas_noise(params).astype(cov_bar.dtype)
+        return jax.vmap(gaussian.innovate, in_axes=(0, 0, None, None))(mean_bar, cov_bar, self.h, r)
+
+    def log_likelihood(self, innov, y):
+        """log N(y_i; ŷ_k, S_k) and d²_ki for every slot k and box y_i [M, 4] → [H, M] each."""
+        if self.layout == "blocks":
+            return blocks.log_likelihood(innov, y)
+        return jax.vmap(gaussian.log_likelihood, in_axes=(0, None))(innov, y)
+
+    def update_mean(self, mean_bar, innov, y):
+        """μ = μ̄ + K (y − ŷ) row by row: mean_bar [H, n], innov of the same H rows, y [H, 4].
+
+        The updated covariance is ``innov.cov_post`` (it does not depend on y).
+        """
+        if self.layout == "blocks":
+            return blocks.update_mean(mean_bar, innov, y)
+        return jax.vmap(gaussian.update_mean)(mean_bar, innov, y)
+
+    def observe(self, mean, cov):
+        """Each slot's box h(μ) [H, 4] and its covariance H Σ Hᵀ [H, 4, 4]."""
+        if self.layout == "blocks":
+            return blocks.observe(mean, cov)
+        return jax.vmap(gaussian.observe, in_axes=(0, 0, None))(mean, cov, self.h)
+
+    def to_dense(self, cov):
+        """Full covariances [..., n, n] from this layout's storage."""
+        if self.layout == "blocks":
+            return blocks.to_dense(cov)
+        return cov
+
+
+def _cv_f(mu, dt):
+    # F = [[I4, dt I4], [0, I4]]
+    return jnp.concatenate([mu[:4] + dt * mu[4:], mu[4:]])
+
+
+def _cv_h(mu):
+    return mu[:4]
+
+
+def white_noise_accel_q(dt, sigmas):
+    """Discrete white-noise acceleration Q for an 8-state (4 positions, 4 velocities).
+
+    Q_j = σ_j² [[dt⁴/4, dt³/2], [dt³/2, dt²]] on (position j, velocity j) (SPEC §2).
+    """
+    var = sigmas**2
+    q_pp = jnp.diag(var * dt**4 / 4)
+    q_pv = jnp.diag(var * dt**3 / 2)
+    q_vv = jnp.diag(var * dt**2)
+    return jnp.block([[q_pp, q_pv], [q_pv, q_vv]])
+
+
+def _cv_q(mu, params):
+    del mu
+    s = jnp.stack(
+        [params.accel_std_pos, params.accel_std_pos, params.accel_std_size, params.accel_std_size]
+    )
+    return white_noise_accel_q(params.dt, s)
+
+
+def _cv_r(params):
+    s = jnp.stack(
+        [params.meas_std_pos, params.meas_std_pos, params.meas_std_size, params.meas_std_size]
+    )
+    return jnp.diag(s**2)
+
+
+def _cv_init(y, params):
+    mu = jnp.concatenate([y, jnp.zeros_like(y)])
+    s = jnp.stack(
+        [params.meas_std_pos, params.meas_std_pos, params.meas_std_size, params.meas_std_size]
+        + [params.init_vel_std] * 4
+    )
+    return mu.astype(y.dtype), jnp.diag(s**2).astype(y.dtype)
+
+
+@functools.cache
+def constant_velocity(separable: bool = True) -> Model:
+    """The SPEC §2 model: state (cx, cy, w, h, v_cx, v_cy, v_w, v_h), h(μ) = μ[:4].
+
+    ``separable=True`` (default) stores covariances in the exact per-coordinate 2x2 blocks
+    (``layout="blocks"``, `mhekf_jax.core.blocks`); ``separable=False`` stores full 8x8
+    matrices with Jacobians by `jax.jacfwd` (``layout="dense"``), with the same results.
+
+    Example:
+        >>> m = constant_velocity()
+        >>> m.f(jnp.arange(8.0), 1.0).tolist()[:4]
+        [4.0, 6.0, 8.0, 10.0]
+    """
+    name = "constant_velocity" if separable else "constant_velocity_general"
+    return Model(name, _cv_f, _cv_h, _cv_q, _cv_r, _cv_init, 8, "blocks" if separable else "dense")
+
+
+_MIN_SIZE = 1.0  # px: sizes below this are floored before taking logs at birth
+
+
+def _ls_h(mu):
+    return jnp.concatenate([mu[:2], jnp.exp(mu[2:4])])
+
+
+def _ls_q(mu, params):
+    # accel_std_size is in px / frame²; divide by the current size for log units.
+    size = jnp.maximum(jnp.exp(mu[2:4]), _MIN_SIZE)
+    s = jnp.concatenate(
+        [jnp.stack([params.accel_std_pos, params.accel_std_pos]), params.accel_std_size / size]
+    )
+    return white_noise_accel_q(params.dt, s)
+
+
+def _ls_init(y, params):
+    size = jnp.maximum(y[2:4], _MIN_SIZE)
+    mu = jnp.concatenate([y[:2], jnp.log(size), jnp.zeros(4, y.dtype)])
+    pos = jnp.stack([params.meas_std_pos, params.meas_std_pos])
+    s = jnp.concatenate(
+        [pos, params.meas_std_size / size, jnp.stack([params.init_vel_std] * 2),
+         params.init_vel_std / size]
+    )
+    return mu.astype(y.dtype), jnp.diag(s**2).astype(y.dtype)
+
+
+@functools.cache
+def log_size() -> Model:
+    """Nonlinear model: state (cx, cy, log w, log h, v_cx, v_cy, v_logw, v_logh).
+
+    Motion is constant velocity in that state; the measurement
+    h(μ) = (cx, cy, exp(log w), exp(log h)) is nonlinear, so boxes keep a positive size and
+    the filter's H = ∂h/∂μ varies with the state. Size noise is converted to log units by the
+    current size (first order).
+
+    Example:
+        >>> m = log_size()
+        >>> [round(v, 3) for v in m.h(jnp.array([1.0, 2.0, 0.0, 0.0, 0, 0, 0, 0])).tolist()]
+        [1.0, 2.0, 1.0, 1.0]
+    """
+    return Model("log_size", _cv_f, _ls_h, _ls_q, _cv_r, _ls_init, 8, "dense")
+
+
+def custom(f: Callable, h: Callable, name: str = "custom", process_noise=None, meas_noise=None,
+           init=None) -> Model:
+    """A user model from a pair of JAX functions ``f(mu, dt)`` and ``h(mu)`` on an 8-state.
+
+    Noise and birth default to the constant-velocity ones; Jacobians come from `jax.jacfwd`.
+    Build it once and reuse it: a new Model object means a new compilation.
+
+    Example:
+        >>> m = custom(lambda mu, dt: mu.at[:4].add(dt * mu[4:]), lambda mu: mu[:4])
+        >>> m.name
+        'custom'
+    """
+    return Model(
+        name,
+        f,
+        h,
+        process_noise or _cv_q,
+        meas_noise or _cv_r,
+        init or _cv_init,
+        8,
+        "dense",
+    )
+
+
+MODELS = {"constant_velocity": constant_velocity, "cv": constant_velocity, "log_size": log_size}
+
+
+def get_model(model) -> Model:
+    """A `Model` from None (constant velocity), a name, or a Model."""
+    if model is None:
+        return constant_velocity()
+    if isinstance(model, Model):
+        return model
+    if isinstance(model, str) and model in MODELS:
+        return MODELS[model]()
+    raise ValueError(f"model must be a Model or one of {sorted(MODELS)}, got {model!r}")

@@ -1,0 +1,205 @@
+"""Appearance (issue 6 part 4): colour-histogram embeddings, templates, the cosine term."""
+
+from __future__ import annotations
+
+import doctest
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import IMAGE, random_dets
+
+import mhekf_jax as mk
+from mhekf_jax import reference
+from mhekf_jax.analysis import appearance
+from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.models import constant_velocity
+from mhekf_jax.io import load_detections, save_detections
+
+FIELDS = ("map_box", "map_cov", "mixture_box", "mixture_cov", "weights", "log_evidence")
+
+
+def with_random_embeddings(dets: Detections, seed: int, dim: int = 6) -> Detections:
+    """Random non-negative embeddings: the target slot shares one direction, others vary."""
+    rng = np.random.default_rng(seed)
+    e = rng.uniform(0, 1, (dets.num_frames, dets.max_detections, dim))
+    e[rng.uniform(size=e.shape[:2]) < 0.1] = 0.0  # some zero embeddings (cosine 0)
+    return dets.with_embeddings(e)
+
+
+# -- colour histograms ---------------------------------------------------------------------
+
+
+def test_module_doctests():
+    res = doctest.testmod(appearance, optionflags=doctest.ELLIPSIS)
+    assert res.failed == 0 and res.attempted > 0
+
+
+def test_color_histograms_shape_norm_padding_and_empty_crop():
+    pytest.importorskip("cv2")
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (48, 64, 3), dtype=np.uint8) for _ in range(3)]
+    d = Detections.from_frames(
+        [([[20, 20, 10, 12], [40, 30, 8, 8]], [0.9, 0.5]), ([[500, 500, 5, 5]], [0.8]), ([], [])],
+        image_size=(64, 48),
+    )
+    for space in appearance.COLOR_SPACES:
+        e = appearance.color_histograms(iter(frames), d, bins=4, space=space)
+        assert e.shape == (3, 2, 64)
+        np.testing.assert_allclose(np.linalg.norm(e[0], axis=-1), 1.0)
+        assert (e[1] == 0).all()  # box outside the image, and a padding slot
+        assert (e[2] == 0).all()
+        assert (e >= 0).all()
+    with pytest.raises(ValueError, match="frames"):
+        appearance.color_histograms(frames[:2], d)
+    with pytest.raises(ValueError, match="space"):
+        appearance.color_histograms(frames, d, space="rgbx")
+    d2 = appearance.attach_color_histograms(d, frames, bins=2)
+    assert d2.embeddings.shape == (3, 2, 8) and d.embeddings is None
+
+
+# -- Detections / io -------------------------------------------------------------------------
+
+
+def test_embeddings_are_pytree_leaves_validated_and_sliced():
+    dets, _ = random_dets(0, num_frames=5, num_det=3)
+    assert len(jax.tree.leaves(dets)) == 3 and dets.embeddings is None
+    e = np.ones((5, 3, 4))
+    e[~dets.valid] = np.nan  # padding content is ignored and zeroed
+    d = dets.with_embeddings(e)
+    leaves = jax.tree.leaves(d)
+    assert len(leaves) == 4 and leaves[3].shape == (5, 3, 4)
+    assert np.isfinite(d.embeddings).all() and (d.embeddings[~dets.valid] == 0).all()
+    back = jax.tree.map(lambda a: a, d)
+    np.testing.assert_array_equal(back.embeddings, d.embeddings)
+    assert d.slice_frames(1, 3).embeddings.shape == (2, 3, 4)
+    bad = np.ones((5, 3, 4))
+    t, i = np.argwhere(dets.valid)[0]
+    bad[t, i, 2] = np.inf
+    with pytest.raises(ValueError, match=f"frame {t}, detection {i}: field 'embeddings'"):
+        dets.with_embeddings(bad)
+    with pytest.raises(ValueError, match="shape"):
+        dets.with_embeddings(np.ones((5, 2, 4)))
+    d3 = Detections.from_arrays(dets.boxes, dets.scores, dets.valid, image_size=IMAGE,
+                                embeddings=np.ones((5, 3, 4)))
+    assert d3.embeddings.shape == (5, 3, 4)
+
+
+def test_npz_round_trip_with_and_without_embeddings(tmp_path):
+    dets, _ = random_dets(1, num_frames=6, num_det=2)
+    d = with_random_embeddings(dets, 1, dim=5)
+    back = load_detections(save_detections(d, tmp_path / "e.npz"))
+    np.testing.assert_array_equal(back.embeddings, d.embeddings)
+    longer = load_detections(tmp_path / "e.npz", num_frames=8)
+    assert longer.embeddings.shape == (8, 2, 5) and (longer.embeddings[6:] == 0).all()
+    old = load_detections(save_detections(dets, tmp_path / "old.npz"))
+    assert old.embeddings is None
+    with np.load(tmp_path / "old.npz") as z:
+        assert "embeddings" not in z.files
+
+
+# -- the filter ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "model, init", [(None, False), (None, True), (constant_velocity(separable=False), True)]
+)
+def test_zero_weight_is_bit_identical_to_no_embeddings(model, init):
+    dets, gt = random_dets(3, num_frames=15, num_det=5)
+    d = with_random_embeddings(dets, 3)
+    p = mk.Params.default(IMAGE).replace(max_misses=4.0)
+    kw = dict(capacity=8, model=model, init_box=gt[0] if init else None)
+    a, b = mk.track(dets, p, **kw), mk.track(d, p, **kw)
+    for name in mk.Track._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
+
+
+def compare(dets, params, **kw):
+    got = mk.track(dets, params, **kw)
+    want = reference.track(dets, params, **kw)
+    for name in ("tracking", "n_active", "parent", "det_index"):
+        np.testing.assert_array_equal(np.asarray(getattr(got, name)), getattr(want, name))
+    for name in FIELDS:
+        np.testing.assert_allclose(
+            np.asarray(getattr(got, name)), getattr(want, name),
+            rtol=1e-8, atol=1e-8, equal_nan=True, err_msg=name,
+        )
+    return got, want
+
+
+@pytest.mark.parametrize(
+    "assoc, model, init",
+    [("pda", None, False), ("pda", None, True), ("paper", None, True),
+     ("pda", constant_velocity(separable=False), True)],
+)
+def test_appearance_matches_reference(x64, assoc, model, init):
+    dets, gt = random_dets(11, num_frames=6 if model is not None else 14, num_det=5)
+    d = with_random_embeddings(dets, 11)
+    p = mk.Params.default(IMAGE).replace(
+        appearance_weight=5.0, template_rate=0.3, prune_threshold=1e-5, max_misses=3.0,
+        max_hypotheses=6.0,
+    )
+    got, _ = compare(d, p, capacity=8, assoc=assoc, model=model,
+                     init_box=gt[0] if init else None)
+    plain = mk.track(dets, p, capacity=8, assoc=assoc, model=model,
+                     init_box=gt[0] if init else None)
+    assert not np.allclose(np.asarray(got.weights), np.asarray(plain.weights))  # it matters
+
+
+def test_appearance_matches_reference_n_scan_and_empty_frames(x64):
+    dets, gt = random_dets(5, num_frames=15, num_det=3, pad=2, p_valid=0.5)
+    d = with_random_embeddings(dets, 5, dim=3)
+    p = mk.Params.default(IMAGE).replace(appearance_weight=-2.0, gate=30.0)
+    compare(d, p, capacity=6, n_scan=2)
+    compare(d, p, capacity=6, init_box=gt[0])
+
+
+def test_appearance_picks_the_look_alike_with_the_right_colour(x64):
+    # The target sits still; from frame 1 two detections flank it at equal distance, one
+    # with the target's embedding, one with another: the weight decides the MAP.
+    t_len = 6
+    boxes = np.zeros((t_len, 2, 4))
+    boxes[:, 0] = [100, 100, 20, 40]
+    boxes[1:, 0] = [90, 100, 20, 40]
+    boxes[1:, 1] = [110, 100, 20, 40]
+    valid = np.ones((t_len, 2), bool)
+    valid[0, 1] = False
+    emb = np.zeros((t_len, 2, 2))
+    emb[:, 0] = [0.0, 1.0]  # the target's colour ...
+    emb[1:, 0] = [1.0, 0.0]  # ... moves to slot 1 (a different box) from frame 1
+    emb[1:, 1] = [0.0, 1.0]
+    emb[0, 0] = [0.0, 1.0]
+    d = Detections.from_arrays(boxes, np.full((t_len, 2), 0.9), valid, image_size=IMAGE,
+                               embeddings=emb)
+    p = mk.Params.default(IMAGE)
+    off = mk.track(d, p, capacity=8)
+    on = mk.track(d, p.replace(appearance_weight=10.0), capacity=8)
+    assert int(np.asarray(off.det_index)[-1, 0]) == 0  # a tie: the lower slot wins
+    assert int(np.asarray(on.det_index)[-1, 0]) == 1
+    assert np.asarray(on.map_box)[-1, 0] > 100 > np.asarray(off.map_box)[-1, 0]
+    compare(d, p.replace(appearance_weight=10.0), capacity=8)
+
+
+def test_weight_is_traced_vmapped_and_differentiable():
+    dets, gt = random_dets(2, num_frames=6, num_det=3)
+    d = with_random_embeddings(dets, 2)
+    base = mk.Params.default(IMAGE)
+    grid, settings = mk.grid_params(base, {"appearance_weight": [0.0, 3.0]})
+    many = jax.vmap(lambda q: mk.track(d, q, capacity=8).log_evidence)(grid)
+    assert settings[1] == {"appearance_weight": 3.0}
+    assert not np.allclose(np.asarray(many[0]), np.asarray(many[1]))  # the weight is live
+
+    def total(w):
+        return jnp.sum(mk.track(d, base.replace(appearance_weight=w), capacity=8).log_evidence)
+
+    g = jax.grad(total)(jnp.asarray(1.0))
+    assert np.isfinite(float(g))
+
+
+def test_params_from_dict_fills_appearance_fields():
+    values = mk.Params.default().to_dict()
+    for k in ("appearance_weight", "template_rate"):
+        values.pop(k)
+    p = mk.Params.from_dict(values)
+    assert float(p.appearance_weight) == 0.0 and float(p.template_rate) == pytest.approx(0.1)

@@ -1,0 +1,76 @@
+"""Gradient tuning (mhekf_jax.fit): finite gradients, decreasing loss, positive parameters."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mhekf_jax as mk
+from mhekf_jax.analysis.fit import adam_init, adam_update, fit, tracking_loss
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=30)
+    start = mk.Params.default(dets.image_size).replace(meas_std_pos=30.0, accel_std_pos=0.3)
+    return dets, gt, start
+
+
+def test_evidence_fit_decreases_loss_with_finite_gradients_and_positive_params(scenario):
+    dets, gt, start = scenario
+    res = fit(dets, start, steps=8, learning_rate=0.1, capacity=8, init_box=gt[0])
+    assert np.isfinite(res.grad_norm).all() and (res.grad_norm > 0).all()
+    assert res.loss[-1] < res.loss[0]
+    np.testing.assert_allclose(res.log_evidence, -res.loss, rtol=1e-6)
+    for k, v in res.history.items():
+        assert len(v) == 9 and np.isfinite(v).all() and (v > 0).all(), k
+        assert float(getattr(res.params, k)) > 0
+    assert res.num_evaluations == 9 and res.filter_runs == 9
+    assert res.loss[res.best_step] == res.loss.min()
+    assert np.isnan(res.tracking_loss).all()
+
+
+def test_ground_truth_fit_on_two_sequences_decreases_tracking_loss(scenario):
+    dets, gt, start = scenario
+    other, gt2 = mk.synthetic.make_scenario("occlusion", seed=1, num_frames=24)
+    res = fit(
+        [dets, other],
+        start,
+        steps=6,
+        learning_rate=0.1,
+        capacity=8,
+        init_box=[gt[0], gt2[0]],
+        gt=[gt, gt2],
+        fields=["meas_std_pos", "accel_std_pos", "clutter_density"],
+        schedule="cosine",
+    )
+    assert res.tracking_loss[-1] < res.tracking_loss[0]
+    np.testing.assert_allclose(res.loss, res.tracking_loss, rtol=1e-6)  # w_ev = 0 with gt
+    assert res.filter_runs == 2 * res.num_evaluations
+    assert np.isfinite(res.grad_norm).all()
+
+
+def test_fit_rejects_bad_fields_and_params(scenario):
+    dets, gt, start = scenario
+    with pytest.raises(ValueError, match="unknown"):
+        fit(dets, start, steps=1, fields=["speed"])
+    with pytest.raises(ValueError, match="positive"):
+        fit(dets, start, steps=1, fields=["gate"])  # inf: no log
+    with pytest.raises(ValueError, match="unbatched"):
+        fit(dets, start.stack(2), steps=1)
+    with pytest.raises(ValueError, match="clutter_density cannot be fitted by the evidence"):
+        fit(dets, start, steps=1, fields=["clutter_density"])
+    with pytest.raises(ValueError, match="schedule"):
+        fit(dets, start, steps=1, schedule="linear")
+
+
+def test_adam_moves_against_the_gradient_and_tracking_loss_is_zero_on_truth():
+    x = {"a": jnp.array(1.0), "b": jnp.array(-2.0)}
+    d, s = adam_update({"a": jnp.array(3.0), "b": jnp.array(-0.5)}, adam_init(x), 0.01)
+    assert float(d["a"]) < 0 < float(d["b"]) and int(s.count) == 1
+    gt = np.array([[50.0, 50, 20, 20], [np.nan] * 4, [60, 55, 20, 30]])
+    loss, n = tracking_loss(jnp.asarray(gt), jnp.asarray(gt))
+    assert float(loss) == pytest.approx(0.0, abs=1e-6) and int(n) == 2
+    worse, _ = tracking_loss(jnp.asarray(gt) + 5.0, jnp.asarray(gt))
+    assert float(worse) > 0.1

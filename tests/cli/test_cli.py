@@ -1,0 +1,274 @@
+"""The `mhekf` command driven as a user drives it: subprocesses, exit codes, one-line errors.
+
+Every subprocess pays for a JAX import (seconds on a loaded 2-core machine), so the
+subprocess tests are `track` and one case of each kind of bad input; render, eval, detect and
+the remaining option checks call `cli.main` in-process, which is the same code minus the
+process boundary.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cv2")
+
+import mhekf_jax as mk  # noqa: E402
+from mhekf_jax import cli  # noqa: E402
+from mhekf_jax.io import save_detections  # noqa: E402
+from mhekf_jax.io.tracks import load_track, save_track  # noqa: E402
+from mhekf_jax.viz.video import open_video, write_video  # noqa: E402
+
+OTB = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "otb-crossing"
+T, SIZE = 16, (160, 120)
+
+
+def mhekf(*args):
+    return subprocess.run([sys.executable, "-m", "mhekf_jax", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """A small sequence on disk: detections, a matching video, OTB-style ground truth.
+
+    The same shapes (T, M = 6, capacity 8) as in test_trackio and test_render, so the
+    in-process runs share one compilation.
+    """
+    d = tmp_path_factory.mktemp("seq")
+    dets, gt = mk.synthetic.make_scenario("clutter", seed=3, num_frames=T, image_size=SIZE,
+                                          max_detections=6)
+    save_detections(dets, d / "dets.npz")
+    write_video(d / "video.mp4", (np.full((SIZE[1], SIZE[0], 3), 90, np.uint8) for _ in range(T)),
+                fps=10)
+    xywh = np.concatenate([gt[:, :2] - gt[:, 2:] / 2, gt[:, 2:]], 1)
+    (d / "gt.txt").write_text("".join("\t".join(f"{v:.3f}" for v in r) + "\n" for r in xywh))
+    (d / "fake.mp4").write_text("not a video\n")
+    (d / "bad.npz").write_bytes(b"PK\x03\x04 this is no zip archive")
+    (d / "bad.json").write_text('{"format": "mhekf-track", "frames": [{"tracking": "yes"}]}')
+    save_track(mk.track(dets, capacity=8, init_box=gt[0]), d / "track.json")
+    return d
+
+
+def run(argv, capsys):
+    """``cli.main`` in-process as the entry point runs it: (exit status, stdout, stderr)."""
+    try:
+        rc = cli.main([str(a) for a in argv])
+    except SystemExit as e:  # argparse: --help, usage errors
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+# --------------------------------------------------------------------------------------------
+# the pipeline, as a user runs it
+
+
+def test_track_writes_json_with_the_settings_used(files, tmp_path):
+    res = mhekf("track", files / "dets.npz", "-o", tmp_path / "track.json", "--capacity", "8",
+                "--set", "meas_std_pos=3", "--init-from-gt", files / "gt.txt")
+    assert res.returncode == 0, res.stderr
+    rec = load_track(tmp_path / "track.json")
+    assert rec.num_frames == T and rec.tracking.all()
+    assert rec.metadata["capacity"] == 8 and rec.metadata["params"]["meas_std_pos"] == 3.0
+    assert "tracking in 16" in res.stdout and "mhekf track:" in res.stderr
+
+
+def test_render_writes_a_side_by_side_mp4_and_a_trajectory(files, capsys):
+    d = files
+    rc, out, err = run(["render", d / "video.mp4", d / "dets.npz", d / "track.json", "-o",
+                        d / "overlay.mp4", "--side-by-side", "--gt", d / "gt.txt",
+                        "--trajectory", d / "traj.png", "--scale", "1"], capsys)
+    assert rc == 0, err
+    video = open_video(d / "overlay.mp4")
+    assert video.size == (2 * SIZE[0], SIZE[1]) and sum(1 for _ in video) == T
+    assert (d / "traj.png").stat().st_size > 1000
+    assert "rendering 16/16 frames" in err and "overlay.mp4: 16 frames" in out
+
+
+def test_render_scales_small_videos_up_by_default(files, tmp_path, capsys):
+    d = files
+    rc, _, err = run(["render", d / "video.mp4", d / "dets.npz", d / "track.json", "-o",
+                      tmp_path / "o.mp4", "-q"], capsys)
+    assert rc == 0, err
+    assert open_video(tmp_path / "o.mp4").size == (4 * SIZE[0], 4 * SIZE[1])  # 120 px -> 480
+
+
+def test_eval_prints_and_saves_auc_precision_and_iou(files, capsys):
+    d = files
+    rc, out, err = run(["eval", d / "track.json", "--gt", d / "gt.txt", "--dets", d / "dets.npz",
+                        "--json", d / "scores.json"], capsys)
+    assert rc == 0, err
+    for word in ("success AUC", "precision@20px", "mean IoU", "raw detector", "MHEKF"):
+        assert word in out
+    scores = json.loads((d / "scores.json").read_text())
+    assert 0 < scores["MHEKF (MAP track)"]["auc"] <= 1 and scores["gt_frames"] == T
+
+
+@pytest.mark.parametrize("suffix", [".txt", ".csv"])
+def test_track_formats_from_the_extension_load_back(files, capsys, suffix):
+    out = files / f"track{suffix}"
+    rc, _, err = run(["track", files / "dets.npz", "-o", out, "-q", "--capacity", "8",
+                      "--init-box", "10,10,20,30"], capsys)
+    assert rc == 0, err
+    assert load_track(out, num_frames=T).num_frames == T
+
+
+@pytest.mark.skipif(not (OTB / "img").is_dir(), reason="shared OTB data not present")
+def test_detect_with_an_offline_detector_on_otb_frames(tmp_path, capsys):
+    rc, out, err = run(["detect", OTB / "img", "--query", "person", "--detector", "hog",
+                        "--max-frames", "2", "-o", tmp_path / "d.npz", "-q"], capsys)
+    assert rc == 0, err
+    dets = mk.load_detections(tmp_path / "d.npz")
+    assert dets.num_frames == 2 and dets.image_size == (360, 240) and dets.detector
+
+
+def test_an_unavailable_detector_is_a_runtime_failure(files, monkeypatch, capsys):
+    import mhekf_jax.detect as detect
+
+    def unavailable(*args, **kwargs):
+        raise detect.DetectorUnavailable("OWLv2 weights are not available offline: pass "
+                                         "--model-id /path/to/owlv2.")
+
+    monkeypatch.setattr(detect, "make_detector", unavailable)
+    rc, _, err = run(["detect", files / "video.mp4", "--query", "x", "--detector", "owlv2",
+                      "-o", files / "d.npz"], capsys)
+    assert rc == 1 and err.strip().splitlines()[-1].startswith("mhekf detect: error: OWLv2")
+    assert not (files / "d.npz").exists()
+
+
+def test_an_unwritable_output_is_a_runtime_failure(files, capsys):
+    rc, _, err = run(["track", files / "dets.npz", "-o", files / "dets.npz" / "t.json", "-q"],
+                     capsys)
+    assert rc == 1 and len(err.strip().splitlines()) == 1
+    assert err.startswith("mhekf track: error:")
+
+
+# --------------------------------------------------------------------------------------------
+# bad input: one line, exit status 2, no traceback. One subprocess per kind, started together.
+
+BAD = {
+    "missing-file": (["track", "{d}/nope.npz", "-o", "{d}/t.json"], "not found"),
+    "malformed-detections": (["track", "{d}/bad.npz", "-o", "{d}/t.json"],
+                             "cannot load detections"),
+    "unreadable-video": (["render", "{d}/fake.mp4", "{d}/dets.npz", "{d}/track.json", "-o",
+                          "{d}/o.mp4"], "cannot read video"),
+    "unknown-option-value": (["detect", "{d}/video.mp4", "--query", "x", "--detector", "yolo",
+                              "-o", "{d}/d.npz"], "invalid choice: 'yolo'"),
+    "bad-set-name": (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--set", "nope=1"],
+                     "unknown parameter 'nope'"),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD))
+def test_bad_input_is_one_line_naming_the_problem(files, name):
+    args, match = BAD[name]
+    res = mhekf(*(a.format(d=files) for a in args))
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2, res.stderr
+    assert len(lines) == 1 and "Traceback" not in res.stderr
+    assert lines[0].startswith(f"mhekf {args[0]}: error:") and match in lines[0], lines[0]
+    assert res.stdout == ""
+    assert not list(files.glob(".*.tmp*"))  # no temporary file left behind
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["track", "{d}/dets.npz", "-o", "{d}/t.xml"], "must end in .json, .txt, .csv"),
+        (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--init-box", "1,2,3"], "x,y,w,h"),
+        (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--capacity", "0"], "positive integer"),
+        (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--set", "gate=-1"], "must be > 0"),
+        (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--set", "gate"], "name=value"),
+        (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--assoc", "nn"], "invalid choice"),
+        (["demo", "--size", "big"], "WxH"),
+        (["render", "{d}/video.mp4", "{d}/dets.npz", "{d}/track.json", "-o", "{d}/o.gif"],
+         "must end in .mp4"),
+        (["detect", "{d}/video.mp4", "--query", "x", "--detector", "hog", "--resize", "huge",
+          "-o", "{d}/d.npz"], "--resize"),
+        (["eval", "{d}/nope.json", "--gt", "{d}/gt.txt"], "track file not found"),
+        (["eval", "{d}/bad.json", "--gt", "{d}/gt.txt"], "malformed track"),
+        (["eval", "{d}/bad.json", "--gt", "{d}/nope.txt"], "ground truth not found"),
+        (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--set", "gate=wide"], "expected a number"),
+        (["track", "{d}/dets.npz"], "required: -o"),
+        (["detect", "{d}/nope.mp4", "--query", "x", "--detector", "hog", "-o", "{d}/d.npz"],
+         "video not found"),
+        (["track", "{d}/gt.txt", "-o", "{d}/t.json"], "cannot load detections"),
+        (["eval", "{d}/bad.json", "--gt", "{d}/bad.npz"], "bad ground truth"),
+    ],
+)
+def test_more_bad_input_exits_2_with_one_line(files, capsys, argv, match):
+    rc, out, err = run([a.format(d=files) for a in argv], capsys)
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1, err
+    assert lines[0].startswith(f"mhekf {argv[0]}: error:") and match in lines[0], lines[0]
+
+
+def test_no_command_is_a_usage_error(capsys):
+    rc, _, err = run([], capsys)
+    assert rc == 2 and err.startswith("mhekf: error: a command is required")
+
+
+def test_render_refuses_detections_of_another_length(files, tmp_path, capsys):
+    dets, _ = mk.synthetic.make_scenario("easy", seed=0, num_frames=5, image_size=SIZE)
+    save_detections(dets, tmp_path / "short.npz")
+    rc, _, err = run(["render", files / "video.mp4", tmp_path / "short.npz",
+                      files / "track.json", "-o", tmp_path / "o.mp4"], capsys)
+    assert rc == 2 and "frames" in err
+    assert not (tmp_path / "o.mp4").exists()
+
+
+@pytest.mark.parametrize("command", ["demo", "detect", "track", "render", "eval"])
+def test_every_subcommand_has_help_with_an_example(capsys, command):
+    rc, out, _ = run([command, "--help"], capsys)
+    assert rc == 0
+    assert out.startswith(f"usage: mhekf {command}") and f"example:\n  mhekf {command}" in out
+
+
+def test_sweep_is_registered():
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    assert {"demo", "detect", "track", "render", "eval", "sweep"} <= set(sub.choices)
+
+
+def test_parse_set_reads_inf_and_refuses_nan():
+    assert cli.parse_set(["max_misses=inf", "prune_threshold=1e-3"]) == {
+        "max_misses": float("inf"), "prune_threshold": 1e-3}
+    with pytest.raises(cli.CLIError, match="gate"):
+        cli.parse_set(["gate=nan"])
+
+
+def test_docstring_examples_run():
+    import doctest
+
+    from mhekf_jax import cli as module
+
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_track_multi_query_file_writes_one_track_per_query(files, tmp_path, capsys):
+    from mhekf_jax.analysis import multi
+
+    a, _ = mk.synthetic.make_scenario("clutter", seed=3, num_frames=T, image_size=SIZE,
+                                      max_detections=6)
+    b, _ = mk.synthetic.make_scenario("easy", seed=4, num_frames=T - 4, image_size=SIZE,
+                                      max_detections=6)
+    stacked = multi.stack_detections([a, b], queries=["person", "black hat"])
+    multi.save_multi_detections(stacked, tmp_path / "multi.npz")
+    rc, out, err = run(["track", tmp_path / "multi.npz", "-o", tmp_path / "t.json",
+                        "--capacity", "8", "-q"], capsys)
+    assert rc == 0, err
+    one = load_track(tmp_path / "t.person.json")
+    two = load_track(tmp_path / "t.black-hat.json")
+    assert len(one.map_box) == T and len(two.map_box) == T - 4
+    want = mk.track(b, capacity=8)
+    np.testing.assert_allclose(two.map_box, np.asarray(want.map_box), atol=1e-3, equal_nan=True)
+    rc, _, err = run(["track", tmp_path / "multi.npz", "-o", tmp_path / "x.json",
+                      "--init-box", "1,2,3,4"], capsys)
+    assert rc == 2 and "multi-query" in err
