@@ -38,7 +38,7 @@ import jax  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
 from mhekf_jax import metrics  # noqa: E402
-from mhekf_jax.analysis import appearance
+from mhekf_jax.analysis import appearance  # noqa: E402
 from mhekf_jax.analysis.sweep import single_target  # noqa: E402
 from mhekf_jax.data.groundtruth import load_groundtruth  # noqa: E402
 from mhekf_jax.io import atomic_write_text, load_detections  # noqa: E402

@@ -9,7 +9,7 @@ Sections:
 1. MOT15 TUD-Campus / TUD-Stadtmitte, single-target protocol: for each ground-truth id present
    in >= 40 frames, start from its first ground-truth box (``init_box``) on the frames it spans;
    every detection of the frame is a measurement (the other people are real distractors).
-2. Tuning on TUD-Campus only: a 10,000-setting sweep (`mhekf_jax.analysis.sweep.sweep`) over the five
+2. Tuning on TUD-Campus only: a 10,000-setting sweep (`mhekf_jax.sweep`) over the five
    Campus targets; the chosen setting is the one with the best *neighbourhood* mean AUC (the
    setting and its grid neighbours, one step along each axis), a rule fixed before looking at
    Stadtmitte, which is then reported untouched. The plain argmax is reported beside it.
@@ -50,7 +50,7 @@ import mhekf_jax as mk  # noqa: E402
 from mhekf_jax import metrics  # noqa: E402
 from mhekf_jax.analysis.sweep import METRICS, SweepCase, single_target, sweep  # noqa: E402
 from mhekf_jax.data.groundtruth import load_groundtruth, mot_track_lengths  # noqa: E402
-from mhekf_jax.eval import baselines
+from mhekf_jax.eval import baselines  # noqa: E402
 from mhekf_jax.io import atomic_path, atomic_write_text, load_detections  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"

@@ -27,7 +27,7 @@ package attribute works whether it resolves to this module or to the function), 
 
 Example:
     >>> import mhekf_jax as mk
-    >>> from mhekf_jax.sweep import sweep
+    >>> from mhekf_jax.analysis.sweep import sweep
     >>> dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=30)
     >>> res = sweep(dets, gt, {"meas_std_pos": [4.0, 8.0], "gate": [16.0, float("inf")]},
     ...             capacity=8, init_box=gt[0])

@@ -8,7 +8,7 @@
 
 ``grid.json`` maps Params field names to lists of values, e.g. ``{"meas_std_pos": [2, 4, 8],
 "gate": [9, 16, 1e9]}``; the sweep runs their full product. ``GT`` is any ground truth
-`mhekf_jax.groundtruth.load_groundtruth` reads (``--id`` picks the MOT track id).
+`mhekf_jax.data.groundtruth.load_groundtruth` reads (``--id`` picks the MOT track id).
 ``--init-box`` is the target's top-left box in frame 0; ``--init-from-gt`` starts from the
 first ground-truth box and keeps only the frames the ground truth spans (the single-target
 protocol). Writes ``OUTDIR/sweep_results.md`` and ``.csv`` (best first) and, with
@@ -46,8 +46,15 @@ class UsageError(Exception):
     """Bad combination of arguments (exit 2)."""
 
 
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Add the ``sweep`` sub-command to an ``argparse`` subparsers object and return it."""
+def add_parser(
+    subparsers, common: argparse.ArgumentParser | None = None
+) -> argparse.ArgumentParser:
+    """Add the ``sweep`` sub-command to an ``argparse`` subparsers object and return it.
+
+    ``run`` becomes its handler (``func``). ``common`` (the options `mhekf_jax.cli.main` gives
+    every command) is accepted for the same signature as the other sub-commands, and not used:
+    ``sweep`` prints no progress, so it has no ``--quiet``.
+    """
     p = subparsers.add_parser(
         "sweep",
         help="sweep filter parameters against ground truth (table + heatmap)",
@@ -83,6 +90,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=int, default=2048, help="settings per compiled call")
     p.add_argument("--top", type=int, default=None, help="rows of the markdown table (all)")
     p.add_argument("-o", "--output", default=".", metavar="OUTDIR", help="output folder")
+    p.set_defaults(func=run)
     return p
 
 
@@ -282,7 +290,7 @@ def _run(args) -> int:
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry point (``python -m mhekf_jax.sweep_cli``)."""
+    """Stand-alone entry point: a parser with only ``sweep`` (no `configure_process`)."""
     parser = argparse.ArgumentParser(prog="mhekf")
     sub = parser.add_subparsers(dest="command", required=True)
     add_parser(sub)

@@ -9,7 +9,8 @@ A `Model` is static configuration: the filter takes the Jacobians of ``f`` and `
 - ``process_noise(mu, params) -> Q`` [n, n] and ``meas_noise(params) -> R`` [4, 4].
 - ``init(y, params) -> (mu, P0)``: the birth state of a detection box y (SPEC §3 "Birth").
 
-`constant_velocity()` is the default (the SPEC's linear model, in the exact 2x2-block layout); `log_size()` keeps log-width
+`constant_velocity()` is the default (the SPEC's linear model, in the exact 2x2-block
+layout); `log_size()` keeps log-width
 and log-height in the state so boxes stay positive. `custom(f, h)` wraps a user's pair of
 functions with the constant-velocity noise and birth of an 8-dimensional state.
 """
@@ -211,6 +212,29 @@ def constant_velocity(separable: bool = True) -> Model:
     """
     name = "constant_velocity" if separable else "constant_velocity_general"
     return Model(name, _cv_f, _cv_h, _cv_q, _cv_r, _cv_init, 8, "blocks" if separable else "dense")
+
+
+def linear_matrices(params) -> dict:
+    """The constant-velocity model's F, Q, H, R and birth covariance P0 as arrays (SPEC §2).
+
+    The same functions the filter uses (`white_noise_accel_q`, the model's R and birth), for
+    code that runs the model outside JAX: the SORT baseline (`mhekf_jax.eval.baselines`) and
+    the filterpy comparison of the benchmarks. ``params`` must be unbatched.
+
+    Example:
+        >>> import mhekf_jax as mk
+        >>> m = linear_matrices(mk.Params.default())
+        >>> m["F"].shape, m["Q"].shape, m["H"].shape, m["R"].shape, m["P0"].shape
+        ((8, 8), (8, 8), (4, 8), (4, 4), (8, 8))
+    """
+    zero = jnp.zeros(8, jnp.result_type(params.dt))
+    return {
+        "F": jax.jacfwd(_cv_f)(zero, params.dt),
+        "Q": _cv_q(zero, params),
+        "H": jax.jacfwd(_cv_h)(zero),
+        "R": _cv_r(params),
+        "P0": _cv_init(zero[:4], params)[1],
+    }
 
 
 _MIN_SIZE = 1.0  # px: sizes below this are floored before taking logs at birth

@@ -224,24 +224,15 @@ def kf(dets: Detections, params: Params | None = None, *, init_box=None, model=N
 
 
 class _KalmanBox:
-    """A constant-velocity Kalman track of one box (SPEC §2 model, NumPy, for `sort`)."""
+    """A constant-velocity Kalman track of one box (SPEC §2 model, NumPy, for `sort`).
 
-    def __init__(self, box, params: Params):
-        p = {k: float(np.asarray(v)) for k, v in params._asdict().items()}
-        dt = p["dt"]
-        self.f = np.eye(8)
-        self.f[:4, 4:] = dt * np.eye(4)
-        acc = np.array([p["accel_std_pos"]] * 2 + [p["accel_std_size"]] * 2) ** 2
-        q = np.zeros((8, 8))
-        for j in range(4):
-            q[j, j] = acc[j] * dt**4 / 4
-            q[j, j + 4] = q[j + 4, j] = acc[j] * dt**3 / 2
-            q[j + 4, j + 4] = acc[j] * dt**2
-        self.q = q
-        meas = np.array([p["meas_std_pos"]] * 2 + [p["meas_std_size"]] * 2) ** 2
-        self.r = np.diag(meas)
+    ``mats`` are the model's matrices from `mhekf_jax.core.models.linear_matrices`.
+    """
+
+    def __init__(self, box, mats: dict):
+        self.f, self.q, self.r = mats["F"], mats["Q"], mats["R"]
         self.x = np.concatenate([box, np.zeros(4)])
-        self.p = np.diag(np.concatenate([meas, np.full(4, p["init_vel_std"] ** 2)]))
+        self.p = mats["P0"].copy()
         self.misses = 0
 
     def predict(self) -> np.ndarray:
@@ -289,7 +280,10 @@ def sort(
     """
     from scipy.optimize import linear_sum_assignment
 
+    from mhekf_jax.core.models import linear_matrices
+
     params, boxes, scores, used, init_box = _setup(dets, params, init_box)
+    mats = {k: np.asarray(v, np.float64) for k, v in linear_matrices(params).items()}
     t_len = boxes.shape[0]
     out = np.full((t_len, 4), np.nan)
     det_index = np.full(t_len, -1, np.int64)
@@ -300,14 +294,14 @@ def sort(
         y = boxes[t, idx]
         if target is None:
             if t == 0 and init_box is not None:
-                target = _KalmanBox(init_box, params)
+                target = _KalmanBox(init_box, mats)
                 tracks = [target]
                 pred = init_box[None]
             elif idx.size:
                 k = int(np.argmax(scores[t, idx]))
-                target = _KalmanBox(y[k], params)
+                target = _KalmanBox(y[k], mats)
                 det_index[t] = idx[k]
-                others = [_KalmanBox(b, params) for j, b in enumerate(y) if j != k]
+                others = [_KalmanBox(b, mats) for j, b in enumerate(y) if j != k]
                 out[t] = y[k]
                 continue
             else:
@@ -329,7 +323,7 @@ def sort(
                     if r == 0:
                         det_index[t] = idx[c]
         others = [tr for tr in others if tr.misses <= max_age]
-        others += [_KalmanBox(y[c], params) for c in range(len(idx)) if c not in matched_dets]
+        others += [_KalmanBox(y[c], mats) for c in range(len(idx)) if c not in matched_dets]
         out[t] = init_box if (t == 0 and init_box is not None) else target.x[:4]
     return BaselineTrack(out, np.isfinite(out).all(-1), det_index)
 

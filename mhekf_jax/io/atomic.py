@@ -33,6 +33,7 @@ def atomic_path(path: str | os.PathLike, *, fsync: bool = True) -> Iterator[Path
 
     Example:
         >>> import tempfile
+        >>> import numpy as np
         >>> out = Path(tempfile.mkdtemp()) / "sub" / "a.npy"
         >>> with atomic_path(out) as tmp:
         ...     np.save(tmp, np.arange(3))
@@ -71,6 +72,7 @@ def atomic_open(
         fsync: as in `atomic_path`.
 
     Example:
+        >>> import json
         >>> import tempfile
         >>> out = Path(tempfile.mkdtemp()) / "a.json"
         >>> with atomic_open(out) as f:

@@ -82,7 +82,7 @@ class SceneRenderer:
     "the target" also fires on them.
 
     Example:
-        >>> from mhekf_jax.synthetic import make_world
+        >>> from mhekf_jax.data.synthetic import make_world
         >>> scene = SceneRenderer(make_world("occlusion", seed=0, num_frames=3,
         ...                                  image_size=(64, 48)))
         >>> scene.frame(0).shape, scene.frame(0).dtype
@@ -262,7 +262,8 @@ def run_demo(
         ``{"metrics": {"raw": {...}, "mhekf": {...}}, "files": {name: path}, "seconds": s,
         "num_frames": T, "image_size": (W, H)}``.
     """
-    import mhekf_jax as mk
+    from mhekf_jax.core.filter import track
+    from mhekf_jax.core.params import Params
     from mhekf_jax.data.synthetic import make_scenario
     from mhekf_jax.eval import metrics
     from mhekf_jax.io import atomic_write_text, save_detections
@@ -283,9 +284,9 @@ def run_demo(
         f"target, {cfg.num_distractors} look-alike(s), {cfg.num_occlusions} occlusion(s), "
         f"~{cfg.clutter_rate:g} clutter boxes/frame")
 
-    params = mk.Params.default(size)
+    params = Params.default(size)
     say(f"tracking with {capacity} hypothesis slots (the first call compiles)")
-    out_track = mk.track(dets, params, capacity=capacity, init_box=gt[0])
+    out_track = track(dets, params, capacity=capacity, init_box=gt[0])
     meta = {
         "image_size": list(size), "fps": dets.fps, "query": dets.query,
         "detector": dets.detector, "capacity": capacity, "assoc": "pda",

@@ -87,7 +87,7 @@ def top_detection_boxes(dets) -> np.ndarray:
     This is the naive "trust the detector" tracker the filter is compared with.
 
     Example:
-        >>> from mhekf_jax.detections import Detections
+        >>> from mhekf_jax.core.detections import Detections
         >>> d = Detections.from_frames([([[1, 1, 2, 2], [5, 5, 2, 2]], [0.4, 0.9]), ([], [])],
         ...                            image_size=(10, 10))
         >>> top_detection_boxes(d).tolist()

@@ -82,13 +82,11 @@ def test_repeated_sweep_reuses_the_executable_and_takes_batched_params(scenes, s
     np.testing.assert_array_equal(again.auc, res.auc)
 
 
-def test_the_module_is_callable_as_the_function(scenes, single, x64):
+def test_the_package_exports_the_function():
     import importlib
 
-    module = importlib.import_module("mhekf_jax.sweep")
-    d, g = scenes[0]
-    res = module(d, g, GRID, capacity=4, init_box=g[0], chunk_size=8)
-    np.testing.assert_array_equal(res.auc, single[0].auc)
+    module = importlib.import_module("mhekf_jax.analysis.sweep")
+    assert mk.sweep is module.sweep and callable(mk.sweep)
     assert module.SweepResult is SweepResult
 
 

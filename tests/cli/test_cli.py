@@ -9,6 +9,7 @@ process boundary.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +21,8 @@ pytest.importorskip("cv2")
 
 import mhekf_jax as mk  # noqa: E402
 from mhekf_jax import cli  # noqa: E402
+from mhekf_jax.cli import common  # noqa: E402
+from mhekf_jax.cli.main import COMMANDS, build_parser  # noqa: E402
 from mhekf_jax.io import save_detections  # noqa: E402
 from mhekf_jax.io.tracks import load_track, save_track  # noqa: E402
 from mhekf_jax.viz.video import open_video, write_video  # noqa: E402
@@ -53,6 +56,17 @@ def files(tmp_path_factory):
     (d / "bad.json").write_text('{"format": "mhekf-track", "frames": [{"tracking": "yes"}]}')
     save_track(mk.track(dets, capacity=8, init_box=gt[0]), d / "track.json")
     return d
+
+
+@pytest.fixture(autouse=True)
+def _keep_pjrt_nproc():
+    """In-process `main` sets PJRT_NPROC for track and demo (`cli.process`): put it back."""
+    before = os.environ.get("PJRT_NPROC")
+    yield
+    if before is None:
+        os.environ.pop("PJRT_NPROC", None)
+    else:
+        os.environ["PJRT_NPROC"] = before
 
 
 def run(argv, capsys):
@@ -231,23 +245,73 @@ def test_every_subcommand_has_help_with_an_example(capsys, command):
 
 
 def test_sweep_is_registered():
-    parser = cli.build_parser()
+    parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    assert {"demo", "detect", "track", "render", "eval", "sweep"} <= set(sub.choices)
+    assert list(sub.choices) == ["demo", "detect", "track", "render", "eval", "sweep"]
+    assert [m.__name__.rsplit(".", 1)[1] for m in COMMANDS] == list(sub.choices)
+    for module in COMMANDS:  # one module per sub-command, its `run` the handler
+        assert sub.choices[module.__name__.rsplit(".", 1)[1]].get_default("func") is module.run
+
+
+def test_sweep_runs_through_main(capsys):
+    import jax.numpy as jnp
+
+    jnp.zeros(()).block_until_ready()  # JAX has started: `main` cannot add devices to pytest
+    rc, out, _ = run(["sweep", "--help"], capsys)
+    assert rc == 0 and out.startswith("usage: mhekf sweep") and "--grid GRID" in out
+    rc, _, err = run(["sweep", "d.npz", "--gt", "g.txt", "--grid", "g.json", "--capacity", "0"],
+                     capsys)
+    assert rc == 2 and err == "mhekf sweep: error: --capacity must be >= 1, got 0\n"
+
+
+def test_version_names_the_package_and_the_topk_backend(capsys):
+    rc, out, err = run(["--version"], capsys)
+    assert rc == 0 and err == ""
+    assert out.splitlines() == [f"mhekf-jax {mk.__version__}", mk.topk_backend()]
+    assert out.splitlines()[1].startswith("top-k: ")
+
+
+@pytest.mark.parametrize("traceback", [False, True])
+def test_a_runtime_failure_is_one_line_unless_a_traceback_is_asked_for(monkeypatch, capsys,
+                                                                       traceback):
+    from mhekf_jax import settings
+    from mhekf_jax.cli import eval as eval_command
+
+    def fails(args):
+        raise ValueError("boom\nsecond line")
+
+    monkeypatch.setattr(eval_command, "run", fails)
+    monkeypatch.setattr(settings, "TRACEBACK", traceback)
+    rc, out, err = run(["eval", "t.json", "--gt", "g.txt"], capsys)
+    assert rc == 1 and out == ""
+    assert err.splitlines()[-1] == "mhekf eval: error: ValueError: boom second line"
+    assert ("Traceback" in err) == traceback and (len(err.splitlines()) == 1) != traceback
+
+
+def test_ctrl_c_exits_130(monkeypatch, capsys):
+    from mhekf_jax.cli import eval as eval_command
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(eval_command, "run", interrupted)
+    rc, _, err = run(["eval", "t.json", "--gt", "g.txt"], capsys)
+    assert rc == 130 and err == "mhekf eval: interrupted\n"
 
 
 def test_parse_set_reads_inf_and_refuses_nan():
-    assert cli.parse_set(["max_misses=inf", "prune_threshold=1e-3"]) == {
+    assert common.parse_set(["max_misses=inf", "prune_threshold=1e-3"]) == {
         "max_misses": float("inf"), "prune_threshold": 1e-3}
-    with pytest.raises(cli.CLIError, match="gate"):
-        cli.parse_set(["gate=nan"])
+    with pytest.raises(common.CLIError, match="gate"):
+        common.parse_set(["gate=nan"])
 
 
-def test_docstring_examples_run():
+@pytest.mark.parametrize("name", ["main", "common", "process", "sweep"])
+def test_docstring_examples_run(name):
     import doctest
+    import importlib
 
-    from mhekf_jax import cli as module
-
+    module = importlib.import_module(f"mhekf_jax.cli.{name}")
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
 

@@ -1,0 +1,334 @@
+"""Shared pieces of the benchmark scripts (`bench_step`, `bench_sweep`, `bench_topk`,
+`bench_scaling`).
+
+- `make_detections`: synthetic [T, M] detections, every slot valid and used;
+- `repeat_timed` / `summarize`: wall times of repeated calls, median, IQR, min, max;
+- `machine_info`: CPU model, cores, load average, Python/JAX/jaxlib versions, git commit;
+- `run_case`: one case in a fresh ``python`` process (own ``PYTHONPATH`` and environment), its
+  JSON result collected through a file, peak RSS recorded;
+- `write_results`: ``results/<name>.md`` and ``.json``, each written atomically;
+- `cli` / `header_md`: the ``--quick`` / ``--out`` flags and the report's first lines.
+
+Nothing model-related lives here: workers call the library (``mhekf_jax.track``, ...). A worker
+runs under either tree (this one, or the old commit through ``PYTHONPATH``), so it may only use
+the public API both share (`mhekf_jax.track`, `Detections.from_arrays`, `Params`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.util
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = Path(__file__).resolve().parent / "results"
+IMAGE_SIZE = (640, 480)
+MIB = 1024 * 1024
+
+
+# ---------------------------------------------------------------------------------------------
+# Inputs
+# ---------------------------------------------------------------------------------------------
+
+
+def make_arrays(num_frames: int, num_dets: int, seed: int = 0, image_size=IMAGE_SIZE):
+    """Boxes [T, M, 4] (cxcywh), scores [T, M] in [0.3, 1] and the target [T, 4].
+
+    One target on a smooth Lissajous path with slowly breathing size; slot 0 is a close
+    detection of it (a few px of noise), the other M - 1 slots are scattered around it (std 60
+    px in the centre). Every score passes the default threshold of 0.3, so all M slots are used.
+    """
+    rng = np.random.default_rng(seed)
+    w_img, h_img = image_size
+    t = np.arange(num_frames)
+    period = max(num_frames, 1)
+    target = np.stack(
+        [
+            w_img / 2 + 0.35 * w_img * np.sin(2 * np.pi * t / period),
+            h_img / 2 + 0.30 * h_img * np.sin(4 * np.pi * t / period + 0.5),
+            40 + 5 * np.sin(2 * np.pi * t / 90),
+            80 + 8 * np.cos(2 * np.pi * t / 70),
+        ],
+        axis=-1,
+    )
+    boxes = target[:, None, :] + rng.normal(size=(num_frames, num_dets, 4)) * [60, 60, 10, 20]
+    if num_dets:
+        boxes[:, 0] = target + rng.normal(size=(num_frames, 4)) * [3, 3, 2, 3]
+    boxes[..., 2:] = np.abs(boxes[..., 2:]) + 1.0
+    scores = rng.uniform(0.3, 1.0, size=(num_frames, num_dets))
+    return boxes, scores, target
+
+
+def make_detections(num_frames: int, num_dets: int, seed: int = 0, image_size=IMAGE_SIZE):
+    """(`mhekf_jax.Detections` [T, M], target [T, 4]) from `make_arrays`."""
+    import mhekf_jax as mk
+
+    boxes, scores, target = make_arrays(num_frames, num_dets, seed, image_size)
+    return mk.Detections.from_arrays(boxes, scores, image_size=image_size, query="bench"), target
+
+
+# ---------------------------------------------------------------------------------------------
+# Timing
+# ---------------------------------------------------------------------------------------------
+
+
+def repeat_timed(fn, *, min_repeats: int = 5, max_repeats: int = 1000, budget_s: float = 1.0):
+    """Wall times (s) of ``fn()``: at least `min_repeats`, then more until `budget_s` is spent."""
+    times: list[float] = []
+    start = time.perf_counter()
+    while len(times) < max_repeats and (
+        len(times) < min_repeats or time.perf_counter() - start < budget_s
+    ):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def summarize(times_s, per: float = 1.0) -> dict:
+    """Median, quartiles, IQR, min and max of ``times_s / per`` in µs, with the raw times."""
+    a = np.asarray(times_s, dtype=np.float64) / per * 1e6
+    q1, med, q3 = np.percentile(a, [25, 50, 75])
+    return dict(median_us=float(med), q1_us=float(q1), q3_us=float(q3), iqr_us=float(q3 - q1),
+                min_us=float(a.min()), max_us=float(a.max()), repeats=int(a.size),
+                times_s=[float(t) for t in times_s])
+
+
+def median_ratio(num: list[float], den: list[float]) -> dict:
+    """Ratios of paired per-round values (same round = same machine state): median, min, max."""
+    r = np.asarray(num, np.float64) / np.asarray(den, np.float64)
+    return dict(median=float(np.median(r)), min=float(r.min()), max=float(r.max()),
+                rounds=int(r.size))
+
+
+def fmt_us(x: float | None) -> str:
+    if x is None or not np.isfinite(x):
+        return "–"
+    return f"{x:.3g}" if x < 100 else f"{x:.0f}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Machine
+# ---------------------------------------------------------------------------------------------
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def git_commit(path: Path | str = ROOT) -> dict:
+    def git(*args):
+        try:
+            return subprocess.run(["git", "-C", str(path), *args], capture_output=True,
+                                  text=True, timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return dict(commit=git("rev-parse", "HEAD"), describe=git("describe", "--always", "--tags"),
+                dirty=bool(status), dirty_files=status.splitlines()[:20])
+
+
+def machine_info() -> dict:
+    """The machine and software a result was measured on (no JAX backend is started)."""
+    import jax
+    import jaxlib
+
+    return dict(
+        cpu=_cpu_model(), cores=os.cpu_count(), affinity=len(os.sched_getaffinity(0)),
+        load_avg=list(os.getloadavg()), platform=platform.platform(),
+        python=platform.python_version(), jax=jax.__version__, jaxlib=jaxlib.__version__,
+        numpy=np.__version__, git=git_commit(),
+        date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    )
+
+
+def load_avg() -> float:
+    return float(os.getloadavg()[0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Subprocess cases
+# ---------------------------------------------------------------------------------------------
+
+
+def peak_rss_mib() -> float:
+    """This process's peak resident set so far (``VmHWM``), MiB."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def run_case(script: str | Path, func: str, spec: dict, *, pythonpath: str | None = None,
+             env: dict | None = None, timeout_s: float = 600.0) -> dict:
+    """``func(spec)`` of `script` in a fresh Python process; its JSON result, or an error record.
+
+    ``pythonpath`` is put first on the child's ``PYTHONPATH`` (the old tree, say), ``env`` is
+    added to its environment. The child writes its result to a temporary file (a pipe line can
+    come back cut); its stderr is passed through. Added: ``wall_s`` of the whole process,
+    ``peak_rss_mib`` (the child's VmHWM at exit), ``load_before``/``load_after``.
+    """
+    child_env = dict(os.environ)
+    child_env.pop("PYTHONPATH", None)
+    if pythonpath:
+        child_env["PYTHONPATH"] = pythonpath
+    child_env.update({k: str(v) for k, v in (env or {}).items()})
+    with tempfile.TemporaryDirectory(prefix="mhekf_bench_") as tmp:
+        spec_file, out_file = Path(tmp) / "spec.json", Path(tmp) / "out.json"
+        spec_file.write_text(json.dumps(spec))
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(script), func,
+               str(spec_file), str(out_file)]
+        load0, t0 = load_avg(), time.perf_counter()
+        try:
+            proc = subprocess.run(cmd, env=child_env, timeout=timeout_s, cwd=str(ROOT),
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            rc, err = proc.returncode, proc.stderr
+        except subprocess.TimeoutExpired as e:
+            rc, err = None, (e.stderr or b"").decode(errors="replace") if isinstance(
+                e.stderr, bytes) else (e.stderr or "")
+        wall = time.perf_counter() - t0
+        if rc == 0 and out_file.exists():
+            res = json.loads(out_file.read_text())
+        else:
+            why = "timeout" if rc is None else f"exit {rc}"
+            res = dict(error=f"{why}: {err.strip()[-2000:]}")
+            log(f"  case {func} {spec.get('variant', '')} failed: {res['error'][-600:]}")
+    res.update(wall_s=wall, load_before=load0, load_after=load_avg(), env=env or {},
+               pythonpath=pythonpath)
+    return res
+
+
+def _worker(script: str, func: str, spec_file: str, out_file: str) -> None:
+    mod_spec = importlib.util.spec_from_file_location("bench_case", script)
+    mod = importlib.util.module_from_spec(mod_spec)
+    mod_spec.loader.exec_module(mod)
+    spec = json.loads(Path(spec_file).read_text())
+    res = getattr(mod, func)(spec)
+    import mhekf_jax
+
+    res["library"] = str(Path(mhekf_jax.__file__).resolve().parent)
+    res["peak_rss_mib"] = peak_rss_mib()
+    Path(out_file).write_text(json.dumps(res))
+
+
+def warm_jax():
+    """Start the backend before any timing."""
+    import jax
+    import jax.numpy as jnp
+
+    jax.block_until_ready(jnp.zeros(4) + 1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The old tree
+# ---------------------------------------------------------------------------------------------
+
+OLD_TAG = "before-one-step"
+OLD_TREE = Path("/tmp/before")
+OLD_CACHE = Path("/tmp/before_cache")
+
+
+def ensure_old_tree() -> Path | None:
+    """The ``before-one-step`` worktree at /tmp/before (created if missing); None if impossible."""
+    if (OLD_TREE / "mhekf_jax" / "__init__.py").exists():
+        return OLD_TREE
+    r = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(OLD_TREE),
+                        OLD_TAG], capture_output=True, text=True)
+    if r.returncode != 0:
+        log(f"no old tree: {r.stderr.strip()}")
+        return None
+    return OLD_TREE
+
+
+def old_env(step: str) -> dict:
+    return dict(MHEKF_STEP=step, MHEKF_JAX_CACHE=str(OLD_CACHE))
+
+
+# ---------------------------------------------------------------------------------------------
+# Results
+# ---------------------------------------------------------------------------------------------
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_results(name: str, payload: dict, markdown: str, out_dir: Path | str = RESULTS):
+    """``<out_dir>/<name>.json`` and ``.md``, each written to a temporary file then renamed."""
+    out_dir = Path(out_dir)
+    _atomic_write(out_dir / f"{name}.json", json.dumps(payload, indent=1, default=str) + "\n")
+    _atomic_write(out_dir / f"{name}.md", markdown.rstrip() + "\n")
+    log(f"wrote {out_dir / name}.md and .json")
+
+
+def cli(description: str):
+    """``--quick`` and ``--out``; returns (args, command line, start time)."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--quick", action="store_true", help="small smoke-test grid (< 1 minute)")
+    ap.add_argument("--out", default=str(RESULTS), help="results folder")
+    args = ap.parse_args()
+    return args, "python " + " ".join([os.path.relpath(sys.argv[0], ROOT)] + sys.argv[1:]), \
+        time.perf_counter()
+
+
+def result_name(script: str, quick: bool) -> str:
+    return Path(script).stem + ("_quick" if quick else "")
+
+
+def header_md(title: str, question: str, command: str, machine: dict, wall_s: float,
+              loads: list[float]) -> str:
+    g = machine["git"]
+    dirty = " (working tree modified)" if g["dirty"] else ""
+    loads = [x for x in loads if x is not None]
+    load_line = (f"1-min load average during the run: {min(loads):.2f}–{max(loads):.2f} on "
+                 f"{machine['cores']} cores" if loads else "")
+    return "\n".join([
+        f"# {title}", "", f"**Question:** {question}", "",
+        f"- command: `{command}` ({wall_s / 60:.1f} min)",
+        f"- commit: `{g['commit'][:12]}` ({g['describe']}){dirty}",
+        f"- machine: {machine['cpu']}, {machine['cores']} cores, {machine['platform']}",
+        f"- Python {machine['python']}, jax {machine['jax']}, jaxlib {machine['jaxlib']}, "
+        f"numpy {machine['numpy']}; date {machine['date']}",
+        f"- {load_line}" if load_line else "", "",
+    ])
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+if __name__ == "__main__" and len(sys.argv) == 6 and sys.argv[1] == "--worker":
+    _worker(*sys.argv[2:])

@@ -1,0 +1,109 @@
+"""Process-wide XLA:CPU settings that the ``mhekf`` command makes before JAX starts.
+
+`configure_process` is the first thing `mhekf_jax.cli.main.main` does after reading the
+command line, so in an ``mhekf`` process it runs before any JAX computation, while XLA's CPU
+client has not read its settings yet:
+
+- ``demo`` and ``track`` filter one sequence: the filter's step is a chain of small operations
+  that XLA:CPU would spread over its thread pool, and the hand-offs between threads cost more
+  than they save. ``PJRT_NPROC=1`` (read by the CPU client when it starts: its thread-pool
+  size) runs them on one thread.
+- ``sweep`` runs many settings of one sequence: one CPU device per usable core
+  (``jax.config.update("jax_num_cpu_devices", n)``) lets `mhekf_jax.analysis.sweep.sweep` give
+  each core its share of the settings.
+- ``demo``, ``track`` and ``sweep`` also compile with XLA:CPU's older elemental code generator
+  (``--xla_cpu_use_fusion_emitters=false`` in ``XLA_FLAGS``): on the filter's many small
+  fusions it compiles about twice as fast and runs a little faster
+  (``benchmarks/results/bench_step.md``, the fusion-emitter ablation). The library itself
+  compiles with XLA's defaults.
+- Every other command is left as it is.
+
+These settings are process-wide (they hold for everything JAX does in the process, and only
+take effect before JAX's backend starts), which is why the command sets them for itself and
+the library never does: importing `mhekf_jax` or calling `mhekf_jax.track` leaves a user's
+program as the user configured it. Only public interfaces are used: an environment variable
+and ``jax.config``.
+
+A user's own choice always wins, and is the way to opt out: an existing ``PJRT_NPROC`` (any
+value) is kept, an ``XLA_FLAGS`` that names ``xla_cpu_use_fusion_emitters`` is kept, and so
+is a CPU device count given by ``--xla_force_host_platform_device_count``
+in ``XLA_FLAGS`` or by ``jax_num_cpu_devices`` (``JAX_NUM_CPU_DEVICES`` or
+``jax.config.update``). Should JAX's backend have started already (a program that ran JAX
+before calling `main` in-process), JAX refuses a new device count; that is skipped quietly and
+the process keeps the devices it has. ``PJRT_NPROC`` is then set but no longer read.
+
+A track comes out the same with and without them (``tests/cli/test_process.py`` compares).
+
+Example:
+    >>> configure_process("eval")
+    {}
+"""
+
+from __future__ import annotations
+
+import os
+
+__all__ = ["EMITTER_FLAG", "FILTERING", "SINGLE_SEQUENCE", "THREADS_ENV", "configure_process",
+           "usable_cores"]
+
+SINGLE_SEQUENCE = ("demo", "track")
+"""Commands that filter one sequence: XLA:CPU's thread pool gets one thread."""
+
+FILTERING = ("demo", "track", "sweep")
+"""Commands that compile the filter: XLA:CPU's elemental code generator."""
+
+EMITTER_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+THREADS_ENV = "PJRT_NPROC"
+"""Read by XLA's CPU client when it starts: the size of its thread pool."""
+
+DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - a platform without affinity
+        return os.cpu_count() or 1
+
+
+def _devices_chosen_by_user() -> bool:
+    """Whether the user fixed the CPU device count (``XLA_FLAGS`` or ``jax_num_cpu_devices``)."""
+    if DEVICE_COUNT_FLAG in os.environ.get("XLA_FLAGS", ""):
+        return True
+    import jax
+
+    return jax.config.jax_num_cpu_devices != -1  # -1: JAX's default, one CPU device
+
+
+def configure_process(command: str) -> dict[str, object]:
+    """Make XLA:CPU's process-wide settings for the ``mhekf`` sub-command ``command``.
+
+    ``demo``/``track``: ``PJRT_NPROC=1`` unless ``PJRT_NPROC`` is set. ``sweep``: one CPU
+    device per usable core unless the user chose a device count. All three: `EMITTER_FLAG`
+    added to ``XLA_FLAGS`` unless it names the option already. Other commands: nothing.
+    Call it before any JAX computation (the module docstring says why and how to opt out).
+
+    Returns what it changed, e.g. ``{"PJRT_NPROC": "1"}`` or ``{"jax_num_cpu_devices": 2}``
+    (empty when nothing changed).
+    """
+    changed: dict[str, object] = {}
+    flags = os.environ.get("XLA_FLAGS", "")
+    if command in FILTERING and "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {EMITTER_FLAG}".strip()
+        changed["XLA_FLAGS"] = os.environ["XLA_FLAGS"]
+    if command in SINGLE_SEQUENCE:
+        if THREADS_ENV not in os.environ:
+            os.environ[THREADS_ENV] = "1"
+            changed[THREADS_ENV] = "1"
+    elif command == "sweep" and not _devices_chosen_by_user():
+        import jax
+
+        n = usable_cores()
+        try:
+            jax.config.update("jax_num_cpu_devices", n)
+        except RuntimeError:  # JAX's backend has started: it keeps the devices it has
+            return changed
+        changed["jax_num_cpu_devices"] = n
+    return changed
