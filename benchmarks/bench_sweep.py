@@ -6,11 +6,15 @@ T = 100 frames, float32; µs per frame per setting. The same four variants as `b
 (this tree with ``topk="xla"`` / ``"native"``; ``before-one-step`` with ``MHEKF_STEP=xla`` /
 ``auto``), plus ``old_xla_tuned``: the old tree's JAX step under its own
 ``mhekf_jax.compile.jit`` (its XLA options; a plain ``jax.jit`` around `track` compiles with
-XLA's defaults, the options of the inner jit do not apply), as its `mhekf_jax.sweep` ran it.
+XLA's defaults, the options of the inner jit do not apply), as its `mhekf_jax.sweep` ran it,
+and ``new_native_tuned``: this tree's step, ``topk="native"``, under
+``jax.jit(..., compiler_options={"xla_cpu_use_fusion_emitters": False})`` (public API).
 Alternating fresh processes, rounds rotated; ratios per round, median over rounds.
 
 Also ``mhekf_jax.sweep`` (filter + metrics) of 1024 settings in each variant's process (its
-own ``timing["run_s"]``).
+own ``timing["run_s"]``). In this tree `mhekf_jax.sweep` compiles with that option
+(``mhekf_jax.analysis.sweep.CPU_COMPILER_OPTIONS``); the *new_xla* and *new_native* processes
+switch it off, *new_native_tuned* keeps it, so the sweep rows compare the two.
 
     python benchmarks/bench_sweep.py [--quick] [--out DIR]
 """
@@ -33,6 +37,7 @@ VARIANTS = {  # name: (old tree?, env, topk argument, old compile.jit?)
     "old_xla": (True, hz.old_env("xla"), None, False),
     "old_native": (True, hz.old_env("auto"), None, False),
     "old_xla_tuned": (True, hz.old_env("xla"), None, True),
+    "new_native_tuned": (False, {}, "native", True),
 }
 MAIN4 = ("new_xla", "new_native", "old_xla", "old_native")
 
@@ -52,7 +57,16 @@ def sweep_case(spec: dict) -> dict:
     if spec.get("topk"):
         kw["topk"] = spec["topk"]
     jit = jax.jit
-    if spec.get("tuned"):
+    new_tree = not spec.get("old")
+    if new_tree:
+        from mhekf_jax.analysis import sweep as sweep_module
+
+        if not spec.get("tuned"):
+            sweep_module.CPU_COMPILER_OPTIONS = {}  # mk.sweep with XLA's defaults
+        else:
+            def jit(f):
+                return jax.jit(f, compiler_options={"xla_cpu_use_fusion_emitters": False})
+    elif spec.get("tuned"):
         from mhekf_jax.compile import jit  # the old tree's jit with its XLA options
     fn = jit(jax.vmap(lambda p: mk.track(dets, p, **kw).map_box))
     cases = []
@@ -109,7 +123,7 @@ def run_rounds(script, func, spec0, variants, old) -> list[dict]:
             is_old, env, topk, tuned = variants[name]
             hz.log(f"round {r + 1}/{spec0['rounds']}: {name}")
             rnd[name] = hz.run_case(script, func, dict(spec0, variant=name, topk=topk,
-                                                       tuned=tuned),
+                                                       tuned=tuned, old=is_old),
                                     pythonpath=str(old) if is_old else None, env=env)
         rounds.append(rnd)
     return rounds
@@ -119,7 +133,9 @@ def summarize_rounds(rounds, names, spec, pairs=None) -> dict:
     pairs = pairs or (("new_xla", "old_xla"), ("new_native", "old_xla"),
                       ("new_xla", "old_xla_tuned"), ("new_native", "old_xla_tuned"),
                       ("new_xla", "old_native"), ("new_native", "old_native"),
-                      ("new_xla", "new_native"), ("old_xla", "old_native"))
+                      ("new_xla", "new_native"), ("old_xla", "old_native"),
+                      ("new_native", "new_native_tuned"), ("new_native_tuned", "old_xla"),
+                      ("new_native_tuned", "old_xla_tuned"))
     out = {}
     for n in spec["sizes"]:
         cell, per_round = dict(variants={}, ratios={}), {}

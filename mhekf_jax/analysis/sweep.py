@@ -369,6 +369,13 @@ def _chunk_function(static, devices):
 _EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
 _MAX_EXECUTABLES = 8
 
+# XLA:CPU's older elemental code generator: on the filter's many small fusions, vmapped over
+# settings, it runs faster and compiles faster than the default MLIR emitters
+# (benchmarks/results/bench_sweep.md, "compiler option"). Given per computation, to the
+# sweep's own ahead-of-time compile only (a sweep is never inside a caller's trace), so
+# nothing else in the process changes. A jaxlib without the option compiles with defaults.
+CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
 
 def _compiled(params, data, static, devices):
     """The compiled chunk function for these shapes, devices and statics (LRU-cached).
@@ -387,7 +394,15 @@ def _compiled(params, data, static, devices):
     if hit is not None:
         _EXECUTABLES.move_to_end(key)
         return hit, True
-    exe = _chunk_function(static, devices).lower(params, *data).compile()
+    lowered = _chunk_function(static, devices).lower(params, *data)
+    exe = None
+    if all(d.platform == "cpu" for d in devices):
+        try:
+            exe = lowered.compile(compiler_options=CPU_COMPILER_OPTIONS)
+        except Exception:  # an XLA that no longer knows the option: its defaults
+            exe = None
+    if exe is None:
+        exe = lowered.compile()
     _EXECUTABLES[key] = exe
     while len(_EXECUTABLES) > _MAX_EXECUTABLES:
         _EXECUTABLES.popitem(last=False)

@@ -394,7 +394,9 @@ def track(
 
     Under a caller's ``jax.jit``/``jax.vmap``/``jax.grad`` this is the same computation:
     `track` is an ordinary jitted function with static ``capacity``, ``assoc``, ``model``,
-    ``outputs``, ``n_scan`` and ``topk``.
+    ``outputs``, ``n_scan`` and ``topk``. For a vmapped sweep under your own top-level
+    ``jax.jit``, ``compiler_options=mhekf_jax.analysis.sweep.CPU_COMPILER_OPTIONS`` makes the
+    CPU code faster (docs/DESIGN.md, "Process settings"); `mhekf_jax.sweep` does that itself.
 
     Returns:
         A `Track` of per-frame outputs with leading axis T.

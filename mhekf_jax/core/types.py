@@ -12,6 +12,11 @@ class FilterState(NamedTuple):
 
     Slots are sorted by weight, best (MAP) in slot 0.
 
+    ``cov`` is stored in the model's layout (`mhekf_jax.core.models.Model.layout`): full
+    matrices [H, n, n] (``"dense"``), or the constant-velocity model's per-coordinate 2x2
+    blocks [H, 4, 3], (a, b, c) of [[a, b], [b, c]] (``"blocks"``); ``model.to_dense`` (or
+    `mhekf_jax.core.filter.state_covariances`) gives full matrices for either.
+
     ``ancestors[k, j]`` is the slot, j + 1 frames back, that slot k descends from (-1 before
     the slot's trajectory began, and for empty slots); its width is the static N-scan depth
     N of the `FilterConfig` (0 when N-scan pruning is off). ``None`` is read as width 0.
@@ -22,7 +27,7 @@ class FilterState(NamedTuple):
     """
 
     mean: Float[Array, "H n"]
-    cov: Float[Array, "H n n"]
+    cov: Float[Array, "H n n"] | Float[Array, "H 4 3"]
     log_weight: Float[Array, " H"]
     misses: Int[Array, " H"]  # consecutive predict-only frames (SPEC §7)
     ancestors: Int[Array, "H N"] | None = None  # N-scan history, newest first

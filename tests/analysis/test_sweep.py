@@ -270,3 +270,23 @@ def test_cli_add_parser_is_usable_by_a_parent_cli():
     p = sweep_cli.add_parser(sub)
     a = p.parse_args(["d", "--gt", "g", "--grid", "j", "--init-box", "1,2,3,4", "--id", "3"])
     assert a.init_box == "1,2,3,4" and a.id == 3 and Path(a.output) == Path(".")
+
+
+@pytest.mark.parametrize("options", [{}, {"xla_cpu_no_such_option_ever": 1}],
+                         ids=["xla-defaults", "unknown-option"])
+def test_cpu_compiler_option_changes_no_result(scenes, monkeypatch, options):
+    """The sweep's own compile option (elemental emitters) gives the same metrics as XLA's
+    defaults; an option a jaxlib does not know falls back to the defaults."""
+    from mhekf_jax.analysis import sweep as sweep_module
+
+    d, g = scenes[1]
+    grid = {"meas_std_pos": [3.0, 8.0]}
+    sweep_module._EXECUTABLES.clear()
+    with_option = sweep(d, g, grid, capacity=4, init_box=g[0])
+    monkeypatch.setattr(sweep_module, "CPU_COMPILER_OPTIONS", options)
+    sweep_module._EXECUTABLES.clear()
+    other = sweep(d, g, grid, capacity=4, init_box=g[0])
+    sweep_module._EXECUTABLES.clear()
+    for m in METRICS:
+        np.testing.assert_allclose(getattr(with_option, m), getattr(other, m), rtol=1e-5,
+                                   atol=1e-6, err_msg=m)
