@@ -250,7 +250,8 @@ def report(p, loads) -> str:
     if plain:
         lines += ["", "## Compiled HLO (plain process)", "",
                   "Instructions in the largest loop body by kind (parameters, tuples, "
-                  "get-tuple-element, constants and bitcasts left out) (a *fusion* is one generated "
+                  "get-tuple-element, constants and bitcasts left out) (a *fusion* is one "
+                  "generated "
                   "kernel; every instruction of a loop body that XLA does not compile natively is "
                   "one runtime task per iteration), and `cost_analysis()` of the whole "
                   "computation.", "",
@@ -275,10 +276,7 @@ def report(p, loads) -> str:
                 f"{body.get('dynamic-slice', 0)}/{body.get('dynamic-update-slice', 0)} | "
                 f"{other_s} | {cost.get('flops', float('nan')):.3g} | "
                 f"{cost.get('bytes accessed', float('nan')):.3g} |")
-    errors = [f"{k}: {res['error'][-400:]}" for rnd in p["rounds"] for k, res in rnd.items()
-              if "error" in res]
-    if errors:
-        lines += ["", "## Errors", ""] + [f"- {e}" for e in errors]
+    lines += hz.errors_md(p["rounds"], 400)
     return "\n".join(lines)
 
 

@@ -78,7 +78,7 @@ def main():
     lines = [hz.header_md("bench_scaling: capacity and length", "how do time and memory scale "
                           "with capacity H and sequence length T?", command, machine, wall,
                           loads)]
-    lines += ["## Capacity (M = 16, T = %d, whole `Track`)" % spec0["capacity_frames"], "",
+    lines += [f"## Capacity (M = 16, T = {spec0['capacity_frames']}, whole `Track`)", "",
               "Fresh process per case. µs/frame median (min); ns per child = µs/frame ÷ "
               "(H·(M+1)) · 1000; *first*: first call incl. compile; *peak RSS*: the process's "
               "VmHWM at exit (JAX itself takes the *baseline*).", "",
@@ -105,7 +105,8 @@ def main():
                      f"{hz.fmt_us(r['steady']['median_us'])} "
                      f"({hz.fmt_us(r['steady']['min_us'])}) | {r['steady']['repeats']} | "
                      f"{r['first_call_s']:.2f} | {r['peak_rss_mib']:.0f} | "
-                     f"{r['input_bytes'] / hz.MIB:.2f} MiB | {r['output_bytes'] / hz.MIB:.2f} MiB |")
+                     f"{r['input_bytes'] / hz.MIB:.2f} MiB | "
+                     f"{r['output_bytes'] / hz.MIB:.2f} MiB |")
     hz.write_results(hz.result_name(__file__, args.quick), payload, "\n".join(lines), args.out)
 
 

@@ -120,7 +120,8 @@ def fusion_case(spec: dict) -> dict:
             return mk.track(d, p, capacity=cap)
 
         fns, comp = {}, {}
-        for name, kw in (("plain", {}), ("no_fusion_emitters", dict(compiler_options=FUSION_OPTION))):
+        builds = (("plain", {}), ("no_fusion_emitters", dict(compiler_options=FUSION_OPTION)))
+        for name, kw in builds:
             jitted = jax.jit(f, **kw)
             t0 = time.perf_counter()
             compiled = jitted.lower(dets, params).compile()
@@ -136,7 +137,8 @@ def fusion_case(spec: dict) -> dict:
                 jax.block_until_ready(fn(dets, params))
                 times[name].append(time.perf_counter() - t0)
         cells.append(dict(capacity=cap, num_dets=m, compile_s=comp,
-                          steady={k: hz.summarize(v, spec["num_frames"]) for k, v in times.items()}))
+                          steady={k: hz.summarize(v, spec["num_frames"])
+                                  for k, v in times.items()}))
     return dict(spec, cells=cells)
 
 
@@ -308,10 +310,7 @@ def report(p: dict, loads) -> str:
                          f"{hz.fmt_us(f['no_fusion_emitters_us'])} | {g['median']:.2f}x "
                          f"[{g['min']:.2f}–{g['max']:.2f}] | {f['compile_plain_s']:.2f} | "
                          f"{f['compile_option_s']:.2f} |")
-    errors = [f"{n}: {res['error'][:300]}" for rnd in p["rounds"] for n, res in rnd.items()
-              if "error" in res]
-    if errors:
-        lines += ["", "## Errors", ""] + [f"- {e}" for e in errors]
+    lines += hz.errors_md(p["rounds"], 300)
     return "\n".join(lines)
 
 

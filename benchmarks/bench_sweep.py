@@ -75,7 +75,7 @@ def sweep_case(spec: dict) -> dict:
         t0 = time.perf_counter()
         out = jax.block_until_ready(fn(grid))
         first = time.perf_counter() - t0
-        times = hz.repeat_timed(lambda: jax.block_until_ready(fn(grid)),
+        times = hz.repeat_timed(lambda grid=grid: jax.block_until_ready(fn(grid)),
                                 min_repeats=spec["min_repeats"], budget_s=spec["budget_s"])
         cases.append(dict(n=n, first_call_s=first, per_setting=hz.summarize(times, t * n),
                           map_box_sum=float(np.nansum(np.asarray(out, np.float64)))))
@@ -213,10 +213,7 @@ def report(p: dict, loads, title="bench_sweep: vmapped sweeps, before vs after",
               + "; ".join(f"{v} n={n}: {s[str(n)]['variants'][v]['map_box_sum']:.6g}"
                           for n in spec["sizes"] for v in names
                           if v in s[str(n)]["variants"])]
-    errors = [f"{n}: {res['error'][-300:]}" for rnd in p["rounds"] for n, res in rnd.items()
-              if "error" in res]
-    if errors:
-        lines += ["", "## Errors", ""] + [f"- {e}" for e in errors]
+    lines += hz.errors_md(p["rounds"], 300)
     return "\n".join(lines)
 
 

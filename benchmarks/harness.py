@@ -204,7 +204,7 @@ def run_case(script: str | Path, func: str, spec: dict, *, pythonpath: str | Non
         load0, t0 = load_avg(), time.perf_counter()
         try:
             proc = subprocess.run(cmd, env=child_env, timeout=timeout_s, cwd=str(ROOT),
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                  capture_output=True, text=True)
             rc, err = proc.returncode, proc.stderr
         except subprocess.TimeoutExpired as e:
             rc, err = None, (e.stderr or b"").decode(errors="replace") if isinstance(
@@ -324,6 +324,13 @@ def header_md(title: str, question: str, command: str, machine: dict, wall_s: fl
         f"numpy {machine['numpy']}; date {machine['date']}",
         f"- {load_line}" if load_line else "", "",
     ])
+
+
+def errors_md(rounds: list[dict], keep: int = 300) -> list[str]:
+    """An "Errors" section (the last ``keep`` characters of each failed case's error), or []."""
+    errors = [f"{name}: {res['error'][-keep:]}" for rnd in rounds for name, res in rnd.items()
+              if "error" in res]
+    return ["", "## Errors", ""] + [f"- {e}" for e in errors] if errors else []
 
 
 def log(msg: str) -> None:
