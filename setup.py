@@ -45,6 +45,18 @@ BUILD_ERRORS = (CCompilerError, ExecError, PlatformError, BaseError, OSError,
                 subprocess.SubprocessError)
 
 
+def jaxlib_version() -> str:
+    """The version of the jaxlib whose headers are used (the build environment's), or ''."""
+    try:
+        from importlib.metadata import PackageNotFoundError, version
+    except ImportError:  # pragma: no cover - Python < 3.8
+        return ""
+    try:
+        return version("jaxlib")
+    except PackageNotFoundError:
+        return ""
+
+
 def jaxlib_include() -> str | None:
     """jaxlib's C++ header folder (``xla/ffi/api/ffi.h`` in it), found without importing jax."""
     try:
@@ -131,8 +143,9 @@ class build_ext(_build_ext):
         if include not in ext.include_dirs:
             ext.include_dirs.append(include)
         failed = []
+        built_for = ("MHEKF_JAXLIB_VERSION", '"' + jaxlib_version().replace('"', "") + '"')
         for label, macros in TRIES:
-            ext.define_macros = list(macros)
+            ext.define_macros = [*macros, built_for]
             ext.extra_compile_args = list(FLAGS)
             box: list[str] = []
             try:

@@ -21,9 +21,8 @@ or of a multi-host cluster (the inputs are built with `jax.make_array_from_callb
 results gathered with ``process_allgather``). On CPU, ``XLA_FLAGS=
 --xla_force_host_platform_device_count=4`` makes four devices to test it.
 
-The module is callable: ``mhekf_jax.sweep(dets, gt, grid, ...)`` is `sweep` (so the
-package attribute works whether it resolves to this module or to the function), while
-``mhekf_jax.analysis.sweep.SweepResult`` and friends stay reachable.
+``mhekf_jax.sweep`` is the function `sweep`; `SweepResult` and the helpers live in this
+module, ``mhekf_jax.analysis.sweep``.
 
 Example:
     >>> import mhekf_jax as mk
@@ -399,7 +398,9 @@ def _compiled(params, data, static, devices):
     if all(d.platform == "cpu" for d in devices):
         try:
             exe = lowered.compile(compiler_options=CPU_COMPILER_OPTIONS)
-        except Exception:  # an XLA that no longer knows the option: its defaults
+        except jax.errors.JaxRuntimeError as e:  # an XLA that no longer knows the option
+            if "compile option" not in str(e):
+                raise
             exe = None
     if exe is None:
         exe = lowered.compile()

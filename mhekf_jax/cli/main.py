@@ -90,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
               "(see 'mhekf --help')", file=sys.stderr)
         return 2
     prog = f"mhekf {args.command}"
+    process.quiet_ffmpeg()
     process.configure_process(args.command)  # before any JAX computation: see its docstring
     try:
         return int(args.func(args) or 0)

@@ -1,6 +1,6 @@
 """Process-wide XLA:CPU settings that the ``mhekf`` command makes before JAX starts.
 
-`configure_process` is the first thing `mhekf_jax.cli.main.main` does after reading the
+`configure_process` is the first thing ``main`` (`mhekf_jax.cli.main`) does after reading the
 command line, so in an ``mhekf`` process it runs before any JAX computation, while XLA's CPU
 client has not read its settings yet:
 
@@ -44,7 +44,7 @@ from __future__ import annotations
 import os
 
 __all__ = ["EMITTER_FLAG", "FILTERING", "SINGLE_SEQUENCE", "THREADS_ENV", "configure_process",
-           "usable_cores"]
+           "quiet_ffmpeg", "usable_cores"]
 
 SINGLE_SEQUENCE = ("demo", "track")
 """Commands that filter one sequence: XLA:CPU's thread pool gets one thread."""
@@ -75,6 +75,16 @@ def _devices_chosen_by_user() -> bool:
     import jax
 
     return jax.config.jax_num_cpu_devices != -1  # -1: JAX's default, one CPU device
+
+
+def quiet_ffmpeg() -> None:
+    """Silence FFmpeg's own log lines (``OPENCV_FFMPEG_LOGLEVEL=-8``) for the whole process.
+
+    A broken video makes FFmpeg print lines such as "moov atom not found" that would duplicate
+    the command's one-line error. A user's own ``OPENCV_FFMPEG_LOGLEVEL`` wins. Read by OpenCV
+    when it is imported, so `main` calls this before any command runs.
+    """
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 
 def configure_process(command: str) -> dict[str, object]:

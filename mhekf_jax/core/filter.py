@@ -377,7 +377,7 @@ def track(
         capacity: hypothesis slots H (static).
         assoc: "pda" (default) or "paper" branching (static).
         init_box: optional (cx, cy, w, h) target box at frame 0 (single-object protocol).
-        model: a `mhekf_jax.models.Model` or its name (default constant velocity).
+        model: a `mhekf_jax.core.models.Model` or its name (default constant velocity).
         outputs: Track field names to keep (default all); the others are None and are
             neither computed nor stored, e.g. ``outputs=("map_box", "tracking")`` for sweeps.
         n_scan: N-scan pruning depth N (static; 0 = off, the default). After each frame only

@@ -218,8 +218,8 @@ def linear_matrices(params) -> dict:
     """The constant-velocity model's F, Q, H, R and birth covariance P0 as arrays (SPEC §2).
 
     The same functions the filter uses (`white_noise_accel_q`, the model's R and birth), for
-    code that runs the model outside JAX: the SORT baseline (`mhekf_jax.eval.baselines`) and
-    the filterpy comparison of the benchmarks. ``params`` must be unbatched.
+    code that runs the model outside JAX, such as the SORT baseline
+    (`mhekf_jax.eval.baselines`). ``params`` must be unbatched; the arrays have its dtype.
 
     Example:
         >>> import mhekf_jax as mk

@@ -5,7 +5,9 @@ same indices (bit-identical, tested) faster. It is a Python extension module,
 ``mhekf_jax.native._topk``, compiled when the package is installed (``setup.py``); a machine
 without a C++ compiler installs without it, and then `available` is False and ``lax.top_k`` is
 used. Nothing is compiled at import or on first call: this module only imports the extension
-and registers its two XLA FFI targets.
+and registers its two XLA FFI targets. The extension records the jaxlib whose FFI headers it was
+built against and is used only with that jaxlib (after a jax upgrade, reinstall mhekf-jax;
+`topk_backend` says so).
 """
 
 from __future__ import annotations
@@ -20,12 +22,23 @@ __all__ = ["available", "unavailable_reason", "topk_backend", "topk_indices"]
 _TARGETS = {jnp.dtype(jnp.float32): "mhekf_topk_f32", jnp.dtype(jnp.float64): "mhekf_topk_f64"}
 
 
+def _jaxlib_version() -> str:
+    import jaxlib
+
+    return getattr(jaxlib, "__version__", "") or getattr(jaxlib.version, "__version__", "")
+
+
 @functools.cache
 def _load() -> tuple[bool, str]:
     try:
         from mhekf_jax.native import _topk
     except ImportError as e:
         return False, f"the compiled extension is not installed ({e})"
+    running = _jaxlib_version()
+    built = getattr(_topk, "JAXLIB_VERSION", "")
+    if built != running:
+        return False, (f"the extension was built against jaxlib {built or '?'} but jaxlib "
+                       f"{running} is installed; reinstall mhekf-jax to rebuild it")
     capsules = {"mhekf_topk_f32": _topk.topk_f32(), "mhekf_topk_f64": _topk.topk_f64()}
     for name, capsule in capsules.items():
         jax.ffi.register_ffi_target(name, capsule, platform="cpu")

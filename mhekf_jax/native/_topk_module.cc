@@ -58,5 +58,14 @@ PyMODINIT_FUNC PyInit__topk(void) {
     Py_DECREF(module);
     return nullptr;
   }
+  // The jaxlib whose XLA FFI headers this was compiled against (setup.py defines it); the
+  // loader uses the kernel only with that same jaxlib.
+#ifndef MHEKF_JAXLIB_VERSION
+#define MHEKF_JAXLIB_VERSION ""
+#endif
+  if (PyModule_AddStringConstant(module, "JAXLIB_VERSION", MHEKF_JAXLIB_VERSION) < 0) {
+    Py_DECREF(module);
+    return nullptr;
+  }
   return module;
 }

@@ -1,4 +1,4 @@
-// Top-k selection on packed integer keys, shared by the top-k and step kernels.
+// Top-k selection on packed integer keys (the kernel of topk.cc).
 // See topk.cc for the method; everything here is header-only.
 
 #ifndef MHEKF_SELECT_H_
@@ -46,8 +46,8 @@ inline int32_t IndexOf(Key key) {
 }
 
 // Keys of a whole row. On x86-64 Linux the compiler builds AVX-512, AVX2 and plain versions
-// and the loader picks the one this CPU has (the library is built per machine, but a cache
-// directory can be shared between machines). selection.py rebuilds with MHEKF_NO_CLONES
+// and the loader picks the one this CPU has (a build made on one machine runs on another).
+// setup.py rebuilds with MHEKF_NO_CLONES
 // where the toolchain cannot (no ifunc support, say).
 #if defined(__x86_64__) && defined(__linux__) && defined(__GNUC__) && !defined(MHEKF_NO_CLONES)
 #define MHEKF_CLONES __attribute__((target_clones("avx512f", "avx2", "default")))

@@ -1,4 +1,4 @@
-// Top-k selection for XLA on the CPU, called through jax.ffi (mhekf_jax/selection.py).
+// Top-k selection for XLA on the CPU, called through jax.ffi (mhekf_jax/native/__init__.py, used by mhekf_jax/core/topk.py).
 //
 // Returns exactly the indices of `lax.top_k` (XLA's TopK): descending in the total order of
 // the floats (-NaN < -inf < ... < -0.0 < +0.0 < ... < +inf < +NaN), lower index first among

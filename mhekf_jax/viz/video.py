@@ -52,9 +52,6 @@ DEFAULT_FOLDER_FPS = 30.0
 
 
 def _cv2():
-    # FFmpeg's own log lines ("moov atom not found") would duplicate our one-line errors;
-    # an explicit OPENCV_FFMPEG_LOGLEVEL from the user wins.
-    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     try:
         import cv2
     except ImportError:  # pragma: no cover - depends on the installation

@@ -1,8 +1,8 @@
 """`mhekf_jax.cli.process`: the process-wide XLA:CPU settings `mhekf` makes before JAX starts.
 
 Each setting only takes effect in a fresh process, so the effects are checked in
-subprocesses started as the ``mhekf`` entry point starts (`mhekf_jax.cli.main.main` first,
-JAX afterwards); the in-process tests check what is left alone.
+subprocesses started as the ``mhekf`` entry point starts (the ``main`` of `mhekf_jax.cli.main`
+first, JAX afterwards); the in-process tests check what is left alone.
 """
 
 from __future__ import annotations

@@ -24,7 +24,6 @@ SMOOTH_FIELDS = ("dt", "accel_std_pos", "accel_std_size", "meas_std_pos", "meas_
                  "init_vel_std", "clutter_density")
 APPEARANCE_FIELDS = ("appearance_weight", "template_rate")
 REL_EPS = 1e-6
-LAYOUTS = {"blocks": None, "dense": "dense"}
 
 
 def _model(layout):

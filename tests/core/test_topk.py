@@ -117,8 +117,11 @@ def test_filter_with_either_backend_equals_the_xla_backend(backend):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_backend_is_static_config_and_resolved():
+def test_backend_is_static_config_and_resolved(monkeypatch):
     """``topk`` is part of FilterConfig (the jit cache key); "auto" resolves to a concrete one."""
+    from mhekf_jax import settings
+
+    monkeypatch.setattr(settings, "TOPK", "auto")  # whatever MHEKF_TOPK this process has
     cfg = mk.make_config(8)
     assert cfg.topk in ("native", "xla")
     assert cfg.topk == ("native" if native.available() else "xla")

@@ -127,8 +127,18 @@ def test_backend_line():
     assert native.unavailable_reason() == ""
 
 
+def test_kernel_built_for_another_jaxlib_is_not_used(monkeypatch):
+    """The extension records its build jaxlib; with any other jaxlib it is reported unavailable
+    (the FFI structs could differ), before any FFI target is registered."""
+    monkeypatch.setattr(native, "_jaxlib_version", lambda: "0.0.0-other")
+    ok, why = native._load.__wrapped__()
+    assert not ok
+    assert "built against jaxlib" in why and "0.0.0-other" in why and "reinstall" in why
+
+
 def _build_ext(tmp_path: Path, **env: str) -> subprocess.CompletedProcess:
     """``setup.py build_ext`` into temporary folders (never in place), with ``env`` added."""
+    pytest.importorskip("setuptools", reason="building the extension needs setuptools")
     full_env = {**os.environ, **env}
     full_env.pop("MHEKF_BUILD_VERBOSE", None)
     lib, temp = tmp_path / "lib", tmp_path / "temp"
