@@ -246,7 +246,8 @@ def warm_jax():
 # The old tree
 # ---------------------------------------------------------------------------------------------
 
-OLD_TAG = "before-one-step"
+# the commit before the one-step change (tagged `before-one-step` where the tag exists)
+OLD_TAG = "69ac7bd"
 OLD_TREE = Path("/tmp/before")
 OLD_CACHE = Path("/tmp/before_cache")
 
