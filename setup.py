@@ -34,15 +34,29 @@ EXTENSION = "mhekf_jax.native._topk"
 # -ffp-contract=off, -fno-trapping-math: as the kernel was always built (no fused multiply-adds;
 # branch-free selects so the loops vectorise). -fvisibility=hidden: only PyInit__topk is
 # exported (Python's PyMODINIT_FUNC marks it); the handlers reach Python as capsules.
-FLAGS = ["-std=c++17", "-O3", "-g0", "-fPIC", "-fvisibility=hidden", "-ffp-contract=off",
-         "-fno-trapping-math", "-w"]
+FLAGS = [
+    "-std=c++17",
+    "-O3",
+    "-g0",
+    "-fPIC",
+    "-fvisibility=hidden",
+    "-ffp-contract=off",
+    "-fno-trapping-math",
+    "-w",
+]
 TRIES = [
     ("the portable build", []),
     ("the build without per-CPU clones (-DMHEKF_NO_CLONES)", [("MHEKF_NO_CLONES", None)]),
 ]
 ERROR_LINE = re.compile(r"(^|[\s:])(fatal )?error:", re.IGNORECASE)  # gcc's and clang's
-BUILD_ERRORS = (CCompilerError, ExecError, PlatformError, BaseError, OSError,
-                subprocess.SubprocessError)
+BUILD_ERRORS = (
+    CCompilerError,
+    ExecError,
+    PlatformError,
+    BaseError,
+    OSError,
+    subprocess.SubprocessError,
+)
 
 
 def jaxlib_version() -> str:
@@ -112,9 +126,12 @@ def summary(error: BaseException, output: str) -> str:
 
 
 def warn(reason: str) -> None:
-    print(f"WARNING: mhekf-jax: the optional native top-k extension ({EXTENSION}) was not built "
-          f"({reason}); installing without it, lax.top_k is used instead.",
-          file=sys.stderr, flush=True)
+    print(
+        f"WARNING: mhekf-jax: the optional native top-k extension ({EXTENSION}) was not built "
+        f"({reason}); installing without it, lax.top_k is used instead.",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 class build_ext(_build_ext):

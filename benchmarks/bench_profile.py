@@ -30,10 +30,12 @@ import time
 
 import harness as hz
 
-FULL = dict(capacity=64, num_dets=16, num_frames=300, budget_s=8.0, min_repeats=10, rounds=2,
-            hoisted=True)
-QUICK = dict(capacity=16, num_dets=16, num_frames=100, budget_s=0.3, min_repeats=3, rounds=1,
-             hoisted=False)
+FULL = dict(
+    capacity=64, num_dets=16, num_frames=300, budget_s=8.0, min_repeats=10, rounds=2, hoisted=True
+)
+QUICK = dict(
+    capacity=16, num_dets=16, num_frames=100, budget_s=0.3, min_repeats=3, rounds=1, hoisted=False
+)
 HOIST_FLAGS = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=4194304"
 
 
@@ -51,7 +53,7 @@ def _opcode(line: str) -> str | None:
             depth += ch == "("
             depth -= ch == ")"
             if depth == 0:
-                rest = rest[i + 1:]
+                rest = rest[i + 1 :]
                 break
     else:
         rest = rest.split(" ", 1)[1] if " " in rest else ""
@@ -89,8 +91,11 @@ def _hlo_stats(compiled) -> dict:
     try:
         ca = compiled.cost_analysis()
         ca = ca[0] if isinstance(ca, (list, tuple)) else ca
-        out["cost"] = {k: float(v) for k, v in ca.items()
-                       if k in ("flops", "bytes accessed", "transcendentals")}
+        out["cost"] = {
+            k: float(v)
+            for k, v in ca.items()
+            if k in ("flops", "bytes accessed", "transcendentals")
+        }
     except Exception as e:  # cost_analysis is best-effort on the CPU
         out["cost"] = dict(error=str(e)[:200])
     return out
@@ -109,8 +114,12 @@ def profile_case(spec: dict) -> dict:
     dets, _ = hz.make_detections(t, m, seed=0)
     params = mk.Params.default(dets.image_size)
     config = mk.make_config(cap, topk="xla")
-    frames = mk.Frame(jnp.asarray(dets.boxes, jnp.float32), jnp.asarray(dets.scores, jnp.float32),
-                      jnp.asarray(dets.valid), None)
+    frames = mk.Frame(
+        jnp.asarray(dets.boxes, jnp.float32),
+        jnp.asarray(dets.scores, jnp.float32),
+        jnp.asarray(dets.valid),
+        None,
+    )
 
     def track_fn(**kw):
         return jax.jit(lambda d, p: mk.track(d, p, capacity=cap, **kw))
@@ -186,13 +195,15 @@ def profile_case(spec: dict) -> dict:
         jax.block_until_ready(compiled[n](*builds[n][1]))
     start = time.perf_counter()
     while len(times[names[0]]) < spec["min_repeats"] or (
-            time.perf_counter() - start < spec["budget_s"] and len(times[names[0]]) < 2000):
+        time.perf_counter() - start < spec["budget_s"] and len(times[names[0]]) < 2000
+    ):
         for n in names:
             t0 = time.perf_counter()
             jax.block_until_ready(compiled[n](*builds[n][1]))
             times[n].append(time.perf_counter() - t0)
-    return dict(spec, compile_s=comp_s, hlo=hlo,
-                steady={n: hz.summarize(v, t) for n, v in times.items()})
+    return dict(
+        spec, compile_s=comp_s, hlo=hlo, steady={n: hz.summarize(v, t) for n, v in times.items()}
+    )
 
 
 def main():
@@ -210,72 +221,109 @@ def main():
             env = dict(XLA_FLAGS=HOIST_FLAGS) if kind == "hoisted" else {}
             spec = dict(spec0, variant=kind)
             if kind == "hoisted":
-                spec.update(only=["full_xla", "full_native", "map_box_only", "loop"],
-                            budget_s=spec0["budget_s"] / 2)
+                spec.update(
+                    only=["full_xla", "full_native", "map_box_only", "loop"],
+                    budget_s=spec0["budget_s"] / 2,
+                )
             rnd[kind] = hz.run_case(__file__, "profile_case", spec, env=env)
         rounds.append(rnd)
     wall = time.perf_counter() - t_start
     payload = dict(command=command, machine=machine, spec=spec0, rounds=rounds, wall_s=wall)
-    loads = [x for rnd in rounds for c in rnd.values() for x in (c.get("load_before"),
-                                                                  c.get("load_after"))]
-    hz.write_results(hz.result_name(__file__, args.quick), payload,
-                     report(payload, loads), args.out)
+    loads = [
+        x
+        for rnd in rounds
+        for c in rnd.values()
+        for x in (c.get("load_before"), c.get("load_after"))
+    ]
+    hz.write_results(
+        hz.result_name(__file__, args.quick), payload, report(payload, loads), args.out
+    )
 
 
 def report(p, loads) -> str:
     spec = p["spec"]
-    lines = [hz.header_md("bench_profile: where the JAX step's time goes", "what does one "
-                          "frame of the JAX step spend its time on?", p["command"],
-                          p["machine"], p["wall_s"], loads)]
-    lines += [f"{spec['capacity']} x {spec['num_dets']}, T = {spec['num_frames']}, float32; "
-              "ablated builds in one process, repeats interleaved; µs per frame, median (min) "
-              f"per round ({spec['rounds']} rounds). *hoisted*: a process with `XLA_FLAGS="
-              f"{HOIST_FLAGS}`.", ""]
+    lines = [
+        hz.header_md(
+            "bench_profile: where the JAX step's time goes",
+            "what does one frame of the JAX step spend its time on?",
+            p["command"],
+            p["machine"],
+            p["wall_s"],
+            loads,
+        )
+    ]
+    lines += [
+        f"{spec['capacity']} x {spec['num_dets']}, T = {spec['num_frames']}, float32; "
+        "ablated builds in one process, repeats interleaved; µs per frame, median (min) "
+        f"per round ({spec['rounds']} rounds). *hoisted*: a process with `XLA_FLAGS="
+        f"{HOIST_FLAGS}`.",
+        "",
+    ]
     builds = ["full_xla", "full_native", "map_box_only", "no_topk", "front_prune", "front", "loop"]
-    lines += ["| build | " + " | ".join(f"round {i + 1} {k}" for i, rnd in enumerate(p["rounds"])
-                                        for k in rnd) + " | compile (s) |",
-              "|---" * (2 + sum(len(r) for r in p["rounds"])) + "|"]
+    lines += [
+        "| build | "
+        + " | ".join(f"round {i + 1} {k}" for i, rnd in enumerate(p["rounds"]) for k in rnd)
+        + " | compile (s) |",
+        "|---" * (2 + sum(len(r) for r in p["rounds"])) + "|",
+    ]
     for b in builds:
         cells, comp = [], None
         for rnd in p["rounds"]:
             for k, res in rnd.items():
                 st = res.get("steady", {}).get(b)
-                cells.append(f"{hz.fmt_us(st['median_us'])} ({hz.fmt_us(st['min_us'])})"
-                             if st else "–")
+                cells.append(
+                    f"{hz.fmt_us(st['median_us'])} ({hz.fmt_us(st['min_us'])})" if st else "–"
+                )
                 if comp is None and k == "plain" and b in res.get("compile_s", {}):
                     comp = res["compile_s"][b]
-        lines.append(f"| {b} | " + " | ".join(cells) + f" | {comp:.2f} |" if comp is not None
-                     else f"| {b} | " + " | ".join(cells) + " | – |")
+        lines.append(
+            f"| {b} | " + " | ".join(cells) + f" | {comp:.2f} |"
+            if comp is not None
+            else f"| {b} | " + " | ".join(cells) + " | – |"
+        )
     plain = next((rnd["plain"] for rnd in p["rounds"] if "hlo" in rnd.get("plain", {})), None)
     if plain:
-        lines += ["", "## Compiled HLO (plain process)", "",
-                  "Instructions in the largest loop body by kind (parameters, tuples, "
-                  "get-tuple-element, constants and bitcasts left out) (a *fusion* is one "
-                  "generated "
-                  "kernel; every instruction of a loop body that XLA does not compile natively is "
-                  "one runtime task per iteration), and `cost_analysis()` of the whole "
-                  "computation.", "",
-                  "| build | body instructions | fusions | custom-call | sort | gather | "
-                  "dynamic-slice/update | other | flops | bytes accessed |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "## Compiled HLO (plain process)",
+            "",
+            "Instructions in the largest loop body by kind (parameters, tuples, "
+            "get-tuple-element, constants and bitcasts left out) (a *fusion* is one "
+            "generated "
+            "kernel; every instruction of a loop body that XLA does not compile natively is "
+            "one runtime task per iteration), and `cost_analysis()` of the whole "
+            "computation.",
+            "",
+            "| build | body instructions | fusions | custom-call | sort | gather | "
+            "dynamic-slice/update | other | flops | bytes accessed |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for b in builds:
             h = plain["hlo"].get(b)
             if not h:
                 continue
             body = h["loop_body"]
             tot = sum(body.values())
-            known = ("fusion", "custom-call", "sort", "gather", "dynamic-slice",
-                     "dynamic-update-slice")
+            known = (
+                "fusion",
+                "custom-call",
+                "sort",
+                "gather",
+                "dynamic-slice",
+                "dynamic-update-slice",
+            )
             other = {k: v for k, v in body.items() if k not in known}
-            other_s = ", ".join(f"{k} {v}" for k, v in sorted(other.items(), key=lambda kv: -kv[1])
-                                [:5])
+            other_s = ", ".join(
+                f"{k} {v}" for k, v in sorted(other.items(), key=lambda kv: -kv[1])[:5]
+            )
             cost = h.get("cost", {})
             lines.append(
                 f"| {b} | {tot} | {body.get('fusion', 0)} | {body.get('custom-call', 0)} | "
                 f"{body.get('sort', 0)} | {body.get('gather', 0)} | "
                 f"{body.get('dynamic-slice', 0)}/{body.get('dynamic-update-slice', 0)} | "
                 f"{other_s} | {cost.get('flops', float('nan')):.3g} | "
-                f"{cost.get('bytes accessed', float('nan')):.3g} |")
+                f"{cost.get('bytes accessed', float('nan')):.3g} |"
+            )
     lines += hz.errors_md(p["rounds"], 400)
     return "\n".join(lines)
 

@@ -36,7 +36,8 @@ def reference_case(spec: dict) -> dict:
         times = {"track": [], "reference": []}
         start = time.perf_counter()
         while len(times["reference"]) < spec["min_repeats"] or (
-                time.perf_counter() - start < spec["budget_s"]):
+            time.perf_counter() - start < spec["budget_s"]
+        ):
             t0 = time.perf_counter()
             jax.block_until_ready(mk.track(dets, params, capacity=cap))
             times["track"].append(time.perf_counter() - t0)
@@ -44,27 +45,46 @@ def reference_case(spec: dict) -> dict:
             mk.reference.track(dets, params, capacity=cap)
             times["reference"].append(time.perf_counter() - t0)
         t = spec["num_frames"]
-        rows.append(dict(capacity=cap, num_dets=m, same_det_index=same,
-                         track=hz.summarize(times["track"], t),
-                         reference=hz.summarize(times["reference"], t),
-                         ratio=float(np.median(times["reference"]) / np.median(times["track"]))))
+        rows.append(
+            dict(
+                capacity=cap,
+                num_dets=m,
+                same_det_index=same,
+                track=hz.summarize(times["track"], t),
+                reference=hz.summarize(times["reference"], t),
+                ratio=float(np.median(times["reference"]) / np.median(times["track"])),
+            )
+        )
     return dict(spec, rows=rows)
 
 
 def report(p: dict) -> str:
     loads = [p["result"].get("load_before"), p["result"].get("load_after")]
-    lines = [hz.header_md("bench_reference: the jitted filter against its NumPy oracle",
-                          "how much faster is `mhekf_jax.track` than `mhekf_jax.reference.track` "
-                          "on the same frames?", p["command"], p["machine"], p["wall_s"], loads)]
-    lines += [f"T = {p['spec']['num_frames']} frames, whole `Track`; one process, repeats "
-              "interleaved; µs per frame, median (min).", "",
-              "| H x M | track | reference | reference ÷ track | same det_index |",
-              "|---|---|---|---|---|"]
+    lines = [
+        hz.header_md(
+            "bench_reference: the jitted filter against its NumPy oracle",
+            "how much faster is `mhekf_jax.track` than `mhekf_jax.reference.track` "
+            "on the same frames?",
+            p["command"],
+            p["machine"],
+            p["wall_s"],
+            loads,
+        )
+    ]
+    lines += [
+        f"T = {p['spec']['num_frames']} frames, whole `Track`; one process, repeats "
+        "interleaved; µs per frame, median (min).",
+        "",
+        "| H x M | track | reference | reference ÷ track | same det_index |",
+        "|---|---|---|---|---|",
+    ]
     for r in p["result"].get("rows", []):
-        lines.append(f"| {r['capacity']}x{r['num_dets']} | {hz.fmt_us(r['track']['median_us'])}"
-                     f" ({hz.fmt_us(r['track']['min_us'])}) | "
-                     f"{hz.fmt_us(r['reference']['median_us'])} | {r['ratio']:,.0f}x | "
-                     f"{'yes' if r['same_det_index'] else 'no'} |")
+        lines.append(
+            f"| {r['capacity']}x{r['num_dets']} | {hz.fmt_us(r['track']['median_us'])}"
+            f" ({hz.fmt_us(r['track']['min_us'])}) | "
+            f"{hz.fmt_us(r['reference']['median_us'])} | {r['ratio']:,.0f}x | "
+            f"{'yes' if r['same_det_index'] else 'no'} |"
+        )
     return "\n".join(lines)
 
 
@@ -73,8 +93,13 @@ def main():
     spec = QUICK if args.quick else FULL
     machine = hz.machine_info()
     result = hz.run_case(__file__, "reference_case", spec)
-    payload = dict(command=command, machine=machine, spec=spec, result=result,
-                   wall_s=time.perf_counter() - t_start)
+    payload = dict(
+        command=command,
+        machine=machine,
+        spec=spec,
+        result=result,
+        wall_s=time.perf_counter() - t_start,
+    )
     hz.write_results(hz.result_name(__file__, args.quick), payload, report(payload), args.out)
 
 

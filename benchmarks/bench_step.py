@@ -30,8 +30,13 @@ import time
 import harness as hz
 import numpy as np
 
-FULL = dict(cells=[[1, 1], [16, 16], [64, 16], [256, 16]], num_frames=300, rounds=3,
-            budget_s=1.2, min_repeats=7)
+FULL = dict(
+    cells=[[1, 1], [16, 16], [64, 16], [256, 16]],
+    num_frames=300,
+    rounds=3,
+    budget_s=1.2,
+    min_repeats=7,
+)
 QUICK = dict(cells=[[16, 16]], num_frames=100, rounds=1, budget_s=0.2, min_repeats=3)
 
 VARIANTS = {  # name: (old tree?, env, topk argument)
@@ -97,10 +102,18 @@ def step_case(spec: dict) -> dict:
         first = time.perf_counter() - t0
         times = hz.repeat_timed(run, min_repeats=spec["min_repeats"], budget_s=spec["budget_s"])
         lower_s, compile_s = _inner_lower_compile(dets, params, cap, spec["topk"])
-        cells.append(dict(capacity=cap, num_dets=m, first_call_s=first, lower_s=lower_s,
-                          compile_s=compile_s, steady=hz.summarize(times, spec["num_frames"]),
-                          digest=digest(out),
-                          map_box=np.asarray(out.map_box, np.float64).round(4).tolist()))
+        cells.append(
+            dict(
+                capacity=cap,
+                num_dets=m,
+                first_call_s=first,
+                lower_s=lower_s,
+                compile_s=compile_s,
+                steady=hz.summarize(times, spec["num_frames"]),
+                digest=digest(out),
+                map_box=np.asarray(out.map_box, np.float64).round(4).tolist(),
+            )
+        )
     return dict(spec, cells=cells)
 
 
@@ -130,15 +143,22 @@ def fusion_case(spec: dict) -> dict:
             jax.block_until_ready(compiled(dets, params))
         times = {name: [] for name in fns}
         start = time.perf_counter()
-        while (len(times["plain"]) < spec["min_repeats"]
-               or time.perf_counter() - start < 2 * spec["budget_s"]) and len(times["plain"]) < 500:
+        while (
+            len(times["plain"]) < spec["min_repeats"]
+            or time.perf_counter() - start < 2 * spec["budget_s"]
+        ) and len(times["plain"]) < 500:
             for name, fn in fns.items():
                 t0 = time.perf_counter()
                 jax.block_until_ready(fn(dets, params))
                 times[name].append(time.perf_counter() - t0)
-        cells.append(dict(capacity=cap, num_dets=m, compile_s=comp,
-                          steady={k: hz.summarize(v, spec["num_frames"])
-                                  for k, v in times.items()}))
+        cells.append(
+            dict(
+                capacity=cap,
+                num_dets=m,
+                compile_s=comp,
+                steady={k: hz.summarize(v, spec["num_frames"]) for k, v in times.items()},
+            )
+        )
     return dict(spec, cells=cells)
 
 
@@ -165,22 +185,37 @@ def main():
     rounds: list[dict] = []
     names = list(variants)
     for r in range(spec0["rounds"]):
-        order = names[r % len(names):] + names[: r % len(names)]
+        order = names[r % len(names) :] + names[: r % len(names)]
         rnd = {}
         for name in order:
             is_old, env, topk = variants[name]
             hz.log(f"round {r + 1}/{spec0['rounds']}: {name}")
-            rnd[name] = hz.run_case(__file__, "step_case", dict(spec0, variant=name, topk=topk),
-                                    pythonpath=str(old) if is_old else None, env=env)
+            rnd[name] = hz.run_case(
+                __file__,
+                "step_case",
+                dict(spec0, variant=name, topk=topk),
+                pythonpath=str(old) if is_old else None,
+                env=env,
+            )
         hz.log(f"round {r + 1}: fusion-emitter ablation")
         rnd["fusion"] = hz.run_case(__file__, "fusion_case", dict(spec0, variant="fusion"))
         rounds.append(rnd)
     wall = time.perf_counter() - t_start
-    payload = dict(command=command, machine=machine, spec=spec0, rounds=rounds, wall_s=wall,
-                   summary=summarize_rounds(rounds, names, spec0))
+    payload = dict(
+        command=command,
+        machine=machine,
+        spec=spec0,
+        rounds=rounds,
+        wall_s=wall,
+        summary=summarize_rounds(rounds, names, spec0),
+    )
     name = hz.result_name(__file__, args.quick)
-    loads = [x for rnd in rounds for c in rnd.values() for x in (c.get("load_before"),
-                                                                  c.get("load_after"))]
+    loads = [
+        x
+        for rnd in rounds
+        for c in rnd.values()
+        for x in (c.get("load_before"), c.get("load_after"))
+    ]
     hz.write_results(name, payload, report(payload, loads), args.out)
 
 
@@ -210,10 +245,16 @@ def summarize_rounds(rounds, names, spec) -> dict:
                 first_call_s=float(np.median([c["first_call_s"] for c in cs])),
                 lower_s=float(np.median([c["lower_s"] for c in cs])),
                 compile_s=float(np.median([c["compile_s"] for c in cs])),
-                digest=cs[0]["digest"])
-        for a, b in (("new_xla", "old_xla"), ("new_native", "old_xla"), ("new_xla", "old_native"),
-                     ("new_native", "old_native"), ("new_xla", "new_native"),
-                     ("old_xla", "old_native")):
+                digest=cs[0]["digest"],
+            )
+        for a, b in (
+            ("new_xla", "old_xla"),
+            ("new_native", "old_xla"),
+            ("new_xla", "old_native"),
+            ("new_native", "old_native"),
+            ("new_xla", "new_native"),
+            ("old_xla", "old_native"),
+        ):
             if per_round.get(a) and per_round.get(b) and len(per_round[a]) == len(per_round[b]):
                 cell["ratios"][f"{a}/{b}"] = hz.median_ratio(per_round[a], per_round[b])
         # MAP-box agreement with new_xla (first round)
@@ -225,18 +266,22 @@ def summarize_rounds(rounds, names, spec) -> dict:
                     a, b = np.asarray(ref["map_box"]), np.asarray(c["map_box"])
                     ok = np.isfinite(a).all(-1) & np.isfinite(b).all(-1)
                     cell["variants"][n]["max_map_diff_vs_new_xla"] = (
-                        float(np.abs(a[ok] - b[ok]).max()) if ok.any() else None)
+                        float(np.abs(a[ok] - b[ok]).max()) if ok.any() else None
+                    )
         fz = [_cell(rnd.get("fusion", {}), cap, m) for rnd in rounds]
         fz = [c for c in fz if c]
         if fz:
             plain = [c["steady"]["plain"]["median_us"] for c in fz]
             opt = [c["steady"]["no_fusion_emitters"]["median_us"] for c in fz]
             cell["fusion"] = dict(
-                plain_us=float(np.median(plain)), no_fusion_emitters_us=float(np.median(opt)),
+                plain_us=float(np.median(plain)),
+                no_fusion_emitters_us=float(np.median(opt)),
                 gain=hz.median_ratio(plain, opt),
                 compile_plain_s=float(np.median([c["compile_s"]["plain"] for c in fz])),
-                compile_option_s=float(np.median([c["compile_s"]["no_fusion_emitters"]
-                                                  for c in fz])))
+                compile_option_s=float(
+                    np.median([c["compile_s"]["no_fusion_emitters"] for c in fz])
+                ),
+            )
         out[key] = cell
     return out
 
@@ -244,72 +289,144 @@ def summarize_rounds(rounds, names, spec) -> dict:
 def report(p: dict, loads) -> str:
     s, spec = p["summary"], p["spec"]
     names = list(VARIANTS)
-    lines = [hz.header_md(
-        "bench_step: one step, before vs after", "how fast is one step of `track`, before vs "
-        "after the one-step change?", p["command"], p["machine"], p["wall_s"], loads)]
+    lines = [
+        hz.header_md(
+            "bench_step: one step, before vs after",
+            "how fast is one step of `track`, before vs after the one-step change?",
+            p["command"],
+            p["machine"],
+            p["wall_s"],
+            loads,
+        )
+    ]
     lines += [
         f"Single sequence, T = {spec['num_frames']}, float32, every slot valid and used, whole "
         f"`Track`; {spec['rounds']} rounds of alternating fresh processes (one per variant per "
-        "round). *new_xla* / *new_native*: this tree, `track(..., topk=\"xla\"|\"native\")`. "
+        'round). *new_xla* / *new_native*: this tree, `track(..., topk="xla"|"native")`. '
         "*old_xla*: `before-one-step` with `MHEKF_STEP=xla` (its JAX step, native top-k, XLA "
-        "options). *old_native*: `before-one-step`, `MHEKF_STEP=auto` (its native C++ step).", "",
-        "## Steady state, µs per frame", "",
-        "Median over all repeats of all rounds (minimum in parentheses).", "",
-        "| H x M | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+        "options). *old_native*: `before-one-step`, `MHEKF_STEP=auto` (its native C++ step).",
+        "",
+        "## Steady state, µs per frame",
+        "",
+        "Median over all repeats of all rounds (minimum in parentheses).",
+        "",
+        "| H x M | " + " | ".join(names) + " |",
+        "|---" * (len(names) + 1) + "|",
+    ]
     for key, c in s.items():
         v = c["variants"]
-        lines.append(f"| {key} | " + " | ".join(
-            f"{hz.fmt_us(v[n]['steady']['median_us'])} ({hz.fmt_us(v[n]['steady']['min_us'])})"
-            if n in v else "–" for n in names) + " |")
-    ratio_keys = ["new_xla/old_xla", "new_native/old_xla", "new_xla/old_native",
-                  "new_native/old_native", "new_xla/new_native", "old_xla/old_native"]
-    lines += ["", "## Ratios (time / time, > 1 = the first is slower)", "",
-              "Per round, the two processes' medians; median over rounds [min–max].", "",
-              "| H x M | " + " | ".join(ratio_keys) + " |", "|---" * (len(ratio_keys) + 1) + "|"]
+        lines.append(
+            f"| {key} | "
+            + " | ".join(
+                f"{hz.fmt_us(v[n]['steady']['median_us'])} ({hz.fmt_us(v[n]['steady']['min_us'])})"
+                if n in v
+                else "–"
+                for n in names
+            )
+            + " |"
+        )
+    ratio_keys = [
+        "new_xla/old_xla",
+        "new_native/old_xla",
+        "new_xla/old_native",
+        "new_native/old_native",
+        "new_xla/new_native",
+        "old_xla/old_native",
+    ]
+    lines += [
+        "",
+        "## Ratios (time / time, > 1 = the first is slower)",
+        "",
+        "Per round, the two processes' medians; median over rounds [min–max].",
+        "",
+        "| H x M | " + " | ".join(ratio_keys) + " |",
+        "|---" * (len(ratio_keys) + 1) + "|",
+    ]
     for key, c in s.items():
         r = c["ratios"]
-        lines.append(f"| {key} | " + " | ".join(
-            f"{r[k]['median']:.2f} [{r[k]['min']:.2f}–{r[k]['max']:.2f}]" if k in r else "–"
-            for k in ratio_keys) + " |")
-    lines += ["", "## First call and compile time (s)", "",
-              "*first*: first `track` call of the cell in its process (trace + lower + compile + "
-              "run; the backend was started before). *lower* / *compile*: the inner jitted "
-              "function's `.lower(...)` and `.compile()` after `jax.clear_caches()`. Medians over "
-              "rounds.", "",
-              "| H x M | " + " | ".join(f"{n} first / lower / compile" for n in names) + " |",
-              "|---" * (len(names) + 1) + "|"]
+        lines.append(
+            f"| {key} | "
+            + " | ".join(
+                f"{r[k]['median']:.2f} [{r[k]['min']:.2f}–{r[k]['max']:.2f}]" if k in r else "–"
+                for k in ratio_keys
+            )
+            + " |"
+        )
+    lines += [
+        "",
+        "## First call and compile time (s)",
+        "",
+        "*first*: first `track` call of the cell in its process (trace + lower + compile + "
+        "run; the backend was started before). *lower* / *compile*: the inner jitted "
+        "function's `.lower(...)` and `.compile()` after `jax.clear_caches()`. Medians over "
+        "rounds.",
+        "",
+        "| H x M | " + " | ".join(f"{n} first / lower / compile" for n in names) + " |",
+        "|---" * (len(names) + 1) + "|",
+    ]
     for key, c in s.items():
         v = c["variants"]
-        lines.append(f"| {key} | " + " | ".join(
-            f"{v[n]['first_call_s']:.2f} / {v[n]['lower_s']:.2f} / {v[n]['compile_s']:.2f}"
-            if n in v else "–" for n in names) + " |")
-    lines += ["", "## Same hypotheses?", "",
-              "Digest of parents, detection indices and counts per variant; largest MAP-box "
-              "difference to *new_xla* (px, first round).", "",
-              "| H x M | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+        lines.append(
+            f"| {key} | "
+            + " | ".join(
+                f"{v[n]['first_call_s']:.2f} / {v[n]['lower_s']:.2f} / {v[n]['compile_s']:.2f}"
+                if n in v
+                else "–"
+                for n in names
+            )
+            + " |"
+        )
+    lines += [
+        "",
+        "## Same hypotheses?",
+        "",
+        "Digest of parents, detection indices and counts per variant; largest MAP-box "
+        "difference to *new_xla* (px, first round).",
+        "",
+        "| H x M | " + " | ".join(names) + " |",
+        "|---" * (len(names) + 1) + "|",
+    ]
     for key, c in s.items():
         v = c["variants"]
         ref = v.get("new_xla", {}).get("digest")
-        lines.append(f"| {key} | " + " | ".join(
-            ("same" if v[n]["digest"] == ref else "differs")
-            + (f", {v[n].get('max_map_diff_vs_new_xla', 0):.1e}"
-               if v[n].get("max_map_diff_vs_new_xla") is not None else "")
-            if n in v else "–" for n in names) + " |")
-    lines += ["", "## Ablation: `xla_cpu_use_fusion_emitters=False` (this tree)", "",
-              "`jax.jit(lambda d, p: track(d, p, capacity=H), compiler_options="
-              "{\"xla_cpu_use_fusion_emitters\": False})` against plain `jax.jit`, both "
-              "AOT-compiled in one process per round, repeats interleaved. *gain* = plain ÷ "
-              "option (median over rounds [min–max]); the option would be kept only at >= 1.3x.",
-              "", "| H x M | plain µs/frame | option µs/frame | gain | compile plain (s) | "
-              "compile option (s) |", "|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {key} | "
+            + " | ".join(
+                ("same" if v[n]["digest"] == ref else "differs")
+                + (
+                    f", {v[n].get('max_map_diff_vs_new_xla', 0):.1e}"
+                    if v[n].get("max_map_diff_vs_new_xla") is not None
+                    else ""
+                )
+                if n in v
+                else "–"
+                for n in names
+            )
+            + " |"
+        )
+    lines += [
+        "",
+        "## Ablation: `xla_cpu_use_fusion_emitters=False` (this tree)",
+        "",
+        "`jax.jit(lambda d, p: track(d, p, capacity=H), compiler_options="
+        '{"xla_cpu_use_fusion_emitters": False})` against plain `jax.jit`, both '
+        "AOT-compiled in one process per round, repeats interleaved. *gain* = plain ÷ "
+        "option (median over rounds [min–max]); the option would be kept only at >= 1.3x.",
+        "",
+        "| H x M | plain µs/frame | option µs/frame | gain | compile plain (s) | "
+        "compile option (s) |",
+        "|---|---|---|---|---|---|",
+    ]
     for key, c in s.items():
         f = c.get("fusion")
         if f:
             g = f["gain"]
-            lines.append(f"| {key} | {hz.fmt_us(f['plain_us'])} | "
-                         f"{hz.fmt_us(f['no_fusion_emitters_us'])} | {g['median']:.2f}x "
-                         f"[{g['min']:.2f}–{g['max']:.2f}] | {f['compile_plain_s']:.2f} | "
-                         f"{f['compile_option_s']:.2f} |")
+            lines.append(
+                f"| {key} | {hz.fmt_us(f['plain_us'])} | "
+                f"{hz.fmt_us(f['no_fusion_emitters_us'])} | {g['median']:.2f}x "
+                f"[{g['min']:.2f}–{g['max']:.2f}] | {f['compile_plain_s']:.2f} | "
+                f"{f['compile_option_s']:.2f} |"
+            )
     lines += hz.errors_md(p["rounds"], 300)
     return "\n".join(lines)
 

@@ -21,14 +21,40 @@ import bench_sweep
 import harness as hz
 import numpy as np
 
-FULL = dict(capacity=64, num_dets=16, num_frames=100, sizes=[256, 1024], rounds=3,
-            min_repeats=3, budget_s=3.0, with_sweep=False, sweep_n=0,
-            op_rows=[1, 256, 1024], op_width=1104, op_k=64, op_budget_s=1.5)
-QUICK = dict(capacity=16, num_dets=16, num_frames=50, sizes=[64], rounds=1, min_repeats=2,
-             budget_s=0.2, with_sweep=False, sweep_n=0,
-             op_rows=[1, 256], op_width=1104, op_k=64, op_budget_s=0.2)
-VARIANTS = {"new_xla": bench_sweep.VARIANTS["new_xla"],
-            "new_native": bench_sweep.VARIANTS["new_native"]}
+FULL = dict(
+    capacity=64,
+    num_dets=16,
+    num_frames=100,
+    sizes=[256, 1024],
+    rounds=3,
+    min_repeats=3,
+    budget_s=3.0,
+    with_sweep=False,
+    sweep_n=0,
+    op_rows=[1, 256, 1024],
+    op_width=1104,
+    op_k=64,
+    op_budget_s=1.5,
+)
+QUICK = dict(
+    capacity=16,
+    num_dets=16,
+    num_frames=50,
+    sizes=[64],
+    rounds=1,
+    min_repeats=2,
+    budget_s=0.2,
+    with_sweep=False,
+    sweep_n=0,
+    op_rows=[1, 256],
+    op_width=1104,
+    op_k=64,
+    op_budget_s=0.2,
+)
+VARIANTS = {
+    "new_xla": bench_sweep.VARIANTS["new_xla"],
+    "new_native": bench_sweep.VARIANTS["new_native"],
+}
 
 
 def op_case(spec: dict) -> dict:
@@ -48,8 +74,9 @@ def op_case(spec: dict) -> dict:
         idx = {b: np.asarray(jax.block_until_ready(f(x))) for b, f in fns.items()}
         times = {b: [] for b in fns}
         start = time.perf_counter()
-        while len(times["xla"]) < 5 or (time.perf_counter() - start < spec["op_budget_s"]
-                                        and len(times["xla"]) < 5000):
+        while len(times["xla"]) < 5 or (
+            time.perf_counter() - start < spec["op_budget_s"] and len(times["xla"]) < 5000
+        ):
             for b, f in fns.items():
                 t0 = time.perf_counter()
                 jax.block_until_ready(f(x))
@@ -57,7 +84,8 @@ def op_case(spec: dict) -> dict:
         out["rows"][str(n)] = dict(
             same_indices=bool(np.array_equal(idx["xla"], idx["native"])),
             **{b: hz.summarize(t, n) for b, t in times.items()},
-            gain=float(np.median(times["xla"]) / np.median(times["native"])))
+            gain=float(np.median(times["xla"]) / np.median(times["native"])),
+        )
     return out
 
 
@@ -65,39 +93,67 @@ def main():
     args, command, t_start = hz.cli(__doc__.splitlines()[0])
     spec0 = QUICK if args.quick else FULL
     machine = hz.machine_info()
-    rounds = bench_sweep.run_rounds(hz.ROOT / "benchmarks" / "bench_sweep.py", "sweep_case",
-                                    spec0, VARIANTS, None)
+    rounds = bench_sweep.run_rounds(
+        hz.ROOT / "benchmarks" / "bench_sweep.py", "sweep_case", spec0, VARIANTS, None
+    )
     hz.log("top-k op alone")
     op = hz.run_case(__file__, "op_case", spec0)
     wall = time.perf_counter() - t_start
-    summary = bench_sweep.summarize_rounds(rounds, list(VARIANTS), spec0,
-                                           pairs=(("new_xla", "new_native"),))
-    payload = dict(command=command, machine=machine, spec=spec0, rounds=rounds, op=op,
-                   wall_s=wall, summary=summary)
-    loads = [x for rnd in rounds for c in rnd.values() for x in (c.get("load_before"),
-                                                                  c.get("load_after"))]
+    summary = bench_sweep.summarize_rounds(
+        rounds, list(VARIANTS), spec0, pairs=(("new_xla", "new_native"),)
+    )
+    payload = dict(
+        command=command,
+        machine=machine,
+        spec=spec0,
+        rounds=rounds,
+        op=op,
+        wall_s=wall,
+        summary=summary,
+    )
+    loads = [
+        x
+        for rnd in rounds
+        for c in rnd.values()
+        for x in (c.get("load_before"), c.get("load_after"))
+    ]
     loads += [op.get("load_before"), op.get("load_after")]
-    md = bench_sweep.report(payload, loads, title="bench_topk: does the native top-k pay?",
-                            question="does the native top-k kernel buy >= 1.5x on vmapped "
-                                     "sweeps (and what does it buy on the op alone)?")
+    md = bench_sweep.report(
+        payload,
+        loads,
+        title="bench_topk: does the native top-k pay?",
+        question="does the native top-k kernel buy >= 1.5x on vmapped "
+        "sweeps (and what does it buy on the op alone)?",
+    )
     lines = [md, "", "## Verdict on the sweep", ""]
     for n in spec0["sizes"]:
         r = summary[str(n)]["ratios"].get("new_xla/new_native")
         if r:
-            lines.append(f"- n = {n}: native top-k gain {r['median']:.2f}x "
-                         f"[{r['min']:.2f}–{r['max']:.2f}] over {r['rounds']} rounds: "
-                         + ("meets" if r["median"] >= 1.5 else "below") + " the 1.5x bar.")
-    lines += ["", f"## The top-k op alone (k = {spec0['op_k']}, rows of {spec0['op_width']})", "",
-              "µs per row (call time ÷ rows), median (min); both backends in one process, "
-              "repeats interleaved. *gain* = xla ÷ native.", "",
-              "| rows | xla | native | gain | same indices |", "|---|---|---|---|---|"]
+            lines.append(
+                f"- n = {n}: native top-k gain {r['median']:.2f}x "
+                f"[{r['min']:.2f}–{r['max']:.2f}] over {r['rounds']} rounds: "
+                + ("meets" if r["median"] >= 1.5 else "below")
+                + " the 1.5x bar."
+            )
+    lines += [
+        "",
+        f"## The top-k op alone (k = {spec0['op_k']}, rows of {spec0['op_width']})",
+        "",
+        "µs per row (call time ÷ rows), median (min); both backends in one process, "
+        "repeats interleaved. *gain* = xla ÷ native.",
+        "",
+        "| rows | xla | native | gain | same indices |",
+        "|---|---|---|---|---|",
+    ]
     if "rows" in op:
         for n, r in op["rows"].items():
-            lines.append(f"| {n} | {hz.fmt_us(r['xla']['median_us'])} "
-                         f"({hz.fmt_us(r['xla']['min_us'])}) | "
-                         f"{hz.fmt_us(r['native']['median_us'])} "
-                         f"({hz.fmt_us(r['native']['min_us'])}) | {r['gain']:.2f}x | "
-                         f"{'yes' if r['same_indices'] else 'NO'} |")
+            lines.append(
+                f"| {n} | {hz.fmt_us(r['xla']['median_us'])} "
+                f"({hz.fmt_us(r['xla']['min_us'])}) | "
+                f"{hz.fmt_us(r['native']['median_us'])} "
+                f"({hz.fmt_us(r['native']['min_us'])}) | {r['gain']:.2f}x | "
+                f"{'yes' if r['same_indices'] else 'NO'} |"
+            )
     else:
         lines.append(f"(failed: {op.get('error', '')[-300:]})")
     hz.write_results(hz.result_name(__file__, args.quick), payload, "\n".join(lines), args.out)

@@ -52,9 +52,7 @@ WEIGHTS = (0.0, 2.0, 5.0, 10.0)
 TEMPLATE_RATE = 0.1
 BINS, SPACE = 8, "hsv"
 SEQUENCES = {  # name: (frames dir, gt path, cached detections)
-    "OTB Soccer": (
-        "otb-soccer/img", "otb-soccer/groundtruth_rect.txt", "otb_soccer_haar-face.npz"
-    ),
+    "OTB Soccer": ("otb-soccer/img", "otb-soccer/groundtruth_rect.txt", "otb_soccer_haar-face.npz"),
     "DAVIS breakdance": (
         "davis2016/JPEGImages/480p/breakdance",
         "davis2016/Annotations/480p/breakdance",
@@ -77,8 +75,9 @@ def diagnostics(case, files) -> dict:
     present = np.isfinite(gt).all(-1)
     on = used & (ious >= 0.5)
     off = used & (ious < 0.1)
-    ref = appearance.crop_histogram(cv2.imread(str(files[0])), case.init_box, bins=BINS,
-                                    space=SPACE)
+    ref = appearance.crop_histogram(
+        cv2.imread(str(files[0])), case.init_box, bins=BINS, space=SPACE
+    )
     e = np.asarray(d.embeddings)
     cos = e @ ref
     return {
@@ -107,15 +106,18 @@ def evaluate_sequence(name: str) -> dict:
     case = single_target(dets.with_embeddings(emb), gt)
     # the cropped frames' files, for the reference crop of the init box
     first = int(np.flatnonzero(np.isfinite(gt).all(-1))[0])
-    files = files[first:first + case.dets.num_frames]
-    log(f"{name}: T={case.dets.num_frames}, M={case.dets.max_detections}, "
-        f"histograms in {hist_s:.1f} s")
+    files = files[first : first + case.dets.num_frames]
+    log(
+        f"{name}: T={case.dets.num_frames}, M={case.dets.max_detections}, "
+        f"histograms in {hist_s:.1f} s"
+    )
     base = mk.Params.default(case.dets.image_size).replace(template_rate=TEMPLATE_RATE)
     plain = mk.track(plain_case.dets, base, capacity=CAPACITY, init_box=case.init_box)
     rows = {}
     for w in WEIGHTS:
-        out = mk.track(case.dets, base.replace(appearance_weight=w), capacity=CAPACITY,
-                       init_box=case.init_box)
+        out = mk.track(
+            case.dets, base.replace(appearance_weight=w), capacity=CAPACITY, init_box=case.init_box
+        )
         if w == 0.0:
             same = all(
                 np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
@@ -125,8 +127,10 @@ def evaluate_sequence(name: str) -> dict:
         m = metrics.evaluate(out, case.gt)
         m["updated_frames"] = int((np.asarray(out.det_index)[:, 0] >= 0).sum())
         rows[str(w)] = m
-        log(f"  weight {w:>4}: AUC {m['auc']:.3f}  P@20 {m['precision20']:.3f}  "
-            f"mIoU {m['mean_iou']:.3f}")
+        log(
+            f"  weight {w:>4}: AUC {m['auc']:.3f}  P@20 {m['precision20']:.3f}  "
+            f"mIoU {m['mean_iou']:.3f}"
+        )
     return {
         "metrics": rows,
         "diagnostics": diagnostics(case, files),
@@ -153,15 +157,23 @@ def markdown(report: dict) -> str:
         "|---|---|" + "---|" * len(WEIGHTS),
     ]
     for name, res in report["sequences"].items():
-        for key, label in (("auc", "AUC"), ("precision20", "P@20"), ("mean_iou", "mIoU"),
-                           ("updated_frames", "frames MAP updated")):
+        for key, label in (
+            ("auc", "AUC"),
+            ("precision20", "P@20"),
+            ("mean_iou", "mIoU"),
+            ("updated_frames", "frames MAP updated"),
+        ):
             vals = [res["metrics"][str(w)][key] for w in WEIGHTS]
             fmt = (lambda v: f"{v:d}") if key == "updated_frames" else (lambda v: f"{v:.3f}")
             lines.append(f"| {name} | {label} | " + " | ".join(fmt(v) for v in vals) + " |")
-    lines += ["", "## How much the detectors give the appearance term to work with", "",
-              "| sequence | GT frames | frames with an on-target detection (IoU >= 0.5) | "
-              "used detections | on / off target | mean cos to first GT crop: on / off |",
-              "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## How much the detectors give the appearance term to work with",
+        "",
+        "| sequence | GT frames | frames with an on-target detection (IoU >= 0.5) | "
+        "used detections | on / off target | mean cos to first GT crop: on / off |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, res in report["sequences"].items():
         g = res["diagnostics"]
 
@@ -215,7 +227,7 @@ def main() -> int:
     report = {
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, jax {jax.__version__} "
-                   f"({jax.default_backend()})",
+        f"({jax.default_backend()})",
         "load_avg": [round(v, 2) for v in os.getloadavg()],
         "weights": list(WEIGHTS),
         "template_rate": TEMPLATE_RATE,

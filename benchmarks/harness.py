@@ -100,16 +100,24 @@ def summarize(times_s, per: float = 1.0) -> dict:
     """Median, quartiles, IQR, min and max of ``times_s / per`` in µs, with the raw times."""
     a = np.asarray(times_s, dtype=np.float64) / per * 1e6
     q1, med, q3 = np.percentile(a, [25, 50, 75])
-    return dict(median_us=float(med), q1_us=float(q1), q3_us=float(q3), iqr_us=float(q3 - q1),
-                min_us=float(a.min()), max_us=float(a.max()), repeats=int(a.size),
-                times_s=[float(t) for t in times_s])
+    return dict(
+        median_us=float(med),
+        q1_us=float(q1),
+        q3_us=float(q3),
+        iqr_us=float(q3 - q1),
+        min_us=float(a.min()),
+        max_us=float(a.max()),
+        repeats=int(a.size),
+        times_s=[float(t) for t in times_s],
+    )
 
 
 def median_ratio(num: list[float], den: list[float]) -> dict:
     """Ratios of paired per-round values (same round = same machine state): median, min, max."""
     r = np.asarray(num, np.float64) / np.asarray(den, np.float64)
-    return dict(median=float(np.median(r)), min=float(r.min()), max=float(r.max()),
-                rounds=int(r.size))
+    return dict(
+        median=float(np.median(r)), min=float(r.min()), max=float(r.max()), rounds=int(r.size)
+    )
 
 
 def fmt_us(x: float | None) -> str:
@@ -137,14 +145,19 @@ def _cpu_model() -> str:
 def git_commit(path: Path | str = ROOT) -> dict:
     def git(*args):
         try:
-            return subprocess.run(["git", "-C", str(path), *args], capture_output=True,
-                                  text=True, timeout=10).stdout.strip()
+            return subprocess.run(
+                ["git", "-C", str(path), *args], capture_output=True, text=True, timeout=10
+            ).stdout.strip()
         except (OSError, subprocess.SubprocessError):
             return ""
 
     status = git("status", "--porcelain", "--untracked-files=no")
-    return dict(commit=git("rev-parse", "HEAD"), describe=git("describe", "--always", "--tags"),
-                dirty=bool(status), dirty_files=status.splitlines()[:20])
+    return dict(
+        commit=git("rev-parse", "HEAD"),
+        describe=git("describe", "--always", "--tags"),
+        dirty=bool(status),
+        dirty_files=status.splitlines()[:20],
+    )
 
 
 def machine_info() -> dict:
@@ -153,10 +166,16 @@ def machine_info() -> dict:
     import jaxlib
 
     return dict(
-        cpu=_cpu_model(), cores=os.cpu_count(), affinity=len(os.sched_getaffinity(0)),
-        load_avg=list(os.getloadavg()), platform=platform.platform(),
-        python=platform.python_version(), jax=jax.__version__, jaxlib=jaxlib.__version__,
-        numpy=np.__version__, git=git_commit(),
+        cpu=_cpu_model(),
+        cores=os.cpu_count(),
+        affinity=len(os.sched_getaffinity(0)),
+        load_avg=list(os.getloadavg()),
+        platform=platform.platform(),
+        python=platform.python_version(),
+        jax=jax.__version__,
+        jaxlib=jaxlib.__version__,
+        numpy=np.__version__,
+        git=git_commit(),
         date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     )
 
@@ -182,8 +201,15 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def run_case(script: str | Path, func: str, spec: dict, *, pythonpath: str | None = None,
-             env: dict | None = None, timeout_s: float = 600.0) -> dict:
+def run_case(
+    script: str | Path,
+    func: str,
+    spec: dict,
+    *,
+    pythonpath: str | None = None,
+    env: dict | None = None,
+    timeout_s: float = 600.0,
+) -> dict:
     """``func(spec)`` of `script` in a fresh Python process; its JSON result, or an error record.
 
     ``pythonpath`` is put first on the child's ``PYTHONPATH`` (the old tree, say), ``env`` is
@@ -199,16 +225,28 @@ def run_case(script: str | Path, func: str, spec: dict, *, pythonpath: str | Non
     with tempfile.TemporaryDirectory(prefix="mhekf_bench_") as tmp:
         spec_file, out_file = Path(tmp) / "spec.json", Path(tmp) / "out.json"
         spec_file.write_text(json.dumps(spec))
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(script), func,
-               str(spec_file), str(out_file)]
+        cmd = [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "--worker",
+            str(script),
+            func,
+            str(spec_file),
+            str(out_file),
+        ]
         load0, t0 = load_avg(), time.perf_counter()
         try:
-            proc = subprocess.run(cmd, env=child_env, timeout=timeout_s, cwd=str(ROOT),
-                                  capture_output=True, text=True)
+            proc = subprocess.run(
+                cmd, env=child_env, timeout=timeout_s, cwd=str(ROOT), capture_output=True, text=True
+            )
             rc, err = proc.returncode, proc.stderr
         except subprocess.TimeoutExpired as e:
-            rc, err = None, (e.stderr or b"").decode(errors="replace") if isinstance(
-                e.stderr, bytes) else (e.stderr or "")
+            rc, err = (
+                None,
+                (e.stderr or b"").decode(errors="replace")
+                if isinstance(e.stderr, bytes)
+                else (e.stderr or ""),
+            )
         wall = time.perf_counter() - t0
         if rc == 0 and out_file.exists():
             res = json.loads(out_file.read_text())
@@ -216,8 +254,9 @@ def run_case(script: str | Path, func: str, spec: dict, *, pythonpath: str | Non
             why = "timeout" if rc is None else f"exit {rc}"
             res = dict(error=f"{why}: {err.strip()[-2000:]}")
             log(f"  case {func} {spec.get('variant', '')} failed: {res['error'][-600:]}")
-    res.update(wall_s=wall, load_before=load0, load_after=load_avg(), env=env or {},
-               pythonpath=pythonpath)
+    res.update(
+        wall_s=wall, load_before=load0, load_after=load_avg(), env=env or {}, pythonpath=pythonpath
+    )
     return res
 
 
@@ -256,8 +295,11 @@ def ensure_old_tree() -> Path | None:
     """The ``before-one-step`` worktree at /tmp/before (created if missing); None if impossible."""
     if (OLD_TREE / "mhekf_jax" / "__init__.py").exists():
         return OLD_TREE
-    r = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(OLD_TREE),
-                        OLD_TAG], capture_output=True, text=True)
+    r = subprocess.run(
+        ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(OLD_TREE), OLD_TAG],
+        capture_output=True,
+        text=True,
+    )
     if r.returncode != 0:
         log(f"no old tree: {r.stderr.strip()}")
         return None
@@ -301,36 +343,54 @@ def cli(description: str):
     ap.add_argument("--quick", action="store_true", help="small smoke-test grid (< 1 minute)")
     ap.add_argument("--out", default=str(RESULTS), help="results folder")
     args = ap.parse_args()
-    return args, "python " + " ".join([os.path.relpath(sys.argv[0], ROOT)] + sys.argv[1:]), \
-        time.perf_counter()
+    return (
+        args,
+        "python " + " ".join([os.path.relpath(sys.argv[0], ROOT)] + sys.argv[1:]),
+        time.perf_counter(),
+    )
 
 
 def result_name(script: str, quick: bool) -> str:
     return Path(script).stem + ("_quick" if quick else "")
 
 
-def header_md(title: str, question: str, command: str, machine: dict, wall_s: float,
-              loads: list[float]) -> str:
+def header_md(
+    title: str, question: str, command: str, machine: dict, wall_s: float, loads: list[float]
+) -> str:
     g = machine["git"]
     dirty = " (working tree modified)" if g["dirty"] else ""
     loads = [x for x in loads if x is not None]
-    load_line = (f"1-min load average during the run: {min(loads):.2f}–{max(loads):.2f} on "
-                 f"{machine['cores']} cores" if loads else "")
-    return "\n".join([
-        f"# {title}", "", f"**Question:** {question}", "",
-        f"- command: `{command}` ({wall_s / 60:.1f} min)",
-        f"- commit: `{g['commit'][:12]}` ({g['describe']}){dirty}",
-        f"- machine: {machine['cpu']}, {machine['cores']} cores, {machine['platform']}",
-        f"- Python {machine['python']}, jax {machine['jax']}, jaxlib {machine['jaxlib']}, "
-        f"numpy {machine['numpy']}; date {machine['date']}",
-        f"- {load_line}" if load_line else "", "",
-    ])
+    load_line = (
+        f"1-min load average during the run: {min(loads):.2f}–{max(loads):.2f} on "
+        f"{machine['cores']} cores"
+        if loads
+        else ""
+    )
+    return "\n".join(
+        [
+            f"# {title}",
+            "",
+            f"**Question:** {question}",
+            "",
+            f"- command: `{command}` ({wall_s / 60:.1f} min)",
+            f"- commit: `{g['commit'][:12]}` ({g['describe']}){dirty}",
+            f"- machine: {machine['cpu']}, {machine['cores']} cores, {machine['platform']}",
+            f"- Python {machine['python']}, jax {machine['jax']}, jaxlib {machine['jaxlib']}, "
+            f"numpy {machine['numpy']}; date {machine['date']}",
+            f"- {load_line}" if load_line else "",
+            "",
+        ]
+    )
 
 
 def errors_md(rounds: list[dict], keep: int = 300) -> list[str]:
     """An "Errors" section (the last ``keep`` characters of each failed case's error), or []."""
-    errors = [f"{name}: {res['error'][-keep:]}" for rnd in rounds for name, res in rnd.items()
-              if "error" in res]
+    errors = [
+        f"{name}: {res['error'][-keep:]}"
+        for rnd in rounds
+        for name, res in rnd.items()
+        if "error" in res
+    ]
     return ["", "## Errors", ""] + [f"- {e}" for e in errors] if errors else []
 
 

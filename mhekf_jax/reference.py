@@ -374,9 +374,7 @@ def _branch(slots: _Slots, used: list[_Used], lin, p: dict[str, float], assoc: s
             children.append(_Child(float(lw), mean_i, inn.cov, k, det.slot, 0, anc, tmpl_i))
             if assoc == "paper":  # ... then its false-positive sibling (predict-only)
                 lw_fp = l_k + det.log_1m_gamma
-                children.append(
-                    _Child(float(lw_fp), mean_bar, cov_bar, k, -1, miss, anc, tmpl)
-                )
+                children.append(_Child(float(lw_fp), mean_bar, cov_bar, k, -1, miss, anc, tmpl))
         if assoc == "pda" or not used:
             # pda: always one predict-only child; paper: the "none" child, only when the
             # frame has no used detection.
@@ -416,7 +414,11 @@ def _n_scan(children: list[_Child], n_scan: int) -> list[_Child]:
 
 
 def _prune(
-    children: list[_Child], p: dict[str, float], capacity: int, n: int, n_scan: int = 0,
+    children: list[_Child],
+    p: dict[str, float],
+    capacity: int,
+    n: int,
+    n_scan: int = 0,
     emb_dim: int = 0,
 ):
     """Top-k, threshold, renormalise, store best first (SPEC §3 step 5, §7).
@@ -595,7 +597,10 @@ def track(
             out = _frame_outputs(slots, no_parent, no_parent.copy(), 0.0, lin)
         else:
             used = _used_detections(
-                boxes[t], scores[t], valid[t], p["score_threshold"],
+                boxes[t],
+                scores[t],
+                valid[t],
+                p["score_threshold"],
                 None if emb is None else emb[t],
             )
             if np.all(slots.log_weight == -np.inf):

@@ -18,8 +18,15 @@ def x64():
         yield
 
 
-def random_dets(seed: int, num_frames: int = 30, num_det: int = 5, *, pad: int = 0,
-                image_size=IMAGE, p_valid: float = 0.8) -> tuple[Detections, np.ndarray]:
+def random_dets(
+    seed: int,
+    num_frames: int = 30,
+    num_det: int = 5,
+    *,
+    pad: int = 0,
+    image_size=IMAGE,
+    p_valid: float = 0.8,
+) -> tuple[Detections, np.ndarray]:
     """A target on a smooth path plus clutter, random validity, ``pad`` extra padding slots.
 
     Returns (detections, true boxes [T, 4]).

@@ -20,8 +20,20 @@ SKIP = {
 # (reported; xfail, not strict, so a fix shows up as XPASS).
 KNOWN_BROKEN: dict[str, str] = {}
 # Optional dependencies whose absence only skips a module (not a failure).
-OPTIONAL = {"cv2", "torch", "transformers", "PIL", "imageio", "matplotlib", "av", "tqdm",
-            "huggingface_hub", "onnxruntime", "ipywidgets", "IPython"}
+OPTIONAL = {
+    "cv2",
+    "torch",
+    "transformers",
+    "PIL",
+    "imageio",
+    "matplotlib",
+    "av",
+    "tqdm",
+    "huggingface_hub",
+    "onnxruntime",
+    "ipywidgets",
+    "IPython",
+}
 
 
 def _modules():

@@ -25,10 +25,32 @@ ALLOWED = {
     "eval": {"core", "io", "data", "analysis", "native", "settings"},
     "detect": {"core", "io", "native", "settings"},
     "viz": {"core", "io", "data", "eval", "analysis", "native", "settings"},
-    "cli": {"core", "io", "data", "eval", "analysis", "viz", "detect", "reference", "native",
-            "settings", "__init__"},
-    "__init__": {"core", "io", "data", "eval", "analysis", "viz", "detect", "reference",
-                 "native", "settings", "cli"},
+    "cli": {
+        "core",
+        "io",
+        "data",
+        "eval",
+        "analysis",
+        "viz",
+        "detect",
+        "reference",
+        "native",
+        "settings",
+        "__init__",
+    },
+    "__init__": {
+        "core",
+        "io",
+        "data",
+        "eval",
+        "analysis",
+        "viz",
+        "detect",
+        "reference",
+        "native",
+        "settings",
+        "cli",
+    },
     "__main__": {"cli"},
 }
 
@@ -63,8 +85,11 @@ MODULES = sorted(p for p in PACKAGE.rglob("*.py"))
 def test_module_imports_only_what_its_layer_may(path):
     layer = _layer(path)
     assert layer in ALLOWED, f"{path}: layer {layer!r} is not in the table"
-    bad = [(line, dep) for line, dep in _imported_layers(path)
-           if dep != layer and dep not in ALLOWED[layer]]
+    bad = [
+        (line, dep)
+        for line, dep in _imported_layers(path)
+        if dep != layer and dep not in ALLOWED[layer]
+    ]
     assert not bad, f"{path.relative_to(PACKAGE)} ({layer}) imports {bad} (line, layer)"
 
 

@@ -24,8 +24,11 @@ sys.path.insert(0, str(NOTEBOOKS))
 
 import run_notebooks  # noqa: E402
 
-MISSING = [m for m in ("jupytext", "nbclient", "nbformat", "ipykernel", "matplotlib")
-           if importlib.util.find_spec(m) is None]
+MISSING = [
+    m
+    for m in ("jupytext", "nbclient", "nbformat", "ipykernel", "matplotlib")
+    if importlib.util.find_spec(m) is None
+]
 if MISSING:
     if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
         raise ImportError(
@@ -54,8 +57,13 @@ def test_notebook_executes_without_error(name, tmp_path):
         "MHEKF_NB_SMOKE": "1",
     }
     nb, seconds = run_notebooks.execute(name, timeout=CELL_TIMEOUT_S, env=env, inline=False)
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-              if o.get("output_type") == "error"]
+    errors = [
+        o
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+        if o.get("output_type") == "error"
+    ]
     assert not errors, f"{name}: {errors[0]['ename']}: {errors[0]['evalue']}"
     print(f"{name}: {seconds:.1f} s")
 

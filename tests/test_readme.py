@@ -21,8 +21,13 @@ def test_readme_quickstart_is_at_most_ten_code_lines():
 
 
 def test_readme_quickstart_runs_as_written(tmp_path):
-    res = subprocess.run([sys.executable, "-c", quickstart()], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [sys.executable, "-c", quickstart()],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr
     assert "(8, 150, 4)" in res.stdout
 

@@ -426,5 +426,3 @@ def fit(
         filter_runs=n_eval * n_seq,
         timing={"compile_s": compile_s, "total_s": time.perf_counter() - t0},
     )
-
-

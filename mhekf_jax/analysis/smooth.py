@@ -422,5 +422,3 @@ def _check_no_init(track: Track):
         return
     if par.shape[0] and tr[0] and par[0, 0] == -1 and det[0, 0] == -1:
         raise ValueError("the track starts from an init box: pass the same init_box to smooth")
-
-

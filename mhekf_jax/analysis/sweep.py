@@ -536,5 +536,3 @@ def sweep(
         per_seq,
         timing,
     )
-
-

@@ -63,8 +63,9 @@ class Formatter(argparse.HelpFormatter):
     """Wraps descriptions to the terminal, keeps the examples of the epilog as written."""
 
     def __init__(self, prog):
-        super().__init__(prog, max_help_position=32, width=min(shutil.get_terminal_size().columns,
-                                                               100))
+        super().__init__(
+            prog, max_help_position=32, width=min(shutil.get_terminal_size().columns, 100)
+        )
 
     def _fill_text(self, text, width, indent):
         if text.startswith("example:"):
@@ -283,12 +284,16 @@ def align_gt(gt, t_len: int, progress: Progress):
 
     if len(gt) > t_len:
         if np.isfinite(gt[t_len:]).any():
-            progress.note(f"warning: the ground truth covers {len(gt)} frames, the track "
-                          f"{t_len}; evaluating the first {t_len}")
+            progress.note(
+                f"warning: the ground truth covers {len(gt)} frames, the track "
+                f"{t_len}; evaluating the first {t_len}"
+            )
         return gt[:t_len]
     if len(gt) < t_len:
-        progress.note(f"warning: the ground truth covers {len(gt)} of the track's {t_len} "
-                      "frames; the rest are not counted")
+        progress.note(
+            f"warning: the ground truth covers {len(gt)} of the track's {t_len} "
+            "frames; the rest are not counted"
+        )
         pad = np.full((t_len - len(gt), 4), np.nan)
         return np.concatenate([gt, pad])
     return gt
@@ -312,11 +317,12 @@ def metrics_table(rows: dict[str, dict[str, float]]) -> str:
     head = f"{'':{name_w}}  success AUC  precision@20px  mean IoU  frames lost"
     lines = [head]
     for name, m in rows.items():
-        lines.append(f"{name:{name_w}}  {m['auc']:11.3f}  {m['precision20']:14.3f}  "
-                     f"{m['mean_iou']:8.3f}  {int(m['frames_lost']):11d}")
+        lines.append(
+            f"{name:{name_w}}  {m['auc']:11.3f}  {m['precision20']:14.3f}  "
+            f"{m['mean_iou']:8.3f}  {int(m['frames_lost']):11d}"
+        )
     return "\n".join(lines)
 
 
 def example(text: str) -> str:
     return "example:\n  " + "\n  ".join(text.strip().splitlines())
-

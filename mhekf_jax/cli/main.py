@@ -52,8 +52,13 @@ COMMANDS = (demo, detect, track, render, eval_command, sweep)
 class _Version(argparse.Action):
     """``--version``: the package version and, on a second line, the CPU's top-k backend."""
 
-    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
-                 help="show program's version number and exit"):
+    def __init__(
+        self,
+        option_strings,
+        dest=argparse.SUPPRESS,
+        default=argparse.SUPPRESS,
+        help="show program's version number and exit",
+    ):
         super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
     def __call__(self, parser, namespace, values, option_string=None):
@@ -67,7 +72,8 @@ class _Version(argparse.Action):
 def build_parser() -> argparse.ArgumentParser:
     """The ``mhekf`` argument parser with all sub-commands (`COMMANDS`)."""
     parser = Parser(
-        prog="mhekf", formatter_class=Formatter,
+        prog="mhekf",
+        formatter_class=Formatter,
         description="Turn noisy open-vocabulary detections into one smooth track "
         "(a multi-hypothesis extended Kalman filter in JAX).",
         epilog=example("mhekf demo -o demo/       # offline: synthetic scene, no weights"),
@@ -86,8 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
-        print("mhekf: error: a command is required: demo, detect, track, render, eval, sweep "
-              "(see 'mhekf --help')", file=sys.stderr)
+        print(
+            "mhekf: error: a command is required: demo, detect, track, render, eval, sweep "
+            "(see 'mhekf --help')",
+            file=sys.stderr,
+        )
         return 2
     prog = f"mhekf {args.command}"
     process.quiet_ffmpeg()

@@ -43,8 +43,15 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["EMITTER_FLAG", "FILTERING", "SINGLE_SEQUENCE", "THREADS_ENV", "configure_process",
-           "quiet_ffmpeg", "usable_cores"]
+__all__ = [
+    "EMITTER_FLAG",
+    "FILTERING",
+    "SINGLE_SEQUENCE",
+    "THREADS_ENV",
+    "configure_process",
+    "quiet_ffmpeg",
+    "usable_cores",
+]
 
 SINGLE_SEQUENCE = ("demo", "track")
 """Commands that filter one sequence: XLA:CPU's thread pool gets one thread."""

@@ -39,34 +39,63 @@ TRACK_SUFFIXES = (".json", ".txt", ".csv")
 def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add ``track`` to ``subparsers`` (``common``: the options every command has)."""
     p = subparsers.add_parser(
-        "track", parents=[common], formatter_class=Formatter,
+        "track",
+        parents=[common],
+        formatter_class=Formatter,
         help="filter detections into one track",
         description="Run the MHEKF over a detections file and write the track: .json (per "
         "frame box, covariance, tracking, n_active, hypotheses, plus metadata), .txt (MOT "
         "result lines) or .csv. --set changes any filter parameter (SPEC §5), e.g. "
         "--set meas_std_pos=4 --set gate=16.",
-        epilog=example("mhekf track dets.npz -o track.json\n"
-                       "mhekf track dets.npz -o track.csv --capacity 32 --assoc paper "
-                       "--set gate=16 --init-box 205,151,17,50"),
+        epilog=example(
+            "mhekf track dets.npz -o track.json\n"
+            "mhekf track dets.npz -o track.csv --capacity 32 --assoc paper "
+            "--set gate=16 --init-box 205,151,17,50"
+        ),
     )
     p.add_argument("dets", metavar="DETS", help="detections file (.npz, MOT .txt, COCO .json)")
-    p.add_argument("-o", "--output", required=True, metavar="TRACK",
-                   help="track file to write (.json, .txt, .csv)")
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="TRACK",
+        help="track file to write (.json, .txt, .csv)",
+    )
     p.add_argument("--capacity", type=positive_int, default=64, help="hypothesis slots (64)")
-    p.add_argument("--assoc", choices=("pda", "paper"), default="pda",
-                   help="branching rule (default pda)")
-    p.add_argument("--set", action="append", metavar="NAME=VALUE",
-                   help="set a filter parameter (repeatable)")
+    p.add_argument(
+        "--assoc", choices=("pda", "paper"), default="pda", help="branching rule (default pda)"
+    )
+    p.add_argument(
+        "--set", action="append", metavar="NAME=VALUE", help="set a filter parameter (repeatable)"
+    )
     init = p.add_mutually_exclusive_group()
-    init.add_argument("--init-box", type=box_xywh, default=None, metavar="X,Y,W,H",
-                      help="the target's box in frame 0 (top-left corner and size)")
-    init.add_argument("--init-from-gt", default=None, metavar="GT",
-                      help="start from frame 0 of this ground truth (with --id for MOT)")
+    init.add_argument(
+        "--init-box",
+        type=box_xywh,
+        default=None,
+        metavar="X,Y,W,H",
+        help="the target's box in frame 0 (top-left corner and size)",
+    )
+    init.add_argument(
+        "--init-from-gt",
+        default=None,
+        metavar="GT",
+        help="start from frame 0 of this ground truth (with --id for MOT)",
+    )
     p.add_argument("--id", type=int, default=None, help="MOT ground-truth id (--init-from-gt)")
-    p.add_argument("--model", choices=tuple(MODELS), default="cv",
-                   help="motion model: cv (constant velocity) or log_size")
-    p.add_argument("--image-size", type=size_wxh, default=None, metavar="WxH",
-                   help="frame size, for MOT det.txt files without seqinfo.ini")
+    p.add_argument(
+        "--model",
+        choices=tuple(MODELS),
+        default="cv",
+        help="motion model: cv (constant velocity) or log_size",
+    )
+    p.add_argument(
+        "--image-size",
+        type=size_wxh,
+        default=None,
+        metavar="WxH",
+        help="frame size, for MOT det.txt files without seqinfo.ini",
+    )
     p.add_argument("--fps", type=positive_float, default=None, help="frame rate (MOT files)")
     p.set_defaults(func=run)
     return p
@@ -89,26 +118,43 @@ def run(args) -> int:
     if args.init_from_gt is not None:
         gt = read_gt(args.init_from_gt, args.id)
         if len(gt) == 0 or not np.isfinite(gt[0]).all():
-            raise CLIError(f"--init-from-gt: the ground truth has no box in frame 0 "
-                           f"({args.init_from_gt})")
+            raise CLIError(
+                f"--init-from-gt: the ground truth has no box in frame 0 ({args.init_from_gt})"
+            )
         init_box = np.asarray(gt[0]).tolist()
     params = mk.Params.default(dets.image_size).replace(**changes)
     prog = Progress("mhekf track", quiet=args.quiet)
-    prog.note(f"{dets.num_frames} frames, up to {dets.max_detections} detections each; "
-              f"capacity {args.capacity}, assoc {args.assoc}, model {args.model}")
-    out = mk.track(dets, params, capacity=args.capacity, assoc=args.assoc,
-                   init_box=init_box, model=MODELS[args.model])
+    prog.note(
+        f"{dets.num_frames} frames, up to {dets.max_detections} detections each; "
+        f"capacity {args.capacity}, assoc {args.assoc}, model {args.model}"
+    )
+    out = mk.track(
+        dets,
+        params,
+        capacity=args.capacity,
+        assoc=args.assoc,
+        init_box=init_box,
+        model=MODELS[args.model],
+    )
     meta = {
-        "image_size": list(dets.image_size), "fps": dets.fps, "query": dets.query,
-        "detector": dets.detector, "capacity": args.capacity, "assoc": args.assoc,
-        "model": MODELS[args.model], "params": params.to_dict(), "init_box": init_box,
+        "image_size": list(dets.image_size),
+        "fps": dets.fps,
+        "query": dets.query,
+        "detector": dets.detector,
+        "capacity": args.capacity,
+        "assoc": args.assoc,
+        "model": MODELS[args.model],
+        "params": params.to_dict(),
+        "init_box": init_box,
         "detections": os.path.abspath(args.dets),
     }
     save_track(out, args.output, metadata=meta)
     tracking = np.asarray(out.tracking)
-    print(f"{args.output}: {dets.num_frames} frames, tracking in {int(tracking.sum())}, "
-          f"mean live hypotheses {float(np.mean(np.asarray(out.n_active))):.1f}, "
-          f"log evidence {float(np.sum(np.asarray(out.log_evidence))):.1f}")
+    print(
+        f"{args.output}: {dets.num_frames} frames, tracking in {int(tracking.sum())}, "
+        f"mean live hypotheses {float(np.mean(np.asarray(out.n_active))):.1f}, "
+        f"log evidence {float(np.sum(np.asarray(out.log_evidence))):.1f}"
+    )
     return 0
 
 
@@ -135,29 +181,40 @@ def _track_multi_query(args, changes) -> int:
     from mhekf_jax.io.tracks import save_track
 
     if args.init_from_gt is not None or args.init_box is not None:
-        raise CLIError("--init-box/--init-from-gt name one target; a multi-query file has "
-                       "several queries: track without them, or split the file")
+        raise CLIError(
+            "--init-box/--init-from-gt name one target; a multi-query file has "
+            "several queries: track without them, or split the file"
+        )
     try:
         stacked = multi.load_multi_detections(args.dets)
     except Exception as e:
         raise CLIError(about("cannot load detections", args.dets, e)) from None
     params = mk.Params.default(stacked.image_size).replace(**changes)
     prog = Progress("mhekf track", quiet=args.quiet)
-    prog.note(f"{stacked.num_queries} queries {list(stacked.queries)} in one call; "
-              f"capacity {args.capacity}, assoc {args.assoc}, model {args.model}")
-    out = multi.track_many(stacked, params, capacity=args.capacity, assoc=args.assoc,
-                           model=MODELS[args.model])
+    prog.note(
+        f"{stacked.num_queries} queries {list(stacked.queries)} in one call; "
+        f"capacity {args.capacity}, assoc {args.assoc}, model {args.model}"
+    )
+    out = multi.track_many(
+        stacked, params, capacity=args.capacity, assoc=args.assoc, model=MODELS[args.model]
+    )
     for query, one in zip(stacked.queries, multi.unstack(out, stacked), strict=True):
         path = _query_output(args.output, query)
         meta = {
-            "image_size": list(stacked.image_size), "fps": stacked.fps, "query": query,
-            "detector": stacked.detector, "capacity": args.capacity, "assoc": args.assoc,
-            "model": MODELS[args.model], "params": params.to_dict(),
+            "image_size": list(stacked.image_size),
+            "fps": stacked.fps,
+            "query": query,
+            "detector": stacked.detector,
+            "capacity": args.capacity,
+            "assoc": args.assoc,
+            "model": MODELS[args.model],
+            "params": params.to_dict(),
             "detections": os.path.abspath(args.dets),
         }
         save_track(one, path, metadata=meta)
         tracking = np.asarray(one.tracking)
-        print(f"{path}: query {query!r}, {tracking.shape[0]} frames, tracking in "
-              f"{int(tracking.sum())}")
+        print(
+            f"{path}: query {query!r}, {tracking.shape[0]} frames, tracking in "
+            f"{int(tracking.sum())}"
+        )
     return 0
-

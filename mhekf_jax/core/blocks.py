@@ -41,10 +41,12 @@ class Innovation(NamedTuple):
 
 def stds(params):
     """Per-coordinate (accel, meas) standard deviations, each [4] (cx, cy, w, h)."""
-    acc = jnp.stack([params.accel_std_pos, params.accel_std_pos,
-                     params.accel_std_size, params.accel_std_size])
-    meas = jnp.stack([params.meas_std_pos, params.meas_std_pos,
-                      params.meas_std_size, params.meas_std_size])
+    acc = jnp.stack(
+        [params.accel_std_pos, params.accel_std_pos, params.accel_std_size, params.accel_std_size]
+    )
+    meas = jnp.stack(
+        [params.meas_std_pos, params.meas_std_pos, params.meas_std_size, params.meas_std_size]
+    )
     return acc, meas
 
 
@@ -77,9 +79,7 @@ def log_likelihood(innov: Innovation, y):
     y_pred, s = innov.y_pred, innov.s
     # Written as four explicit terms: a reduction over a length-4 axis is slower on CPU
     # (it leaves the elementwise fusion) than the unrolled sum.
-    d2 = sum(
-        (y[None, :, j] - y_pred[:, j, None]) ** 2 / s[:, j, None] for j in range(4)
-    )
+    d2 = sum((y[None, :, j] - y_pred[:, j, None]) ** 2 / s[:, j, None] for j in range(4))
     log_det = sum(jnp.log(s[:, j]) for j in range(4))
     log_norm = -0.5 * log_det - 2 * math.log(2 * math.pi)
     return log_norm[:, None] - 0.5 * d2, d2

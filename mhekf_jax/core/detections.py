@@ -296,12 +296,12 @@ class Detections:
             if b_t.size == 0:
                 b_t = b_t.reshape(0, 4)
             if b_t.ndim != 2 or b_t.shape[1] != 4:
-                raise ValueError(f"frame {t}: field 'boxes' must have shape [n, 4], got "
-                                 f"{list(b_t.shape)}")
+                raise ValueError(
+                    f"frame {t}: field 'boxes' must have shape [n, 4], got {list(b_t.shape)}"
+                )
             if s_t.shape[0] != b_t.shape[0]:
                 raise ValueError(
-                    f"frame {t}: field 'scores' has {s_t.shape[0]} entries for "
-                    f"{b_t.shape[0]} boxes"
+                    f"frame {t}: field 'scores' has {s_t.shape[0]} entries for {b_t.shape[0]} boxes"
                 )
             per_boxes.append(b_t)
             per_scores.append(s_t)
@@ -355,6 +355,8 @@ class Detections:
         """Frames [start, stop) as a new `Detections` (same M)."""
         emb = None if self.embeddings is None else self.embeddings[start:stop]
         return self.replace(
-            boxes=self.boxes[start:stop], scores=self.scores[start:stop],
-            valid=self.valid[start:stop], embeddings=emb,
+            boxes=self.boxes[start:stop],
+            scores=self.scores[start:stop],
+            valid=self.valid[start:stop],
+            embeddings=emb,
         )

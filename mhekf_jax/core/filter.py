@@ -94,9 +94,7 @@ def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_ev
     w = jnp.where(alive, jnp.exp(state.log_weight), 0.0)
     mix = jnp.sum(w[:, None] * boxes, axis=0)
     dev = boxes - mix
-    mix_cov = jnp.sum(
-        w[:, None, None] * (box_covs + dev[:, :, None] * dev[:, None, :]), axis=0
-    )
+    mix_cov = jnp.sum(w[:, None, None] * (box_covs + dev[:, :, None] * dev[:, None, :]), axis=0)
     nan = jnp.asarray(jnp.nan, boxes.dtype)
     return Track(
         map_box=jnp.where(tracking, boxes[0], nan),
@@ -130,8 +128,15 @@ def _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb=None
     if emb is not None and state.template is not None:
         app = hypotheses.appearance_scores(state.template, emb, params.appearance_weight)
     c = hypotheses.child_log_weights(
-        state.log_weight, log_lik, d2, used, scores, params.gate,
-        jnp.log(params.clutter_density), config.assoc, app,
+        state.log_weight,
+        log_lik,
+        d2,
+        used,
+        scores,
+        params.gate,
+        jnp.log(params.clutter_density),
+        config.assoc,
+        app,
     )
     born_c = hypotheses.birth_log_weights(used, scores, any_active)
     cands = jnp.concatenate([c, born_c])
@@ -141,7 +146,11 @@ def _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb=None
         anc = hypotheses.candidate_ancestors(_ancestors(state, config), b, num_m)
         allowed = hypotheses.n_scan_allowed(cands, anc)
     sel = hypotheses.normalise_and_prune(
-        cands, config.capacity, params.max_hypotheses, params.prune_threshold, allowed,
+        cands,
+        config.capacity,
+        params.max_hypotheses,
+        params.prune_threshold,
+        allowed,
         config.topk,
     )
     org = hypotheses.decode(sel.index, config.capacity, num_m, config.assoc)
@@ -419,6 +428,13 @@ def track(
         has_init = False
     box0 = _NO_BOX if init_box is None else init_box
     return _track_arrays(
-        dets.boxes, dets.scores, dets.valid, params, box0, config=config, has_init=has_init,
-        outputs=_check_outputs(outputs), embeddings=dets.embeddings,
+        dets.boxes,
+        dets.scores,
+        dets.valid,
+        params,
+        box0,
+        config=config,
+        has_init=has_init,
+        outputs=_check_outputs(outputs),
+        embeddings=dets.embeddings,
     )

@@ -89,8 +89,9 @@ class Model:
         mean = jnp.zeros((capacity, self.state_dim), dtype)
         if self.layout == "blocks":
             return mean, blocks.empty(capacity, dtype)
-        return mean, jnp.broadcast_to(jnp.eye(self.state_dim, dtype=dtype),
-                                      (capacity, self.state_dim, self.state_dim))
+        return mean, jnp.broadcast_to(
+            jnp.eye(self.state_dim, dtype=dtype), (capacity, self.state_dim, self.state_dim)
+        )
 
     def birth(self, y, params):
         """Birth state (μ, P0) of boxes y [..., 4] (SPEC §3 "Birth")."""
@@ -258,8 +259,12 @@ def _ls_init(y, params):
     mu = jnp.concatenate([y[:2], jnp.log(size), jnp.zeros(4, y.dtype)])
     pos = jnp.stack([params.meas_std_pos, params.meas_std_pos])
     s = jnp.concatenate(
-        [pos, params.meas_std_size / size, jnp.stack([params.init_vel_std] * 2),
-         params.init_vel_std / size]
+        [
+            pos,
+            params.meas_std_size / size,
+            jnp.stack([params.init_vel_std] * 2),
+            params.init_vel_std / size,
+        ]
     )
     return mu.astype(y.dtype), jnp.diag(s**2).astype(y.dtype)
 
@@ -281,8 +286,9 @@ def log_size() -> Model:
     return Model("log_size", _cv_f, _ls_h, _ls_q, _cv_r, _ls_init, 8, "dense")
 
 
-def custom(f: Callable, h: Callable, name: str = "custom", process_noise=None, meas_noise=None,
-           init=None) -> Model:
+def custom(
+    f: Callable, h: Callable, name: str = "custom", process_noise=None, meas_noise=None, init=None
+) -> Model:
     """A user model from a pair of JAX functions ``f(mu, dt)`` and ``h(mu)`` on an 8-state.
 
     Noise and birth default to the constant-velocity ones; Jacobians come from `jax.jacfwd`.

@@ -153,8 +153,10 @@ def grid_params(base: Params, grid: Mapping[str, Sequence[float]]) -> tuple[Para
     if any(jnp.ndim(v) != 0 for v in base):
         raise ValueError("grid_params needs an unbatched base Params")
     names = list(grid)
-    settings = [dict(zip(names, combo, strict=True)) for combo in itertools.product(
-        *(list(grid[n]) for n in names))]
+    settings = [
+        dict(zip(names, combo, strict=True))
+        for combo in itertools.product(*(list(grid[n]) for n in names))
+    ]
     n = len(settings)
     leaves = {}
     for f in Params._fields:

@@ -192,19 +192,40 @@ class ScenarioConfig:
         for field in ("target_size", "size_bounds", "clutter_size_range"):
             pair(field)
         pair("occlusion_length")
-        for field in ("num_frames", "num_occlusions", "occlusion_warmup", "occluder_lead",
-                      "num_distractors"):
+        for field in (
+            "num_frames",
+            "num_occlusions",
+            "occlusion_warmup",
+            "occluder_lead",
+            "num_distractors",
+        ):
             if int(getattr(self, field)) != getattr(self, field) or getattr(self, field) < 0:
                 fail(field, "must be a non-negative integer")
         if int(self.max_detections) != self.max_detections or self.max_detections < 1:
             fail("max_detections", "must be a positive integer")
-        for field in ("fps", "velocity_tau", "size_tau", "target_score_concentration",
-                      "clutter_score_concentration"):
+        for field in (
+            "fps",
+            "velocity_tau",
+            "size_tau",
+            "target_score_concentration",
+            "clutter_score_concentration",
+        ):
             if not getattr(self, field) > 0:
                 fail(field, "must be positive")
-        for field in ("speed_std", "max_speed", "boundary_margin", "boundary_pull", "scale_std",
-                      "aspect_std", "pos_noise", "size_noise", "occluder_margin",
-                      "distractor_size_spread", "clutter_rate", "clutter_aspect_std"):
+        for field in (
+            "speed_std",
+            "max_speed",
+            "boundary_margin",
+            "boundary_pull",
+            "scale_std",
+            "aspect_std",
+            "pos_noise",
+            "size_noise",
+            "occluder_margin",
+            "distractor_size_spread",
+            "clutter_rate",
+            "clutter_aspect_std",
+        ):
             if not getattr(self, field) >= 0:
                 fail(field, "must be non-negative")
         for field in ("miss_prob", "distractor_cross_prob"):
@@ -606,9 +627,9 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> World:
     cfg = config
     t_len, d_num, m = cfg.num_frames, cfg.num_distractors, cfg.max_detections
     s = cfg.length_scale
-    r_target, r_size, r_occ, r_dist, r_det, r_clutter, r_order = np.random.default_rng(
-        seed
-    ).spawn(7)
+    r_target, r_size, r_occ, r_dist, r_det, r_clutter, r_order = np.random.default_rng(seed).spawn(
+        7
+    )
 
     # -- target -----------------------------------------------------------------------------
     base = np.array(cfg.target_size, dtype=np.float64) * s
@@ -661,8 +682,9 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> World:
     behind[:, 1:] = inside[:, 1:]
     detected = ~behind & (r_det.random((t_len, 1 + d_num)) >= cfg.miss_prob)
     obj_boxes = _noisy_boxes(r_det, objects, cfg)
-    obj_scores = _beta(r_det, cfg.target_score_mean, cfg.target_score_concentration,
-                       (t_len, 1 + d_num))
+    obj_scores = _beta(
+        r_det, cfg.target_score_mean, cfg.target_score_concentration, (t_len, 1 + d_num)
+    )
 
     # -- clutter ------------------------------------------------------------------------------
     counts = r_clutter.poisson(cfg.clutter_rate, size=t_len)
@@ -674,8 +696,7 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> World:
     aspect = cfg.target_size[1] / cfg.target_size[0]
     c_h = c_w * aspect * np.exp(cfg.clutter_aspect_std * r_clutter.standard_normal(n_clutter))
     c_boxes = np.concatenate([c_centre, c_w[:, None], c_h[:, None]], axis=-1)
-    c_scores = _beta(r_clutter, cfg.clutter_score_mean, cfg.clutter_score_concentration,
-                     n_clutter)
+    c_scores = _beta(r_clutter, cfg.clutter_score_mean, cfg.clutter_score_concentration, n_clutter)
 
     # -- assemble frames: keep the M best, shuffle -------------------------------------------
     boxes = np.zeros((t_len, m, 4))

@@ -580,19 +580,28 @@ def _load_mot(path: Path, meta: dict, num_frames, first_frame: int, score_transf
         boxes.append(values[1:5])
         scores.append(values[5])
         where.append(f"line {lineno}")
-    return _build_from_rows(path, meta, frames, boxes, scores, where, num_frames,
-                            score_transform=score_transform)
+    return _build_from_rows(
+        path, meta, frames, boxes, scores, where, num_frames, score_transform=score_transform
+    )
 
 
-def _build_from_rows(path, meta, frames, boxes, scores, where, num_frames, *build_args,
-                     **build_kwargs) -> Detections:
+def _build_from_rows(
+    path, meta, frames, boxes, scores, where, num_frames, *build_args, **build_kwargs
+) -> Detections:
     """Rows of (frame, xywh box, score) read from a text format → padded `Detections`."""
     frames_arr = np.asarray(frames, dtype=np.int64)
     with np.errstate(over="ignore", invalid="ignore"):
         cxcywh = convert_boxes(np.asarray(boxes, dtype=np.float64).reshape(-1, 4), "xywh", "cxcywh")
     return _build(
-        path, meta, frames_arr, cxcywh, np.asarray(scores, dtype=np.float64), where,
-        _length(num_frames, frames_arr), *build_args, **build_kwargs,
+        path,
+        meta,
+        frames_arr,
+        cxcywh,
+        np.asarray(scores, dtype=np.float64),
+        where,
+        _length(num_frames, frames_arr),
+        *build_args,
+        **build_kwargs,
     )
 
 
@@ -647,8 +656,9 @@ def _load_coco(path: Path, meta: dict, num_frames, first_frame: int, score_trans
         boxes.append(values[1:5])
         scores.append(values[5])
         where.append(here)
-    return _build_from_rows(path, meta, frames, boxes, scores, where, num_frames,
-                            max_detections, score_transform)
+    return _build_from_rows(
+        path, meta, frames, boxes, scores, where, num_frames, max_detections, score_transform
+    )
 
 
 def _json_number(value, what: str) -> float:

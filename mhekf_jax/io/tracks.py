@@ -66,8 +66,22 @@ __all__ = ["TRACK_FORMATS", "TrackRecord", "load_track", "save_track", "track_fo
 TRACK_FORMATS = {".json": "json", ".txt": "mot", ".csv": "csv"}
 """Extension -> format of track files."""
 
-_CSV_HEADER = ["frame", "tracking", "n_active", "cx", "cy", "w", "h", "x", "y",
-               "var_cx", "var_cy", "var_w", "var_h", "map_weight"]
+_CSV_HEADER = [
+    "frame",
+    "tracking",
+    "n_active",
+    "cx",
+    "cy",
+    "w",
+    "h",
+    "x",
+    "y",
+    "var_cx",
+    "var_cy",
+    "var_w",
+    "var_h",
+    "map_weight",
+]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -215,8 +229,9 @@ def _xywh(box: np.ndarray) -> np.ndarray:
     return np.concatenate([box[..., :2] - box[..., 2:] / 2, box[..., 2:]], axis=-1)
 
 
-def save_track(track, path: str | os.PathLike, *, metadata: dict | None = None,
-               format: str | None = None) -> Path:
+def save_track(
+    track, path: str | os.PathLike, *, metadata: dict | None = None, format: str | None = None
+) -> Path:
     """Write a track atomically and return the path.
 
     Args:
@@ -292,8 +307,9 @@ def _to_mot(rec: TrackRecord) -> str:
     weight = rec.map_weight
     for t in np.flatnonzero(rec.tracking & np.isfinite(rec.map_box).all(-1)):
         x, y, w, h = xywh[t]
-        lines.append(f"{t + 1},1,{_fmt(x)},{_fmt(y)},{_fmt(w)},{_fmt(h)},{_fmt(weight[t])},"
-                     "-1,-1,-1\n")
+        lines.append(
+            f"{t + 1},1,{_fmt(x)},{_fmt(y)},{_fmt(w)},{_fmt(h)},{_fmt(weight[t])},-1,-1,-1\n"
+        )
     return "".join(lines)
 
 
@@ -320,8 +336,9 @@ def _to_csv(rec: TrackRecord) -> str:
 # loading
 
 
-def load_track(path: str | os.PathLike, *, format: str | None = None,
-               num_frames: int | None = None) -> TrackRecord:
+def load_track(
+    path: str | os.PathLike, *, format: str | None = None, num_frames: int | None = None
+) -> TrackRecord:
     """Read a track file written by `save_track` (or any MOT result file of one target).
 
     Args:
@@ -385,10 +402,15 @@ def _pad_to(path: Path, rec: TrackRecord, t_len: int) -> TrackRecord:
         return np.concatenate([a, np.full((extra, *a.shape[1:]), fill, dtype=a.dtype)])
 
     return dataclasses.replace(
-        rec, map_box=pad(rec.map_box, np.nan), map_cov=pad(rec.map_cov, np.nan),
-        tracking=pad(rec.tracking, False), n_active=pad(rec.n_active, 0),
-        mixture_box=pad(rec.mixture_box, np.nan), weights=pad(rec.weights, 0.0),
-        det_index=pad(rec.det_index, -1), parent=pad(rec.parent, -1),
+        rec,
+        map_box=pad(rec.map_box, np.nan),
+        map_cov=pad(rec.map_cov, np.nan),
+        tracking=pad(rec.tracking, False),
+        n_active=pad(rec.n_active, 0),
+        mixture_box=pad(rec.mixture_box, np.nan),
+        weights=pad(rec.weights, 0.0),
+        det_index=pad(rec.det_index, -1),
+        parent=pad(rec.parent, -1),
         log_evidence=pad(rec.log_evidence, 0.0),
         metadata={**rec.metadata, "num_frames": t_len},
     )
@@ -415,7 +437,7 @@ def _from_json(path: Path, text: str) -> TrackRecord:
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
     if not isinstance(doc, dict) or doc.get("format") != "mhekf-track":
-        raise ValueError(f"{path}: not an mhekf track file (no \"format\": \"mhekf-track\")")
+        raise ValueError(f'{path}: not an mhekf track file (no "format": "mhekf-track")')
     frames = doc.get("frames")
     meta = doc.get("metadata", {})
     if not isinstance(frames, list) or not isinstance(meta, dict):
@@ -432,8 +454,10 @@ def _from_json(path: Path, text: str) -> TrackRecord:
         if not isinstance(f, dict):
             raise ValueError(f"{path}: frame {t}: an object expected, got {type(f).__name__}")
         if f.get("frame", t) != t:
-            raise ValueError(f"{path}: entry {t} says frame {f.get('frame')!r}; frames must be "
-                             "0, 1, 2, ... in order")
+            raise ValueError(
+                f"{path}: entry {t} says frame {f.get('frame')!r}; frames must be "
+                "0, 1, 2, ... in order"
+            )
         tracking = f.get("tracking")
         if not isinstance(tracking, bool):
             raise ValueError(f"{path}: frame {t}: field 'tracking' must be true or false")
@@ -517,8 +541,9 @@ def _from_mot(path: Path, text: str) -> TrackRecord:
         frame, tid, x, y, w, h = values[:6]
         conf = values[6] if len(values) > 6 else 1.0
         if not frame.is_integer() or frame < 1:
-            raise ValueError(f"{path}: line {lineno}: frame must be an integer >= 1, got "
-                             f"{fields[0]}")
+            raise ValueError(
+                f"{path}: line {lineno}: frame must be an integer >= 1, got {fields[0]}"
+            )
         if not all(math.isfinite(v) for v in (x, y, w, h)) or w < 0 or h < 0:
             raise ValueError(f"{path}: line {lineno}: the box must be finite with w, h >= 0")
         ids.add(tid)
@@ -545,18 +570,19 @@ def _from_mot(path: Path, text: str) -> TrackRecord:
 def _from_csv(path: Path, text: str) -> TrackRecord:
     reader = csv.reader(io.StringIO(text))
     header = next(reader, None)
-    if header is None or [h.strip() for h in header[:len(_CSV_HEADER)]] != _CSV_HEADER:
+    if header is None or [h.strip() for h in header[: len(_CSV_HEADER)]] != _CSV_HEADER:
         raise ValueError(f"{path}: line 1: the header must be {','.join(_CSV_HEADER)}")
     parsed = []
     for lineno, row in enumerate(reader, start=2):
         if not row:
             continue
         if len(row) < len(_CSV_HEADER):
-            raise ValueError(f"{path}: line {lineno}: {len(_CSV_HEADER)} fields expected, "
-                             f"got {len(row)}")
+            raise ValueError(
+                f"{path}: line {lineno}: {len(_CSV_HEADER)} fields expected, got {len(row)}"
+            )
         try:
             frame, tracking, n_active = int(row[0]), int(row[1]), int(row[2])
-            vals = [float(v) if v.strip() else np.nan for v in row[3:len(_CSV_HEADER)]]
+            vals = [float(v) if v.strip() else np.nan for v in row[3 : len(_CSV_HEADER)]]
         except ValueError:
             raise ValueError(f"{path}: line {lineno}: not numeric: {','.join(row)!r}") from None
         if frame != len(parsed):

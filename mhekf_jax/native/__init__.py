@@ -37,8 +37,10 @@ def _load() -> tuple[bool, str]:
     running = _jaxlib_version()
     built = getattr(_topk, "JAXLIB_VERSION", "")
     if built != running:
-        return False, (f"the extension was built against jaxlib {built or '?'} but jaxlib "
-                       f"{running} is installed; reinstall mhekf-jax to rebuild it")
+        return False, (
+            f"the extension was built against jaxlib {built or '?'} but jaxlib "
+            f"{running} is installed; reinstall mhekf-jax to rebuild it"
+        )
     capsules = {"mhekf_topk_f32": _topk.topk_f32(), "mhekf_topk_f64": _topk.topk_f64()}
     for name, capsule in capsules.items():
         jax.ffi.register_ffi_target(name, capsule, platform="cpu")

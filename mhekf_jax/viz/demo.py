@@ -147,17 +147,33 @@ def _background(size, rng: np.random.Generator, scale: float) -> np.ndarray:
         cx, cy = rng.uniform(0, w), rng.uniform(0, h)
         rw, rh = rng.uniform(20, 60) * scale, rng.uniform(14, 40) * scale
         color = rng.uniform(60, 140, 3)
-        cv2.rectangle(img, (int(cx - rw), int(cy - rh)), (int(cx + rw), int(cy + rh)),
-                      color.tolist(), -1, cv2.LINE_AA)
-        cv2.rectangle(img, (int(cx - rw), int(cy - rh)), (int(cx + rw), int(cy + rh)),
-                      (color * 0.7).tolist(), max(1, int(2 * scale)), cv2.LINE_AA)
+        cv2.rectangle(
+            img,
+            (int(cx - rw), int(cy - rh)),
+            (int(cx + rw), int(cy + rh)),
+            color.tolist(),
+            -1,
+            cv2.LINE_AA,
+        )
+        cv2.rectangle(
+            img,
+            (int(cx - rw), int(cy - rh)),
+            (int(cx + rw), int(cy + rh)),
+            (color * 0.7).tolist(),
+            max(1, int(2 * scale)),
+            cv2.LINE_AA,
+        )
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
 def _roi(img, x0, y0, x1, y1):
     h, w = img.shape[:2]
-    return max(int(math.floor(x0)), 0), max(int(math.floor(y0)), 0), \
-        min(int(math.ceil(x1)), w), min(int(math.ceil(y1)), h)
+    return (
+        max(int(math.floor(x0)), 0),
+        max(int(math.floor(y0)), 0),
+        min(int(math.ceil(x1)), w),
+        min(int(math.ceil(y1)), h),
+    )
 
 
 def _shadow(img, box) -> None:
@@ -170,8 +186,17 @@ def _shadow(img, box) -> None:
     if x1 <= x0 or y1 <= y0:
         return
     mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    cv2.ellipse(mask, (int(cx - x0), int(foot - y0)), (max(int(ax), 1), max(int(ay), 1)), 0, 0,
-                360, 255, -1, cv2.LINE_AA)
+    cv2.ellipse(
+        mask,
+        (int(cx - x0), int(foot - y0)),
+        (max(int(ax), 1), max(int(ay), 1)),
+        0,
+        0,
+        360,
+        255,
+        -1,
+        cv2.LINE_AA,
+    )
     a = (mask.astype(np.float32) / 255.0 * 0.35)[..., None]
     roi = img[y0:y1, x0:x1].astype(np.float32)
     img[y0:y1, x0:x1] = (roi * (1 - a)).astype(np.uint8)
@@ -222,8 +247,9 @@ def _wall(img, box) -> None:
     row = np.floor((yy - y0f) / brick_h)
     col = np.floor((xx - x0f) / brick_w + 0.5 * (row % 2))
     tint = 0.88 + 0.18 * ((np.sin(row * 12.9898 + col * 78.233) * 43758.5453) % 1.0)
-    mortar = (((yy - y0f) % brick_h) < 1.5) | ((((xx - x0f) / brick_w + 0.5 * (row % 2)) % 1.0)
-                                               * brick_w < 1.5)
+    mortar = (((yy - y0f) % brick_h) < 1.5) | (
+        (((xx - x0f) / brick_w + 0.5 * (row % 2)) % 1.0) * brick_w < 1.5
+    )
     base = np.asarray(_OCCLUDER, np.float32)
     tex = base * tint[..., None]
     tex[mortar] = base * 0.55
@@ -276,46 +302,63 @@ def run_demo(
     progress = progress or _progress_noop
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    dets, gt, world = make_scenario(scenario, seed, num_frames=num_frames,
-                                    image_size=image_size, return_world=True)
+    dets, gt, world = make_scenario(
+        scenario, seed, num_frames=num_frames, image_size=image_size, return_world=True
+    )
     t_len, size = dets.num_frames, dets.image_size
     cfg = world.config
-    say(f"scene: {t_len} frames {size[0]}x{size[1]}, scenario {cfg.name!r} seed {seed}: a "
+    say(
+        f"scene: {t_len} frames {size[0]}x{size[1]}, scenario {cfg.name!r} seed {seed}: a "
         f"target, {cfg.num_distractors} look-alike(s), {cfg.num_occlusions} occlusion(s), "
-        f"~{cfg.clutter_rate:g} clutter boxes/frame")
+        f"~{cfg.clutter_rate:g} clutter boxes/frame"
+    )
 
     params = Params.default(size)
     say(f"tracking with {capacity} hypothesis slots (the first call compiles)")
     out_track = track(dets, params, capacity=capacity, init_box=gt[0])
     meta = {
-        "image_size": list(size), "fps": dets.fps, "query": dets.query,
-        "detector": dets.detector, "capacity": capacity, "assoc": "pda",
-        "model": "constant_velocity", "params": params.to_dict(),
-        "init_box": np.asarray(gt[0]).tolist(), "detections": "detections.npz",
-        "scenario": cfg.name, "seed": seed,
+        "image_size": list(size),
+        "fps": dets.fps,
+        "query": dets.query,
+        "detector": dets.detector,
+        "capacity": capacity,
+        "assoc": "pda",
+        "model": "constant_velocity",
+        "params": params.to_dict(),
+        "init_box": np.asarray(gt[0]).tolist(),
+        "detections": "detections.npz",
+        "scenario": cfg.name,
+        "seed": seed,
     }
     xywh = np.concatenate([gt[:, :2] - gt[:, 2:] / 2, gt[:, 2:]], axis=1)
     files = {
         "groundtruth": atomic_write_text(
             out / "groundtruth_rect.txt",
-            "".join(",".join(repr(float(v)) for v in row) + "\n" for row in xywh)),
+            "".join(",".join(repr(float(v)) for v in row) + "\n" for row in xywh),
+        ),
         "detections": save_detections(dets, out / "detections.npz"),
         "track": save_track(out_track, out / "track.json", metadata=meta),
     }
 
     scene = SceneRenderer(world)
     raw_top = top_detection_boxes(dets)
-    with VideoWriter(out / "scene.mp4", fps=dets.fps, size=size) as scene_w, \
-            VideoWriter(out / "overlay.mp4", fps=dets.fps, size=(2 * size[0], size[1])) as ov_w:
+    with (
+        VideoWriter(out / "scene.mp4", fps=dets.fps, size=size) as scene_w,
+        VideoWriter(out / "overlay.mp4", fps=dets.fps, size=(2 * size[0], size[1])) as ov_w,
+    ):
         for t, frame in enumerate(scene):
             scene_w.write(frame)
-            ov_w.write(render_frame(frame, t, dets, out_track, gt=gt, side_by_side=True,
-                                    raw_top=raw_top))
+            ov_w.write(
+                render_frame(frame, t, dets, out_track, gt=gt, side_by_side=True, raw_top=raw_top)
+            )
             progress(t + 1, t_len)
     files["overlay"] = out / "overlay.mp4"
     files["scene"] = out / "scene.mp4"
     files["trajectory"] = plot_trajectory(
-        dets, out_track, out / "trajectory.png", gt=gt,
+        dets,
+        out_track,
+        out / "trajectory.png",
+        gt=gt,
         title=f"synthetic demo (seed {seed}): raw detections vs MHEKF track",
     )
 
@@ -326,7 +369,13 @@ def run_demo(
     scores = {k: {m: float(v) for m, v in d.items()} for k, d in scores.items()}
     seconds = time.perf_counter() - start
     files["metrics"] = atomic_write_text(
-        out / "metrics.json", json.dumps({"num_frames": t_len, "seed": seed, **scores},
-                                         indent=2) + "\n")
-    return {"metrics": scores, "files": files, "seconds": seconds, "num_frames": t_len,
-            "image_size": tuple(size)}
+        out / "metrics.json",
+        json.dumps({"num_frames": t_len, "seed": seed, **scores}, indent=2) + "\n",
+    )
+    return {
+        "metrics": scores,
+        "files": files,
+        "seconds": seconds,
+        "num_frames": t_len,
+        "image_size": tuple(size),
+    }

@@ -133,8 +133,12 @@ def _corners(box) -> tuple[int, int, int, int] | None:
     cx, cy, w, h = (float(v) for v in box)
     if not all(np.isfinite([cx, cy, w, h])):
         return None
-    return (int(round(cx - w / 2)), int(round(cy - h / 2)), int(round(cx + w / 2)),
-            int(round(cy + h / 2)))
+    return (
+        int(round(cx - w / 2)),
+        int(round(cy - h / 2)),
+        int(round(cx + w / 2)),
+        int(round(cy + h / 2)),
+    )
 
 
 def _blend_rect(img, corners, color, alpha: float) -> None:
@@ -162,16 +166,19 @@ def _alpha_rectangle(img, corners, color, thickness: int, alpha: float) -> None:
         return
     roi = img[ry0:ry1, rx0:rx1]
     drawn = roi.copy()
-    cv2.rectangle(drawn, (x0 - rx0, y0 - ry0), (x1 - rx0, y1 - ry0), color, thickness,
-                  cv2.LINE_AA)
+    cv2.rectangle(drawn, (x0 - rx0, y0 - ry0), (x1 - rx0, y1 - ry0), color, thickness, cv2.LINE_AA)
     img[ry0:ry1, rx0:rx1] = (roi * (1 - alpha) + drawn * alpha).astype(np.uint8)
 
 
 def _dashed_rect(img, corners, color, thickness: int, dash: int = 8) -> None:
     cv2 = _cv2()
     x0, y0, x1, y1 = corners
-    for (ax, ay), (bx, by) in (((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)),
-                               ((x1, y1), (x0, y1)), ((x0, y1), (x0, y0))):
+    for (ax, ay), (bx, by) in (
+        ((x0, y0), (x1, y0)),
+        ((x1, y0), (x1, y1)),
+        ((x1, y1), (x0, y1)),
+        ((x0, y1), (x0, y0)),
+    ):
         length = max(abs(bx - ax), abs(by - ay))
         for s in range(0, max(length, 1), 2 * dash):
             e = min(s + dash, length)
@@ -185,8 +192,9 @@ def _font_scale(img) -> float:
     return float(np.clip(img.shape[0] / 900.0, 0.32, 1.0))
 
 
-def _label(img, text: str, org, color, *, scale: float | None = None, bg=(0, 0, 0),
-           above: bool = True) -> None:
+def _label(
+    img, text: str, org, color, *, scale: float | None = None, bg=(0, 0, 0), above: bool = True
+) -> None:
     """Text with a dark background box; ``org`` is the box corner it hangs from."""
     cv2 = _cv2()
     scale = _font_scale(img) if scale is None else scale
@@ -198,8 +206,9 @@ def _label(img, text: str, org, color, *, scale: float | None = None, bg=(0, 0, 
     top = y - th - base - 2 if above else y
     top = int(np.clip(top, 0, max(h - th - base - 2, 0)))
     _blend_rect(img, (x, top, x + tw + 2, top + th + base + 2), bg, 0.6)
-    cv2.putText(img, text, (x + 1, top + th + 1), cv2.FONT_HERSHEY_SIMPLEX, scale, color, thick,
-                cv2.LINE_AA)
+    cv2.putText(
+        img, text, (x + 1, top + th + 1), cv2.FONT_HERSHEY_SIMPLEX, scale, color, thick, cv2.LINE_AA
+    )
 
 
 def _trail(img, centres: np.ndarray, color, thickness: int) -> None:
@@ -224,8 +233,7 @@ def _trail(img, centres: np.ndarray, color, thickness: int) -> None:
             continue
         roi = img[ry0:ry1, rx0:rx1]
         drawn = roi.copy()
-        cv2.line(drawn, (p[0] - rx0, p[1] - ry0), (q[0] - rx0, q[1] - ry0), color, t,
-                 cv2.LINE_AA)
+        cv2.line(drawn, (p[0] - rx0, p[1] - ry0), (q[0] - rx0, q[1] - ry0), color, t, cv2.LINE_AA)
         alpha = 0.15 + 0.85 * a
         img[ry0:ry1, rx0:rx1] = (roi * (1 - alpha) + drawn * alpha).astype(np.uint8)
 
@@ -244,8 +252,16 @@ def _header(img, text: str, title: str | None = None) -> None:
     cv2.putText(img, text, (6, th + 4), font, scale, COLORS["text"], 1, cv2.LINE_AA)
     if title:
         (tw, _), _ = cv2.getTextSize(title, font, scale, 1)
-        cv2.putText(img, title, (img.shape[1] - tw - 6, th + 4), font, scale, (255, 235, 120), 1,
-                    cv2.LINE_AA)
+        cv2.putText(
+            img,
+            title,
+            (img.shape[1] - tw - 6, th + 4),
+            font,
+            scale,
+            (255, 235, 120),
+            1,
+            cv2.LINE_AA,
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -272,8 +288,11 @@ def _frame_dets(dets, t):
         return np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=np.int64)
     valid = np.asarray(dets.valid[t], dtype=bool)
     slots = np.flatnonzero(valid)
-    return (np.asarray(dets.boxes[t], dtype=np.float64)[slots],
-            np.asarray(dets.scores[t], dtype=np.float64)[slots], slots)
+    return (
+        np.asarray(dets.boxes[t], dtype=np.float64)[slots],
+        np.asarray(dets.scores[t], dtype=np.float64)[slots],
+        slots,
+    )
 
 
 def _draw_truth(img, gt, t):
@@ -317,7 +336,7 @@ def _raw_panel(img, t, dets, raw_top, gt, trail: int):
     _draw_detections(img, boxes, scores, labels=True)
     lo = max(0, t - trail + 1)
     thick = max(2, int(round(img.shape[0] / 160)))
-    _dots(img, raw_top[lo:t + 1, :2], COLORS["raw_top"], thick + 1)
+    _dots(img, raw_top[lo : t + 1, :2], COLORS["raw_top"], thick + 1)
     c = _corners(raw_top[t]) if t < len(raw_top) else None
     if c is not None:
         cv2.rectangle(img, c[:2], c[2:], COLORS["raw_top"], thick, cv2.LINE_AA)
@@ -366,8 +385,13 @@ def _filtered_panel(img, t, dets, rec, gt, trail: int, *, labels: bool, title: s
                 cv2.rectangle(img, c[:2], c[2:], COLORS["map"], thick, cv2.LINE_AA)
             else:
                 _dashed_rect(img, c, COLORS["map"], thick)
-            _label(img, "track" if updated else "track (predicted)", (c[0], c[3]),
-                   COLORS["map"], above=False)
+            _label(
+                img,
+                "track" if updated else "track (predicted)",
+                (c[0], c[3]),
+                COLORS["map"],
+                above=False,
+            )
         header += f"hypotheses {int(rec.n_active[t])}  MAP w {float(rec.map_weight[t]):.2f}"
         if predict_only > 0.005:
             header += f"  predict-only {predict_only:.2f}"
@@ -376,8 +400,17 @@ def _filtered_panel(img, t, dets, rec, gt, trail: int, *, labels: bool, title: s
     _header(img, header, title)
 
 
-def render_frame(frame: np.ndarray, t: int, dets=None, track=None, *, gt=None,
-                 side_by_side: bool = False, trail: int = TRAIL, raw_top=None) -> np.ndarray:
+def render_frame(
+    frame: np.ndarray,
+    t: int,
+    dets=None,
+    track=None,
+    *,
+    gt=None,
+    side_by_side: bool = False,
+    trail: int = TRAIL,
+    raw_top=None,
+) -> np.ndarray:
     """Draw frame t's overlay on a copy of ``frame`` (H x W x 3 uint8 RGB).
 
     Args:
@@ -401,8 +434,9 @@ def render_frame(frame: np.ndarray, t: int, dets=None, track=None, *, gt=None,
     if rec is None:
         from mhekf_jax.io.tracks import TrackRecord
 
-        rec = TrackRecord(np.zeros((0, 4)), np.zeros((0, 4, 4)), np.zeros(0, bool),
-                          np.zeros(0, np.int64))
+        rec = TrackRecord(
+            np.zeros((0, 4)), np.zeros((0, 4, 4)), np.zeros(0, bool), np.zeros(0, np.int64)
+        )
     if not side_by_side:
         out = img.copy()
         _filtered_panel(out, t, dets, rec, gt, trail, labels=True, title=None)
@@ -474,8 +508,16 @@ def render_video(
                 break
             if scale is not None and scale != 1:
                 frame = _resize(frame, scale)
-            img = render_frame(frame, count, dets, rec, gt=gt, side_by_side=side_by_side,
-                               trail=trail, raw_top=raw_top)
+            img = render_frame(
+                frame,
+                count,
+                dets,
+                rec,
+                gt=gt,
+                side_by_side=side_by_side,
+                trail=trail,
+                raw_top=raw_top,
+            )
             if writer is None:
                 writer = VideoWriter(out_path, fps=fps, size=(img.shape[1], img.shape[0]))
                 writer.__enter__()
@@ -517,10 +559,13 @@ def _scaled(dets, rec, gt, s: float):
 
     if dets is not None:
         w, h = dets.image_size
-        dets = dets.replace(boxes=np.asarray(dets.boxes) * s,
-                            image_size=(int(round(w * s)), int(round(h * s))))
+        dets = dets.replace(
+            boxes=np.asarray(dets.boxes) * s, image_size=(int(round(w * s)), int(round(h * s)))
+        )
     rec = dataclasses.replace(
-        rec, map_box=rec.map_box * s, map_cov=rec.map_cov * s * s,
+        rec,
+        map_box=rec.map_box * s,
+        map_cov=rec.map_cov * s * s,
         mixture_box=None if rec.mixture_box is None else rec.mixture_box * s,
     )
     if gt is not None:
@@ -532,8 +577,9 @@ def _scaled(dets, rec, gt, s: float):
 # trajectory plot
 
 
-def plot_trajectory(dets, track, out_path: str | os.PathLike, *, gt=None,
-                    title: str | None = None) -> Path:
+def plot_trajectory(
+    dets, track, out_path: str | os.PathLike, *, gt=None, title: str | None = None
+) -> Path:
     """PNG of raw detection centres vs the filtered track over time (and GT if given).
 
     Three panels: x(t) and y(t) of every valid detection (dots, darker = higher score), the
@@ -577,19 +623,47 @@ def plot_trajectory(dets, track, out_path: str | os.PathLike, *, gt=None,
     fig = Figure(figsize=(13, 4.2), dpi=100, layout="constrained")
     axes = fig.subplots(1, 3, gridspec_kw={"width_ratios": [1.2, 1.2, 1]})
     w_img, h_img = dets.image_size
-    for k, (ax, name) in enumerate(zip(axes[:2], ("x (centre, px)", "y (centre, px)"),
-                                       strict=True)):
-        ax.scatter(tt[valid], boxes[..., k][valid], s=6, c=scores[valid], cmap="Blues",
-                   vmin=-0.3, vmax=1.0, linewidths=0, label="detections (darker: higher score)")
-        ax.scatter(np.arange(len(raw_top)), raw_top[:, k], s=9, marker="x", color="tab:orange",
-                   linewidths=0.8, label="top-score detection")
+    for k, (ax, name) in enumerate(
+        zip(axes[:2], ("x (centre, px)", "y (centre, px)"), strict=True)
+    ):
+        ax.scatter(
+            tt[valid],
+            boxes[..., k][valid],
+            s=6,
+            c=scores[valid],
+            cmap="Blues",
+            vmin=-0.3,
+            vmax=1.0,
+            linewidths=0,
+            label="detections (darker: higher score)",
+        )
+        ax.scatter(
+            np.arange(len(raw_top)),
+            raw_top[:, k],
+            s=9,
+            marker="x",
+            color="tab:orange",
+            linewidths=0.8,
+            label="top-score detection",
+        )
         if gt is not None:
-            ax.plot(np.arange(len(gt)), np.asarray(gt)[:, k], color="black", lw=1.2, ls="--",
-                    label="ground truth")
+            ax.plot(
+                np.arange(len(gt)),
+                np.asarray(gt)[:, k],
+                color="black",
+                lw=1.2,
+                ls="--",
+                label="ground truth",
+            )
         ok = np.isfinite(std[:, k])
-        ax.fill_between(frames, np.where(ok, map_box[:, k] - 2 * std[:, k], np.nan),
-                        np.where(ok, map_box[:, k] + 2 * std[:, k], np.nan),
-                        color="tab:green", alpha=0.25, lw=0)
+        ax.fill_between(
+            frames,
+            np.where(ok, map_box[:, k] - 2 * std[:, k], np.nan),
+            np.where(ok, map_box[:, k] + 2 * std[:, k], np.nan),
+            color="tab:green",
+            alpha=0.25,
+            lw=0,
+        )
         ax.plot(frames, map_box[:, k], color="tab:green", lw=2, label="MHEKF (MAP) ± 2σ")
         ax.set_xlabel("frame")
         ax.set_ylabel(name)
@@ -600,8 +674,16 @@ def plot_trajectory(dets, track, out_path: str | os.PathLike, *, gt=None,
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=7, framealpha=0.8)
     ax = axes[2]
-    ax.scatter(boxes[..., 0][valid], boxes[..., 1][valid], s=5, c=scores[valid], cmap="Blues",
-               vmin=-0.3, vmax=1.0, linewidths=0)
+    ax.scatter(
+        boxes[..., 0][valid],
+        boxes[..., 1][valid],
+        s=5,
+        c=scores[valid],
+        cmap="Blues",
+        vmin=-0.3,
+        vmax=1.0,
+        linewidths=0,
+    )
     if gt is not None:
         ax.plot(np.asarray(gt)[:, 0], np.asarray(gt)[:, 1], color="black", lw=1.2, ls="--")
     ax.plot(map_box[:, 0], map_box[:, 1], color="tab:green", lw=2)

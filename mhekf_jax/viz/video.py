@@ -235,8 +235,9 @@ class VideoWriter:
         3
     """
 
-    def __init__(self, path: str | os.PathLike, *, fps: float, size: tuple[int, int],
-                 fourcc: str = "mp4v"):
+    def __init__(
+        self, path: str | os.PathLike, *, fps: float, size: tuple[int, int], fourcc: str = "mp4v"
+    ):
         self.path = Path(path)
         self.fps = float(fps)
         self.size = (int(size[0]), int(size[1]))
@@ -255,8 +256,9 @@ class VideoWriter:
         cv2 = _cv2()
         stack = contextlib.ExitStack()
         tmp = stack.enter_context(atomic_path(self.path))
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*self.fourcc), self.fps,
-                                 self.size)
+        writer = cv2.VideoWriter(
+            str(tmp), cv2.VideoWriter_fourcc(*self.fourcc), self.fps, self.size
+        )
         if not writer.isOpened():
             stack.close()
             raise RuntimeError(f"cannot open a video writer for {self.path} ({self.fourcc})")
@@ -287,8 +289,9 @@ class VideoWriter:
         return False
 
 
-def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], *, fps: float,
-                fourcc: str = "mp4v") -> Path:
+def write_video(
+    path: str | os.PathLike, frames: Iterable[np.ndarray], *, fps: float, fourcc: str = "mp4v"
+) -> Path:
     """Write an iterable of RGB frames to an mp4 atomically; the size comes from frame 0.
 
     Returns the path. Raises ValueError when ``frames`` is empty.

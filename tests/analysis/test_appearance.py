@@ -81,8 +81,9 @@ def test_embeddings_are_pytree_leaves_validated_and_sliced():
         dets.with_embeddings(bad)
     with pytest.raises(ValueError, match="shape"):
         dets.with_embeddings(np.ones((5, 2, 4)))
-    d3 = Detections.from_arrays(dets.boxes, dets.scores, dets.valid, image_size=IMAGE,
-                                embeddings=np.ones((5, 3, 4)))
+    d3 = Detections.from_arrays(
+        dets.boxes, dets.scores, dets.valid, image_size=IMAGE, embeddings=np.ones((5, 3, 4))
+    )
     assert d3.embeddings.shape == (5, 3, 4)
 
 
@@ -122,28 +123,39 @@ def compare(dets, params, **kw):
         np.testing.assert_array_equal(np.asarray(getattr(got, name)), getattr(want, name))
     for name in FIELDS:
         np.testing.assert_allclose(
-            np.asarray(getattr(got, name)), getattr(want, name),
-            rtol=1e-8, atol=1e-8, equal_nan=True, err_msg=name,
+            np.asarray(getattr(got, name)),
+            getattr(want, name),
+            rtol=1e-8,
+            atol=1e-8,
+            equal_nan=True,
+            err_msg=name,
         )
     return got, want
 
 
 @pytest.mark.parametrize(
     "assoc, model, init",
-    [("pda", None, False), ("pda", None, True), ("paper", None, True),
-     ("pda", constant_velocity(separable=False), True)],
+    [
+        ("pda", None, False),
+        ("pda", None, True),
+        ("paper", None, True),
+        ("pda", constant_velocity(separable=False), True),
+    ],
 )
 def test_appearance_matches_reference(x64, assoc, model, init):
     dets, gt = random_dets(11, num_frames=6 if model is not None else 14, num_det=5)
     d = with_random_embeddings(dets, 11)
     p = mk.Params.default(IMAGE).replace(
-        appearance_weight=5.0, template_rate=0.3, prune_threshold=1e-5, max_misses=3.0,
+        appearance_weight=5.0,
+        template_rate=0.3,
+        prune_threshold=1e-5,
+        max_misses=3.0,
         max_hypotheses=6.0,
     )
-    got, _ = compare(d, p, capacity=8, assoc=assoc, model=model,
-                     init_box=gt[0] if init else None)
-    plain = mk.track(dets, p, capacity=8, assoc=assoc, model=model,
-                     init_box=gt[0] if init else None)
+    got, _ = compare(d, p, capacity=8, assoc=assoc, model=model, init_box=gt[0] if init else None)
+    plain = mk.track(
+        dets, p, capacity=8, assoc=assoc, model=model, init_box=gt[0] if init else None
+    )
     assert not np.allclose(np.asarray(got.weights), np.asarray(plain.weights))  # it matters
 
 
@@ -170,8 +182,9 @@ def test_appearance_picks_the_look_alike_with_the_right_colour(x64):
     emb[1:, 0] = [1.0, 0.0]  # ... moves to slot 1 (a different box) from frame 1
     emb[1:, 1] = [0.0, 1.0]
     emb[0, 0] = [0.0, 1.0]
-    d = Detections.from_arrays(boxes, np.full((t_len, 2), 0.9), valid, image_size=IMAGE,
-                               embeddings=emb)
+    d = Detections.from_arrays(
+        boxes, np.full((t_len, 2), 0.9), valid, image_size=IMAGE, embeddings=emb
+    )
     p = mk.Params.default(IMAGE)
     off = mk.track(d, p, capacity=8)
     on = mk.track(d, p.replace(appearance_weight=10.0), capacity=8)

@@ -272,8 +272,9 @@ def test_cli_add_parser_is_usable_by_a_parent_cli():
     assert a.init_box == "1,2,3,4" and a.id == 3 and Path(a.output) == Path(".")
 
 
-@pytest.mark.parametrize("options", [{}, {"xla_cpu_no_such_option_ever": 1}],
-                         ids=["xla-defaults", "unknown-option"])
+@pytest.mark.parametrize(
+    "options", [{}, {"xla_cpu_no_such_option_ever": 1}], ids=["xla-defaults", "unknown-option"]
+)
 def test_cpu_compiler_option_changes_no_result(scenes, monkeypatch, options):
     """The sweep's own compile option (elemental emitters) gives the same metrics as XLA's
     defaults; an option a jaxlib does not know falls back to the defaults."""
@@ -288,5 +289,6 @@ def test_cpu_compiler_option_changes_no_result(scenes, monkeypatch, options):
     other = sweep(d, g, grid, capacity=4, init_box=g[0])
     sweep_module._EXECUTABLES.clear()
     for m in METRICS:
-        np.testing.assert_allclose(getattr(with_option, m), getattr(other, m), rtol=1e-5,
-                                   atol=1e-6, err_msg=m)
+        np.testing.assert_allclose(
+            getattr(with_option, m), getattr(other, m), rtol=1e-5, atol=1e-6, err_msg=m
+        )

@@ -32,8 +32,12 @@ T, SIZE = 16, (160, 120)
 
 
 def mhekf(*args):
-    return subprocess.run([sys.executable, "-m", "mhekf_jax", *map(str, args)],
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "mhekf_jax", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -44,11 +48,13 @@ def files(tmp_path_factory):
     in-process runs share one compilation.
     """
     d = tmp_path_factory.mktemp("seq")
-    dets, gt = mk.synthetic.make_scenario("clutter", seed=3, num_frames=T, image_size=SIZE,
-                                          max_detections=6)
+    dets, gt = mk.synthetic.make_scenario(
+        "clutter", seed=3, num_frames=T, image_size=SIZE, max_detections=6
+    )
     save_detections(dets, d / "dets.npz")
-    write_video(d / "video.mp4", (np.full((SIZE[1], SIZE[0], 3), 90, np.uint8) for _ in range(T)),
-                fps=10)
+    write_video(
+        d / "video.mp4", (np.full((SIZE[1], SIZE[0], 3), 90, np.uint8) for _ in range(T)), fps=10
+    )
     xywh = np.concatenate([gt[:, :2] - gt[:, 2:] / 2, gt[:, 2:]], 1)
     (d / "gt.txt").write_text("".join("\t".join(f"{v:.3f}" for v in r) + "\n" for r in xywh))
     (d / "fake.mp4").write_text("not a video\n")
@@ -84,8 +90,18 @@ def run(argv, capsys):
 
 
 def test_track_writes_json_with_the_settings_used(files, tmp_path):
-    res = mhekf("track", files / "dets.npz", "-o", tmp_path / "track.json", "--capacity", "8",
-                "--set", "meas_std_pos=3", "--init-from-gt", files / "gt.txt")
+    res = mhekf(
+        "track",
+        files / "dets.npz",
+        "-o",
+        tmp_path / "track.json",
+        "--capacity",
+        "8",
+        "--set",
+        "meas_std_pos=3",
+        "--init-from-gt",
+        files / "gt.txt",
+    )
     assert res.returncode == 0, res.stderr
     rec = load_track(tmp_path / "track.json")
     assert rec.num_frames == T and rec.tracking.all()
@@ -95,9 +111,24 @@ def test_track_writes_json_with_the_settings_used(files, tmp_path):
 
 def test_render_writes_a_side_by_side_mp4_and_a_trajectory(files, capsys):
     d = files
-    rc, out, err = run(["render", d / "video.mp4", d / "dets.npz", d / "track.json", "-o",
-                        d / "overlay.mp4", "--side-by-side", "--gt", d / "gt.txt",
-                        "--trajectory", d / "traj.png", "--scale", "1"], capsys)
+    rc, out, err = run(
+        [
+            "render",
+            d / "video.mp4",
+            d / "dets.npz",
+            d / "track.json",
+            "-o",
+            d / "overlay.mp4",
+            "--side-by-side",
+            "--gt",
+            d / "gt.txt",
+            "--trajectory",
+            d / "traj.png",
+            "--scale",
+            "1",
+        ],
+        capsys,
+    )
     assert rc == 0, err
     video = open_video(d / "overlay.mp4")
     assert video.size == (2 * SIZE[0], SIZE[1]) and sum(1 for _ in video) == T
@@ -107,16 +138,37 @@ def test_render_writes_a_side_by_side_mp4_and_a_trajectory(files, capsys):
 
 def test_render_scales_small_videos_up_by_default(files, tmp_path, capsys):
     d = files
-    rc, _, err = run(["render", d / "video.mp4", d / "dets.npz", d / "track.json", "-o",
-                      tmp_path / "o.mp4", "-q"], capsys)
+    rc, _, err = run(
+        [
+            "render",
+            d / "video.mp4",
+            d / "dets.npz",
+            d / "track.json",
+            "-o",
+            tmp_path / "o.mp4",
+            "-q",
+        ],
+        capsys,
+    )
     assert rc == 0, err
     assert open_video(tmp_path / "o.mp4").size == (4 * SIZE[0], 4 * SIZE[1])  # 120 px -> 480
 
 
 def test_eval_prints_and_saves_auc_precision_and_iou(files, capsys):
     d = files
-    rc, out, err = run(["eval", d / "track.json", "--gt", d / "gt.txt", "--dets", d / "dets.npz",
-                        "--json", d / "scores.json"], capsys)
+    rc, out, err = run(
+        [
+            "eval",
+            d / "track.json",
+            "--gt",
+            d / "gt.txt",
+            "--dets",
+            d / "dets.npz",
+            "--json",
+            d / "scores.json",
+        ],
+        capsys,
+    )
     assert rc == 0, err
     for word in ("success AUC", "precision@20px", "mean IoU", "raw detector", "MHEKF"):
         assert word in out
@@ -127,16 +179,42 @@ def test_eval_prints_and_saves_auc_precision_and_iou(files, capsys):
 @pytest.mark.parametrize("suffix", [".txt", ".csv"])
 def test_track_formats_from_the_extension_load_back(files, capsys, suffix):
     out = files / f"track{suffix}"
-    rc, _, err = run(["track", files / "dets.npz", "-o", out, "-q", "--capacity", "8",
-                      "--init-box", "10,10,20,30"], capsys)
+    rc, _, err = run(
+        [
+            "track",
+            files / "dets.npz",
+            "-o",
+            out,
+            "-q",
+            "--capacity",
+            "8",
+            "--init-box",
+            "10,10,20,30",
+        ],
+        capsys,
+    )
     assert rc == 0, err
     assert load_track(out, num_frames=T).num_frames == T
 
 
 @pytest.mark.skipif(not (OTB / "img").is_dir(), reason="shared OTB data not present")
 def test_detect_with_an_offline_detector_on_otb_frames(tmp_path, capsys):
-    rc, out, err = run(["detect", OTB / "img", "--query", "person", "--detector", "hog",
-                        "--max-frames", "2", "-o", tmp_path / "d.npz", "-q"], capsys)
+    rc, out, err = run(
+        [
+            "detect",
+            OTB / "img",
+            "--query",
+            "person",
+            "--detector",
+            "hog",
+            "--max-frames",
+            "2",
+            "-o",
+            tmp_path / "d.npz",
+            "-q",
+        ],
+        capsys,
+    )
     assert rc == 0, err
     dets = mk.load_detections(tmp_path / "d.npz")
     assert dets.num_frames == 2 and dets.image_size == (360, 240) and dets.detector
@@ -146,19 +224,32 @@ def test_an_unavailable_detector_is_a_runtime_failure(files, monkeypatch, capsys
     import mhekf_jax.detect as detect
 
     def unavailable(*args, **kwargs):
-        raise detect.DetectorUnavailable("OWLv2 weights are not available offline: pass "
-                                         "--model-id /path/to/owlv2.")
+        raise detect.DetectorUnavailable(
+            "OWLv2 weights are not available offline: pass --model-id /path/to/owlv2."
+        )
 
     monkeypatch.setattr(detect, "make_detector", unavailable)
-    rc, _, err = run(["detect", files / "video.mp4", "--query", "x", "--detector", "owlv2",
-                      "-o", files / "d.npz"], capsys)
+    rc, _, err = run(
+        [
+            "detect",
+            files / "video.mp4",
+            "--query",
+            "x",
+            "--detector",
+            "owlv2",
+            "-o",
+            files / "d.npz",
+        ],
+        capsys,
+    )
     assert rc == 1 and err.strip().splitlines()[-1].startswith("mhekf detect: error: OWLv2")
     assert not (files / "d.npz").exists()
 
 
 def test_an_unwritable_output_is_a_runtime_failure(files, capsys):
-    rc, _, err = run(["track", files / "dets.npz", "-o", files / "dets.npz" / "t.json", "-q"],
-                     capsys)
+    rc, _, err = run(
+        ["track", files / "dets.npz", "-o", files / "dets.npz" / "t.json", "-q"], capsys
+    )
     assert rc == 1 and len(err.strip().splitlines()) == 1
     assert err.startswith("mhekf track: error:")
 
@@ -168,14 +259,22 @@ def test_an_unwritable_output_is_a_runtime_failure(files, capsys):
 
 BAD = {
     "missing-file": (["track", "{d}/nope.npz", "-o", "{d}/t.json"], "not found"),
-    "malformed-detections": (["track", "{d}/bad.npz", "-o", "{d}/t.json"],
-                             "cannot load detections"),
-    "unreadable-video": (["render", "{d}/fake.mp4", "{d}/dets.npz", "{d}/track.json", "-o",
-                          "{d}/o.mp4"], "cannot read video"),
-    "unknown-option-value": (["detect", "{d}/video.mp4", "--query", "x", "--detector", "yolo",
-                              "-o", "{d}/d.npz"], "invalid choice: 'yolo'"),
-    "bad-set-name": (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--set", "nope=1"],
-                     "unknown parameter 'nope'"),
+    "malformed-detections": (
+        ["track", "{d}/bad.npz", "-o", "{d}/t.json"],
+        "cannot load detections",
+    ),
+    "unreadable-video": (
+        ["render", "{d}/fake.mp4", "{d}/dets.npz", "{d}/track.json", "-o", "{d}/o.mp4"],
+        "cannot read video",
+    ),
+    "unknown-option-value": (
+        ["detect", "{d}/video.mp4", "--query", "x", "--detector", "yolo", "-o", "{d}/d.npz"],
+        "invalid choice: 'yolo'",
+    ),
+    "bad-set-name": (
+        ["track", "{d}/dets.npz", "-o", "{d}/t.json", "--set", "nope=1"],
+        "unknown parameter 'nope'",
+    ),
 }
 
 
@@ -201,17 +300,34 @@ def test_bad_input_is_one_line_naming_the_problem(files, name):
         (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--set", "gate"], "name=value"),
         (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--assoc", "nn"], "invalid choice"),
         (["demo", "--size", "big"], "WxH"),
-        (["render", "{d}/video.mp4", "{d}/dets.npz", "{d}/track.json", "-o", "{d}/o.gif"],
-         "must end in .mp4"),
-        (["detect", "{d}/video.mp4", "--query", "x", "--detector", "hog", "--resize", "huge",
-          "-o", "{d}/d.npz"], "--resize"),
+        (
+            ["render", "{d}/video.mp4", "{d}/dets.npz", "{d}/track.json", "-o", "{d}/o.gif"],
+            "must end in .mp4",
+        ),
+        (
+            [
+                "detect",
+                "{d}/video.mp4",
+                "--query",
+                "x",
+                "--detector",
+                "hog",
+                "--resize",
+                "huge",
+                "-o",
+                "{d}/d.npz",
+            ],
+            "--resize",
+        ),
         (["eval", "{d}/nope.json", "--gt", "{d}/gt.txt"], "track file not found"),
         (["eval", "{d}/bad.json", "--gt", "{d}/gt.txt"], "malformed track"),
         (["eval", "{d}/bad.json", "--gt", "{d}/nope.txt"], "ground truth not found"),
         (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--set", "gate=wide"], "expected a number"),
         (["track", "{d}/dets.npz"], "required: -o"),
-        (["detect", "{d}/nope.mp4", "--query", "x", "--detector", "hog", "-o", "{d}/d.npz"],
-         "video not found"),
+        (
+            ["detect", "{d}/nope.mp4", "--query", "x", "--detector", "hog", "-o", "{d}/d.npz"],
+            "video not found",
+        ),
         (["track", "{d}/gt.txt", "-o", "{d}/t.json"], "cannot load detections"),
         (["eval", "{d}/bad.json", "--gt", "{d}/bad.npz"], "bad ground truth"),
     ],
@@ -231,8 +347,17 @@ def test_no_command_is_a_usage_error(capsys):
 def test_render_refuses_detections_of_another_length(files, tmp_path, capsys):
     dets, _ = mk.synthetic.make_scenario("easy", seed=0, num_frames=5, image_size=SIZE)
     save_detections(dets, tmp_path / "short.npz")
-    rc, _, err = run(["render", files / "video.mp4", tmp_path / "short.npz",
-                      files / "track.json", "-o", tmp_path / "o.mp4"], capsys)
+    rc, _, err = run(
+        [
+            "render",
+            files / "video.mp4",
+            tmp_path / "short.npz",
+            files / "track.json",
+            "-o",
+            tmp_path / "o.mp4",
+        ],
+        capsys,
+    )
     assert rc == 2 and "frames" in err
     assert not (tmp_path / "o.mp4").exists()
 
@@ -259,8 +384,9 @@ def test_sweep_runs_through_main(capsys):
     jnp.zeros(()).block_until_ready()  # JAX has started: `main` cannot add devices to pytest
     rc, out, _ = run(["sweep", "--help"], capsys)
     assert rc == 0 and out.startswith("usage: mhekf sweep") and "--grid GRID" in out
-    rc, _, err = run(["sweep", "d.npz", "--gt", "g.txt", "--grid", "g.json", "--capacity", "0"],
-                     capsys)
+    rc, _, err = run(
+        ["sweep", "d.npz", "--gt", "g.txt", "--grid", "g.json", "--capacity", "0"], capsys
+    )
     assert rc == 2 and err == "mhekf sweep: error: --capacity must be >= 1, got 0\n"
 
 
@@ -272,8 +398,9 @@ def test_version_names_the_package_and_the_topk_backend(capsys):
 
 
 @pytest.mark.parametrize("traceback", [False, True])
-def test_a_runtime_failure_is_one_line_unless_a_traceback_is_asked_for(monkeypatch, capsys,
-                                                                       traceback):
+def test_a_runtime_failure_is_one_line_unless_a_traceback_is_asked_for(
+    monkeypatch, capsys, traceback
+):
     from mhekf_jax import settings
     from mhekf_jax.cli import eval as eval_command
 
@@ -301,7 +428,9 @@ def test_ctrl_c_exits_130(monkeypatch, capsys):
 
 def test_parse_set_reads_inf_and_refuses_nan():
     assert common.parse_set(["max_misses=inf", "prune_threshold=1e-3"]) == {
-        "max_misses": float("inf"), "prune_threshold": 1e-3}
+        "max_misses": float("inf"),
+        "prune_threshold": 1e-3,
+    }
     with pytest.raises(common.CLIError, match="gate"):
         common.parse_set(["gate=nan"])
 
@@ -319,20 +448,26 @@ def test_docstring_examples_run(name):
 def test_track_multi_query_file_writes_one_track_per_query(files, tmp_path, capsys):
     from mhekf_jax.analysis import multi
 
-    a, _ = mk.synthetic.make_scenario("clutter", seed=3, num_frames=T, image_size=SIZE,
-                                      max_detections=6)
-    b, _ = mk.synthetic.make_scenario("easy", seed=4, num_frames=T - 4, image_size=SIZE,
-                                      max_detections=6)
+    a, _ = mk.synthetic.make_scenario(
+        "clutter", seed=3, num_frames=T, image_size=SIZE, max_detections=6
+    )
+    b, _ = mk.synthetic.make_scenario(
+        "easy", seed=4, num_frames=T - 4, image_size=SIZE, max_detections=6
+    )
     stacked = multi.stack_detections([a, b], queries=["person", "black hat"])
     multi.save_multi_detections(stacked, tmp_path / "multi.npz")
-    rc, out, err = run(["track", tmp_path / "multi.npz", "-o", tmp_path / "t.json",
-                        "--capacity", "8", "-q"], capsys)
+    rc, out, err = run(
+        ["track", tmp_path / "multi.npz", "-o", tmp_path / "t.json", "--capacity", "8", "-q"],
+        capsys,
+    )
     assert rc == 0, err
     one = load_track(tmp_path / "t.person.json")
     two = load_track(tmp_path / "t.black-hat.json")
     assert len(one.map_box) == T and len(two.map_box) == T - 4
     want = mk.track(b, capacity=8)
     np.testing.assert_allclose(two.map_box, np.asarray(want.map_box), atol=1e-3, equal_nan=True)
-    rc, _, err = run(["track", tmp_path / "multi.npz", "-o", tmp_path / "x.json",
-                      "--init-box", "1,2,3,4"], capsys)
+    rc, _, err = run(
+        ["track", tmp_path / "multi.npz", "-o", tmp_path / "x.json", "--init-box", "1,2,3,4"],
+        capsys,
+    )
     assert rc == 2 and "multi-query" in err

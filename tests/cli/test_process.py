@@ -55,9 +55,13 @@ def start(code, *args, **env):
     this environment except those in ``env``."""
     full = {k: v for k, v in os.environ.items() if k not in USER_SETTINGS}
     full.update(env, JAX_PLATFORMS="cpu")
-    return subprocess.Popen([sys.executable, "-c", textwrap.dedent(code), *map(str, args)],
-                            env=full, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(code), *map(str, args)],
+        env=full,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def result(proc):
@@ -92,31 +96,67 @@ def test_track_runs_on_one_thread_and_one_device_with_the_same_track(seq):
 
 def test_sweep_gets_one_cpu_device_per_usable_core(seq):
     out = seq / "sweep"
-    got = result(start(ENTRY, "sweep", seq / "dets.npz", "--gt", seq / "gt.txt", "--grid",
-                       seq / "grid.json", "--capacity", "2", "-o", out))
-    assert got == {"rc": 0, "PJRT_NPROC": None, "devices": CORES,
-                   "XLA_FLAGS": process.EMITTER_FLAG}
+    got = result(
+        start(
+            ENTRY,
+            "sweep",
+            seq / "dets.npz",
+            "--gt",
+            seq / "gt.txt",
+            "--grid",
+            seq / "grid.json",
+            "--capacity",
+            "2",
+            "-o",
+            out,
+        )
+    )
+    assert got == {"rc": 0, "PJRT_NPROC": None, "devices": CORES, "XLA_FLAGS": process.EMITTER_FLAG}
     assert f"on {CORES} cpu device(s)" in (out / "sweep_results.md").read_text()
 
 
 @pytest.mark.parametrize(
     "command, env, want",
     [
-        ("demo", {}, {"changed": {"PJRT_NPROC": "1", "XLA_FLAGS": EMIT}, "PJRT_NPROC": "1",
-                      "devices": 1}),
+        (
+            "demo",
+            {},
+            {"changed": {"PJRT_NPROC": "1", "XLA_FLAGS": EMIT}, "PJRT_NPROC": "1", "devices": 1},
+        ),
         ("eval", {}, {"changed": {}, "PJRT_NPROC": None, "devices": 1}),
-        ("track", {"PJRT_NPROC": "2"}, {"changed": {"XLA_FLAGS": EMIT}, "PJRT_NPROC": "2",
-                                        "devices": 1}),
-        ("track", {"XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"},
-         {"changed": {"PJRT_NPROC": "1"}, "PJRT_NPROC": "1", "devices": 1}),
-        ("sweep", {"XLA_FLAGS": "--xla_force_host_platform_device_count=3"},
-         {"changed": {"XLA_FLAGS": f"--xla_force_host_platform_device_count=3 {EMIT}"},
-          "PJRT_NPROC": None, "devices": 3}),
-        ("sweep", {"JAX_NUM_CPU_DEVICES": "3"}, {"changed": {"XLA_FLAGS": EMIT},
-                                                 "PJRT_NPROC": None, "devices": 3}),
+        (
+            "track",
+            {"PJRT_NPROC": "2"},
+            {"changed": {"XLA_FLAGS": EMIT}, "PJRT_NPROC": "2", "devices": 1},
+        ),
+        (
+            "track",
+            {"XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"},
+            {"changed": {"PJRT_NPROC": "1"}, "PJRT_NPROC": "1", "devices": 1},
+        ),
+        (
+            "sweep",
+            {"XLA_FLAGS": "--xla_force_host_platform_device_count=3"},
+            {
+                "changed": {"XLA_FLAGS": f"--xla_force_host_platform_device_count=3 {EMIT}"},
+                "PJRT_NPROC": None,
+                "devices": 3,
+            },
+        ),
+        (
+            "sweep",
+            {"JAX_NUM_CPU_DEVICES": "3"},
+            {"changed": {"XLA_FLAGS": EMIT}, "PJRT_NPROC": None, "devices": 3},
+        ),
     ],
-    ids=["demo", "eval-unchanged", "users-threads", "users-emitter-flag", "users-xla-flags",
-         "users-jax-config"],
+    ids=[
+        "demo",
+        "eval-unchanged",
+        "users-threads",
+        "users-emitter-flag",
+        "users-xla-flags",
+        "users-jax-config",
+    ],
 )
 def test_a_users_own_settings_are_kept_and_other_commands_change_nothing(command, env, want):
     assert result(start(CONFIGURE, command, **env)) == want

@@ -29,8 +29,12 @@ def _np_f(dt):
 
 def _np_q(dt, sig):
     v = np.asarray(sig) ** 2
-    return np.block([[np.diag(v * dt**4 / 4), np.diag(v * dt**3 / 2)],
-                     [np.diag(v * dt**3 / 2), np.diag(v * dt**2)]])
+    return np.block(
+        [
+            [np.diag(v * dt**4 / 4), np.diag(v * dt**3 / 2)],
+            [np.diag(v * dt**3 / 2), np.diag(v * dt**2)],
+        ]
+    )
 
 
 H = np.eye(4, 8)
@@ -57,8 +61,13 @@ def _random_blocks(rng, n):
 
 def _params():
     return mk.Params.default((640, 480)).replace(
-        dt=DT, accel_std_pos=ACC[0], accel_std_size=ACC[2], meas_std_pos=MEAS[0],
-        meas_std_size=MEAS[2], init_vel_std=5.0)
+        dt=DT,
+        accel_std_pos=ACC[0],
+        accel_std_size=ACC[2],
+        meas_std_pos=MEAS[0],
+        meas_std_size=MEAS[2],
+        init_vel_std=5.0,
+    )
 
 
 @pytest.mark.usefixtures("x64")
@@ -67,7 +76,8 @@ class BlocksTest(chex.TestCase):
         super().setUp()
         self.rng = np.random.default_rng(42)
         self.mean = np.concatenate(
-            [self.rng.uniform(20, 400, (3, 4)), self.rng.normal(0, 3, (3, 4))], -1)
+            [self.rng.uniform(20, 400, (3, 4)), self.rng.normal(0, 3, (3, 4))], -1
+        )
         self.bl = _random_blocks(self.rng, 3)
         self.y = self.mean[0, :4] + self.rng.normal(0, 5, (2, 4))
 
@@ -79,8 +89,9 @@ class BlocksTest(chex.TestCase):
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_predict(self):
-        mean2, bl2 = self.variant(blocks.predict)(jnp.asarray(self.mean), jnp.asarray(self.bl),
-                                                  DT, jnp.asarray(ACC))
+        mean2, bl2 = self.variant(blocks.predict)(
+            jnp.asarray(self.mean), jnp.asarray(self.bl), DT, jnp.asarray(ACC)
+        )
         f, q = _np_f(DT), _np_q(DT, ACC)
         chex.assert_shape([mean2, bl2], [(3, 8), (3, 4, 3)])
         chex.assert_trees_all_close(mean2, self.mean @ f.T, rtol=1e-12)
@@ -89,10 +100,13 @@ class BlocksTest(chex.TestCase):
 
     @chex.variants(with_jit=True, without_jit=True)
     def test_innovate(self):
-        innov = self.variant(blocks.innovate)(jnp.asarray(self.mean), jnp.asarray(self.bl),
-                                              jnp.asarray(MEAS**2))
-        chex.assert_shape([innov.y_pred, innov.s, innov.gain_pos, innov.gain_vel,
-                           innov.cov_post], [(3, 4), (3, 4), (3, 4), (3, 4), (3, 4, 3)])
+        innov = self.variant(blocks.innovate)(
+            jnp.asarray(self.mean), jnp.asarray(self.bl), jnp.asarray(MEAS**2)
+        )
+        chex.assert_shape(
+            [innov.y_pred, innov.s, innov.gain_pos, innov.gain_vel, innov.cov_post],
+            [(3, 4), (3, 4), (3, 4), (3, 4), (3, 4, 3)],
+        )
         for k, p in enumerate(_np_dense(self.bl)):
             s = H @ p @ H.T + R
             gain = p @ H.T @ np.linalg.inv(s)
@@ -116,8 +130,9 @@ class BlocksTest(chex.TestCase):
         def fn(m, bl, r, y):
             return blocks.log_likelihood(blocks.innovate(m, bl, r), y)
 
-        ll, d2 = self.variant(fn)(jnp.asarray(self.mean), jnp.asarray(self.bl),
-                                  jnp.asarray(MEAS**2), jnp.asarray(self.y))
+        ll, d2 = self.variant(fn)(
+            jnp.asarray(self.mean), jnp.asarray(self.bl), jnp.asarray(MEAS**2), jnp.asarray(self.y)
+        )
         chex.assert_shape([ll, d2], [(3, 2), (3, 2)])
         for k, p in enumerate(_np_dense(self.bl)):
             s = H @ p @ H.T + R
@@ -135,8 +150,9 @@ class BlocksTest(chex.TestCase):
             return blocks.update_mean(m, blocks.innovate(m, bl, r), y)
 
         ys = np.stack([self.y[0], self.y[1], self.y[0]])
-        got = self.variant(fn)(jnp.asarray(self.mean), jnp.asarray(self.bl),
-                               jnp.asarray(MEAS**2), jnp.asarray(ys))
+        got = self.variant(fn)(
+            jnp.asarray(self.mean), jnp.asarray(self.bl), jnp.asarray(MEAS**2), jnp.asarray(ys)
+        )
         chex.assert_shape(got, (3, 8))
         for k, p in enumerate(_np_dense(self.bl)):
             gain = p @ H.T @ np.linalg.inv(H @ p @ H.T + R)
@@ -194,16 +210,16 @@ class BlocksTest(chex.TestCase):
         chex.assert_trees_all_close(a_mean, b_mean, rtol=1e-12)
         chex.assert_trees_all_close(mb.to_dense(a_cov), b_cov, rtol=1e-12, atol=1e-12)
         ia, ib = mb.innovate(a_mean, a_cov, p), md.innovate(b_mean, b_cov, p)
-        chex.assert_trees_all_close(mb.to_dense(ia.cov_post), ib.cov_post, rtol=1e-10,
-                                    atol=1e-10)
+        chex.assert_trees_all_close(mb.to_dense(ia.cov_post), ib.cov_post, rtol=1e-10, atol=1e-10)
         y = jnp.asarray(self.y)
-        chex.assert_trees_all_close(mb.log_likelihood(ia, y), md.log_likelihood(ib, y),
-                                    rtol=1e-10)
+        chex.assert_trees_all_close(mb.log_likelihood(ia, y), md.log_likelihood(ib, y), rtol=1e-10)
         ys = jnp.asarray(np.stack([self.y[0]] * 3))
-        chex.assert_trees_all_close(mb.update_mean(a_mean, ia, ys),
-                                    md.update_mean(b_mean, ib, ys), rtol=1e-10)
-        chex.assert_trees_all_close(mb.observe(a_mean, a_cov), md.observe(b_mean, b_cov),
-                                    rtol=1e-12)
+        chex.assert_trees_all_close(
+            mb.update_mean(a_mean, ia, ys), md.update_mean(b_mean, ib, ys), rtol=1e-10
+        )
+        chex.assert_trees_all_close(
+            mb.observe(a_mean, a_cov), md.observe(b_mean, b_cov), rtol=1e-12
+        )
 
 
 def _other_f(mu, dt):

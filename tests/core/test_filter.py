@@ -34,8 +34,9 @@ def test_weights_sum_to_one_on_tracking_frames(assoc, seed):
 @pytest.mark.parametrize("max_h", [1, 3, 16, np.inf])
 def test_active_count_within_max_hypotheses_and_capacity(assoc, max_h):
     dets, _ = random_dets(3, num_det=8)
-    out = mk.track(dets, default_params(max_hypotheses=max_h, prune_threshold=0.0),
-                   capacity=8, assoc=assoc)
+    out = mk.track(
+        dets, default_params(max_hypotheses=max_h, prune_threshold=0.0), capacity=8, assoc=assoc
+    )
     n = np.asarray(out.n_active)
     assert n.max() <= min(max_h, 8)
     assert n[np.asarray(out.tracking)].min() >= 1
@@ -69,14 +70,14 @@ def filterpy_track(boxes, p):
     kf.H = np.hstack([np.eye(4), np.zeros((4, 4))])
     var = np.array([float(p.accel_std_pos)] * 2 + [float(p.accel_std_size)] * 2) ** 2
     kf.Q = np.block(
-        [[np.diag(var * dt**4 / 4), np.diag(var * dt**3 / 2)],
-         [np.diag(var * dt**3 / 2), np.diag(var * dt**2)]]
+        [
+            [np.diag(var * dt**4 / 4), np.diag(var * dt**3 / 2)],
+            [np.diag(var * dt**3 / 2), np.diag(var * dt**2)],
+        ]
     )
     kf.R = np.diag(np.array([float(p.meas_std_pos)] * 2 + [float(p.meas_std_size)] * 2) ** 2)
     kf.x = np.concatenate([boxes[0], np.zeros(4)])[:, None]
-    kf.P = np.diag(
-        np.concatenate([np.diag(kf.R), np.full(4, float(p.init_vel_std) ** 2)])
-    )
+    kf.P = np.diag(np.concatenate([np.diag(kf.R), np.full(4, float(p.init_vel_std) ** 2)]))
     means, covs = [kf.x[:4, 0].copy()], [kf.P[:4, :4].copy()]
     for y in boxes[1:]:
         kf.predict()
@@ -151,8 +152,12 @@ def test_permuting_detections_changes_nothing_but_tie_order(assoc):
     b = mk.track(shuffled, p, capacity=16, assoc=assoc)
     for name in ("map_box", "mixture_box", "weights", "n_active", "log_evidence"):
         np.testing.assert_allclose(
-            np.asarray(getattr(a, name)), np.asarray(getattr(b, name)),
-            rtol=1e-4, atol=1e-3, equal_nan=True, err_msg=name,
+            np.asarray(getattr(a, name)),
+            np.asarray(getattr(b, name)),
+            rtol=1e-4,
+            atol=1e-3,
+            equal_nan=True,
+            err_msg=name,
         )
     # det_index maps through the permutation
     da, db = np.asarray(a.det_index), np.asarray(b.det_index)
@@ -186,8 +191,9 @@ def test_frame_without_detection_is_predict_only(x64, assoc):
     grow = np.linalg.eigvalsh(cov1 - f @ cov0 @ f.T)
     assert grow.min() > -1e-9  # Σ' − F Σ Fᵀ = Q is PSD
     assert np.all(np.trace(cov1, axis1=1, axis2=2) > np.trace(cov0, axis1=1, axis2=2))
-    np.testing.assert_allclose(np.asarray(new.log_weight)[:n],
-                               np.asarray(state.log_weight)[:n], atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(new.log_weight)[:n], np.asarray(state.log_weight)[:n], atol=1e-12
+    )
 
 
 # -- §6.6 -----------------------------------------------------------------------------------
@@ -314,8 +320,9 @@ def test_init_box_frame_outputs_initial_hypothesis_and_ignores_frame0():
     out = mk.track(dets, p, capacity=4, init_box=gt[0])
     np.testing.assert_allclose(np.asarray(out.map_box[0]), gt[0], rtol=1e-6)
     sp, ss = float(p.meas_std_pos), float(p.meas_std_size)
-    np.testing.assert_allclose(np.asarray(out.map_cov[0]), np.diag([sp**2, sp**2, ss**2, ss**2]),
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(out.map_cov[0]), np.diag([sp**2, sp**2, ss**2, ss**2]), rtol=1e-6
+    )
     np.testing.assert_allclose(np.asarray(out.weights[0]), [1, 0, 0, 0])
     assert int(out.parent[0, 0]) == -1 and int(out.det_index[0, 0]) == -1
     assert float(out.log_evidence[0]) == 0.0

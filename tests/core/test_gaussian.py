@@ -75,8 +75,9 @@ class GaussianTest(chex.TestCase):
     def test_predict_linear(self):
         cv = models.constant_velocity(separable=False)
         fn = self.variant(lambda m, c, q, dt: gaussian.predict(m, c, cv.f, q, dt))
-        mean_bar, cov_bar = fn(jnp.asarray(self.mean), jnp.asarray(self.cov),
-                               jnp.asarray(self.q), DT)
+        mean_bar, cov_bar = fn(
+            jnp.asarray(self.mean), jnp.asarray(self.cov), jnp.asarray(self.q), DT
+        )
         want_mean, f = _np_cv_f(self.mean, DT)
         want_cov = f @ self.cov @ f.T + self.q
         chex.assert_shape([mean_bar, cov_bar], [(8,), (8, 8)])
@@ -93,20 +94,25 @@ class GaussianTest(chex.TestCase):
             return jnp.concatenate([mu[:4] + dt * mu[4:], v])
 
         fn = self.variant(lambda m, c, q, dt: gaussian.predict(m, c, f, q, dt))
-        mean_bar, cov_bar = fn(jnp.asarray(self.mean), jnp.asarray(self.cov),
-                               jnp.asarray(self.q), DT)
+        mean_bar, cov_bar = fn(
+            jnp.asarray(self.mean), jnp.asarray(self.cov), jnp.asarray(self.q), DT
+        )
         v = self.mean[4:]
         want_mean = np.concatenate([self.mean[:4] + DT * v, v - 0.01 * DT * v**2])
-        jac = np.block([[np.eye(4), DT * np.eye(4)],
-                        [np.zeros((4, 4)), np.diag(1 - 0.02 * DT * v)]])
+        jac = np.block(
+            [[np.eye(4), DT * np.eye(4)], [np.zeros((4, 4)), np.diag(1 - 0.02 * DT * v)]]
+        )
         chex.assert_trees_all_close(mean_bar, want_mean, rtol=1e-12)
-        chex.assert_trees_all_close(cov_bar, jac @ self.cov @ jac.T + self.q, rtol=1e-12,
-                                    atol=1e-12)
+        chex.assert_trees_all_close(
+            cov_bar, jac @ self.cov @ jac.T + self.q, rtol=1e-12, atol=1e-12
+        )
 
     def _check_innovation(self, innov, mean_bar, cov_bar, jac, y_pred, r):
         s, _, k, joseph, log_norm = _np_innovate(mean_bar, cov_bar, jac, y_pred, r)
-        chex.assert_shape([innov.y_pred, innov.chol, innov.gain, innov.cov_post,
-                           innov.log_norm], [(4,), (4, 4), (8, 4), (8, 8), ()])
+        chex.assert_shape(
+            [innov.y_pred, innov.chol, innov.gain, innov.cov_post, innov.log_norm],
+            [(4,), (4, 4), (8, 4), (8, 8), ()],
+        )
         chex.assert_type([innov.y_pred, innov.chol, innov.gain, innov.cov_post], jnp.float64)
         chex.assert_trees_all_close(innov.y_pred, y_pred, rtol=1e-12)
         chol = np.asarray(innov.chol)
@@ -116,8 +122,7 @@ class GaussianTest(chex.TestCase):
         chex.assert_trees_all_close(innov.cov_post, joseph, rtol=1e-10, atol=1e-10)
         # Joseph form equals the short form (I − K H) Σ̄ for the optimal gain ...
         short = (np.eye(8) - k @ jac) @ cov_bar
-        chex.assert_trees_all_close(innov.cov_post, 0.5 * (short + short.T), rtol=1e-8,
-                                    atol=1e-8)
+        chex.assert_trees_all_close(innov.cov_post, 0.5 * (short + short.T), rtol=1e-8, atol=1e-8)
         # ... and is exactly symmetric and positive definite.
         post = np.asarray(innov.cov_post)
         np.testing.assert_array_equal(post, post.T)
@@ -155,8 +160,9 @@ class GaussianTest(chex.TestCase):
             upd = jax.vmap(gaussian.update_mean, in_axes=(None, None, 0))(m, innov, y)
             return ll, d2, upd
 
-        ll, d2, upd = self.variant(fn)(jnp.asarray(mean), jnp.asarray(cov), jnp.asarray(self.r),
-                                      jnp.asarray(ys))
+        ll, d2, upd = self.variant(fn)(
+            jnp.asarray(mean), jnp.asarray(cov), jnp.asarray(self.r), jnp.asarray(ys)
+        )
         s, s_inv, k, _, _ = _np_innovate(mean, cov, jac, y_pred, self.r)
         nu = ys - y_pred
         want_d2 = np.einsum("mi,ij,mj->m", nu, s_inv, nu)
@@ -173,8 +179,9 @@ class GaussianTest(chex.TestCase):
         def fn(m, c, r, y):
             return gaussian.log_likelihood(gaussian.innovate(m, c, cv.h, r), y)
 
-        ll, d2 = self.variant(fn)(jnp.asarray(self.mean), jnp.asarray(self.cov),
-                                  jnp.asarray(self.r), jnp.asarray(self.ys))
+        ll, d2 = self.variant(fn)(
+            jnp.asarray(self.mean), jnp.asarray(self.cov), jnp.asarray(self.r), jnp.asarray(self.ys)
+        )
         s = self.cov[:4, :4] + self.r
         nu = self.ys - self.mean[:4]
         want_d2 = np.array([v @ np.linalg.inv(s) @ v for v in nu])
@@ -190,8 +197,9 @@ class GaussianTest(chex.TestCase):
             return gaussian.update_mean(m, gaussian.innovate(m, c, cv.h, r), y)
 
         y = self.ys[0]
-        got = self.variant(fn)(jnp.asarray(self.mean), jnp.asarray(self.cov),
-                               jnp.asarray(self.r), jnp.asarray(y))
+        got = self.variant(fn)(
+            jnp.asarray(self.mean), jnp.asarray(self.cov), jnp.asarray(self.r), jnp.asarray(y)
+        )
         _, _, k, _, _ = _np_innovate(self.mean, self.cov, np.eye(4, 8), self.mean[:4], self.r)
         chex.assert_shape(got, (8,))
         chex.assert_trees_all_close(got, self.mean + k @ (y - self.mean[:4]), rtol=1e-10)
@@ -201,7 +209,8 @@ class GaussianTest(chex.TestCase):
         h = models.log_size().h
         mean = np.array([100.0, 50.0, math.log(30.0), math.log(40.0), 0, 0, 0, 0])
         box, box_cov = self.variant(lambda m, c: gaussian.observe(m, c, h))(
-            jnp.asarray(mean), jnp.asarray(self.cov))
+            jnp.asarray(mean), jnp.asarray(self.cov)
+        )
         y, jac = _np_log_size_h(mean)
         chex.assert_shape([box, box_cov], [(4,), (4, 4)])
         chex.assert_trees_all_close(box, y, rtol=1e-12)
@@ -210,13 +219,15 @@ class GaussianTest(chex.TestCase):
         # linear h: the box block of Σ
         cv = models.constant_velocity(separable=False)
         box, box_cov = self.variant(lambda m, c: gaussian.observe(m, c, cv.h))(
-            jnp.asarray(self.mean), jnp.asarray(self.cov))
+            jnp.asarray(self.mean), jnp.asarray(self.cov)
+        )
         chex.assert_trees_all_close(box, self.mean[:4])
         chex.assert_trees_all_close(box_cov, self.cov[:4, :4], rtol=1e-12)
 
     def test_model_noise_matrices_match_spec(self):
-        p = mk.Params.default((640, 480)).replace(dt=DT, accel_std_pos=2.0, accel_std_size=1.0,
-                                                  meas_std_pos=2.0, meas_std_size=3.0)
+        p = mk.Params.default((640, 480)).replace(
+            dt=DT, accel_std_pos=2.0, accel_std_size=1.0, meas_std_pos=2.0, meas_std_size=3.0
+        )
         cv = models.constant_velocity(separable=False)
         chex.assert_trees_all_close(cv.process_noise(jnp.zeros(8), p), self.q, rtol=1e-12)
         chex.assert_trees_all_close(cv.meas_noise(p), self.r, rtol=1e-12)

@@ -20,8 +20,15 @@ from mhekf_jax.analysis import fit as fit_mod
 from mhekf_jax.core import models
 
 IMAGE = (640, 480)
-SMOOTH_FIELDS = ("dt", "accel_std_pos", "accel_std_size", "meas_std_pos", "meas_std_size",
-                 "init_vel_std", "clutter_density")
+SMOOTH_FIELDS = (
+    "dt",
+    "accel_std_pos",
+    "accel_std_size",
+    "meas_std_pos",
+    "meas_std_size",
+    "init_vel_std",
+    "clutter_density",
+)
 APPEARANCE_FIELDS = ("appearance_weight", "template_rate")
 REL_EPS = 1e-6
 
@@ -38,8 +45,7 @@ def _sequence(num_frames=5, embeddings=False, seed=0):
     boxes = np.zeros((num_frames, 2, 4))
     boxes[:, 0] = gt + rng.normal(0, 2.0, gt.shape)
     boxes[:, 1] = gt + np.array([25.0, -18.0, 6.0, -5.0]) + rng.normal(0, 3.0, gt.shape)
-    scores = np.stack([rng.uniform(0.6, 0.95, num_frames), rng.uniform(0.35, 0.6, num_frames)],
-                      -1)
+    scores = np.stack([rng.uniform(0.6, 0.95, num_frames), rng.uniform(0.35, 0.6, num_frames)], -1)
     emb = None
     if embeddings:
         emb = rng.normal(size=(num_frames, 2, 3))
@@ -49,9 +55,16 @@ def _sequence(num_frames=5, embeddings=False, seed=0):
 
 
 def _params(**kw):
-    base = dict(dt=1.0, accel_std_pos=2.0, accel_std_size=1.0, meas_std_pos=4.0,
-                meas_std_size=5.0, init_vel_std=6.0, clutter_density=1e-9,
-                prune_threshold=1e-10)  # many survivors: the evidence sums over a real mixture
+    base = dict(
+        dt=1.0,
+        accel_std_pos=2.0,
+        accel_std_size=1.0,
+        meas_std_pos=4.0,
+        meas_std_size=5.0,
+        init_vel_std=6.0,
+        clutter_density=1e-9,
+        prune_threshold=1e-10,
+    )  # many survivors: the evidence sums over a real mixture
     base.update(kw)
     return mk.Params.default(IMAGE).replace(**base)
 
@@ -72,8 +85,9 @@ def _fd_check(value_fn, params, fields, rtol=1e-5):
         h = REL_EPS * abs(x)
         fp, dp = value(params.replace(**{name: x + h}))
         fm, dm = value(params.replace(**{name: x - h}))
-        for a, b, c in zip(jax.tree.leaves(disc0), jax.tree.leaves(dp), jax.tree.leaves(dm),
-                           strict=True):
+        for a, b, c in zip(
+            jax.tree.leaves(disc0), jax.tree.leaves(dp), jax.tree.leaves(dm), strict=True
+        ):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
             np.testing.assert_array_equal(np.asarray(a), np.asarray(c), err_msg=name)
         fd = (float(fp) - float(fm)) / (2 * h)
@@ -143,7 +157,7 @@ def test_smooth_fixed_lag_gradient(x64):
     def fn(p):
         out = mk.track(dets, p, capacity=64, init_box=gt[0])
         res = mk.smooth(out, dets, p, init_box=gt[0], lag=2)
-        return jnp.sum(res.box ** 2) / 1e4, (out.parent, out.det_index, res.det_index)
+        return jnp.sum(res.box**2) / 1e4, (out.parent, out.det_index, res.det_index)
 
     _fd_check(fn, _params(), ("meas_std_pos", "accel_std_size"))
 
@@ -168,13 +182,24 @@ def test_fit_objective_gradient(x64):
     boxes, scores, valid, lengths = mk.multi.pad_arrays([dets])
     t_len = boxes.shape[1]
     data = (
-        jnp.asarray(boxes), jnp.asarray(scores), jnp.asarray(valid),
+        jnp.asarray(boxes),
+        jnp.asarray(scores),
+        jnp.asarray(valid),
         jnp.asarray(np.arange(t_len)[None, :] < np.asarray(lengths)[:, None]),
-        jnp.asarray(gt[:1]), jnp.asarray((gt + 1.0)[None]),
+        jnp.asarray(gt[:1]),
+        jnp.asarray((gt + 1.0)[None]),
     )
-    static = dict(fields=fields, image_size=IMAGE, capacity=32, assoc="pda",
-                  model=models.constant_velocity(), n_scan=0, has_init=True, has_gt=True,
-                  use_map=False)
+    static = dict(
+        fields=fields,
+        image_size=IMAGE,
+        capacity=32,
+        assoc="pda",
+        model=models.constant_velocity(),
+        n_scan=0,
+        has_init=True,
+        has_gt=True,
+        use_map=False,
+    )
     w = (jnp.asarray(1.0), jnp.asarray(1.0))  # evidence and tracking loss both on
     theta = {k: jnp.log(getattr(params, k)) for k in fields}
     (loss, (ev, tl)), grad = fit_mod._value_and_grad(theta, params, data, *w, **static)
@@ -186,5 +211,6 @@ def test_fit_objective_gradient(x64):
         fp = float(fit_mod._value(plus, params, data, *w, **static)[0])
         fm = float(fit_mod._value(minus, params, data, *w, **static)[0])
         fd = (fp - fm) / (2 * h)
-        np.testing.assert_allclose(float(grad[k]), fd, rtol=1e-5,
-                                   atol=1e-7 * (1 + abs(float(loss))), err_msg=k)
+        np.testing.assert_allclose(
+            float(grad[k]), fd, rtol=1e-5, atol=1e-7 * (1 + abs(float(loss))), err_msg=k
+        )

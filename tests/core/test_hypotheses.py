@@ -30,23 +30,47 @@ LOG_KAPPA = -20.0
 
 # pda: updated = ℓ_k + log γ_i − log(1 − γ_i) + log N_ki − log κ; predict-only = ℓ_k
 PDA = [
-    16.840549633397487, 10.237859947953103, NEG, -0.35667494393873245,
-    13.993251773010282, 12.3905620875659, NEG, -1.2039728043259361,
+    16.840549633397487,
+    10.237859947953103,
+    NEG,
+    -0.35667494393873245,
+    13.993251773010282,
+    12.3905620875659,
+    NEG,
+    -1.2039728043259361,
 ]
 # paper: (true, false) per detection: ℓ_k + log γ_i + L_ki, ℓ_k + log(1 − γ_i); none = −∞
 PAPER = [
-    14.537964540403442, -2.6592600369327783, 9.727034324187112, -0.8675005677047232, NEG, NEG,
+    14.537964540403442,
+    -2.6592600369327783,
+    9.727034324187112,
+    -0.8675005677047232,
     NEG,
-    11.690666680016237, -3.506557897319982, 11.879736463799908, -1.7147984280919268, NEG, NEG,
+    NEG,
+    NEG,
+    11.690666680016237,
+    -3.506557897319982,
+    11.879736463799908,
+    -1.7147984280919268,
+    NEG,
+    NEG,
     NEG,
 ]
 
 
-def _cw(assoc, *, gate=math.inf, used=USED, scores=SCORES, log_w=LOG_W, log_lik=LOG_LIK,
-        d2=D2):
-    return np.asarray(hyp.child_log_weights(
-        jnp.asarray(log_w), jnp.asarray(log_lik), jnp.asarray(d2), jnp.asarray(used),
-        jnp.asarray(scores), jnp.asarray(gate), jnp.asarray(LOG_KAPPA), assoc))
+def _cw(assoc, *, gate=math.inf, used=USED, scores=SCORES, log_w=LOG_W, log_lik=LOG_LIK, d2=D2):
+    return np.asarray(
+        hyp.child_log_weights(
+            jnp.asarray(log_w),
+            jnp.asarray(log_lik),
+            jnp.asarray(d2),
+            jnp.asarray(used),
+            jnp.asarray(scores),
+            jnp.asarray(gate),
+            jnp.asarray(LOG_KAPPA),
+            assoc,
+        )
+    )
 
 
 def test_children_per_parent():
@@ -70,15 +94,24 @@ def test_paper_without_used_detection_has_only_the_none_child(x64):
     np.testing.assert_allclose(got, want, rtol=1e-13)
     # pda without used detection: only the predict-only child ℓ_k
     got = _cw("pda", used=[False, False, False])
-    np.testing.assert_allclose(got, [NEG, NEG, NEG, -0.35667494393873245,
-                                     NEG, NEG, NEG, -1.2039728043259361], rtol=1e-13)
+    np.testing.assert_allclose(
+        got, [NEG, NEG, NEG, -0.35667494393873245, NEG, NEG, NEG, -1.2039728043259361], rtol=1e-13
+    )
 
 
 def test_gating_sets_updated_children_beyond_the_gate_to_minus_inf(x64):
     # gate 3.5: d² = 10 (k0, i1) and 4 (k1, i0) are beyond; 3 (k1, i1) and 2 (k0, i0) pass
     got = _cw("pda", gate=3.5)
-    want = [16.840549633397487, NEG, NEG, -0.35667494393873245,
-            NEG, 12.3905620875659, NEG, -1.2039728043259361]
+    want = [
+        16.840549633397487,
+        NEG,
+        NEG,
+        -0.35667494393873245,
+        NEG,
+        12.3905620875659,
+        NEG,
+        -1.2039728043259361,
+    ]
     np.testing.assert_allclose(got, want, rtol=1e-13)
     # paper: the gate removes the true child only; the false-positive child stays
     got = _cw("paper", gate=3.5)
@@ -93,24 +126,53 @@ def test_gating_sets_updated_children_beyond_the_gate_to_minus_inf(x64):
 
 def test_scores_are_clipped_to_open_interval(x64):
     # one parent (ℓ = 0), one detection, log N = −5: γ = 1 → 1 − 1e−6, γ = 0 → 1e−6
-    got = np.asarray(hyp.child_log_weights(
-        jnp.asarray([0.0]), jnp.asarray([[-5.0]]), jnp.asarray([[1.0]]), jnp.asarray([True]),
-        jnp.asarray([1.0]), jnp.asarray(math.inf), jnp.asarray(LOG_KAPPA), "pda"))
+    got = np.asarray(
+        hyp.child_log_weights(
+            jnp.asarray([0.0]),
+            jnp.asarray([[-5.0]]),
+            jnp.asarray([[1.0]]),
+            jnp.asarray([True]),
+            jnp.asarray([1.0]),
+            jnp.asarray(math.inf),
+            jnp.asarray(LOG_KAPPA),
+            "pda",
+        )
+    )
     # (1 − 1e−6 is not exact in binary: a relative tolerance of 1e−9 absorbs its rounding)
     np.testing.assert_allclose(got, [28.81550955796377, 0.0], rtol=1e-9)
-    got = np.asarray(hyp.child_log_weights(
-        jnp.asarray([0.0]), jnp.asarray([[-5.0]]), jnp.asarray([[1.0]]), jnp.asarray([True]),
-        jnp.asarray([0.0]), jnp.asarray(math.inf), jnp.asarray(LOG_KAPPA), "pda"))
+    got = np.asarray(
+        hyp.child_log_weights(
+            jnp.asarray([0.0]),
+            jnp.asarray([[-5.0]]),
+            jnp.asarray([[1.0]]),
+            jnp.asarray([True]),
+            jnp.asarray([0.0]),
+            jnp.asarray(math.inf),
+            jnp.asarray(LOG_KAPPA),
+            "pda",
+        )
+    )
     np.testing.assert_allclose(got, [1.1844904420362283, 0.0], rtol=1e-9)
-    got = np.asarray(hyp.child_log_weights(
-        jnp.asarray([0.0]), jnp.asarray([[-5.0]]), jnp.asarray([[1.0]]), jnp.asarray([True]),
-        jnp.asarray([1.0]), jnp.asarray(math.inf), jnp.asarray(LOG_KAPPA), "paper"))
+    got = np.asarray(
+        hyp.child_log_weights(
+            jnp.asarray([0.0]),
+            jnp.asarray([[-5.0]]),
+            jnp.asarray([[1.0]]),
+            jnp.asarray([True]),
+            jnp.asarray([1.0]),
+            jnp.asarray(math.inf),
+            jnp.asarray(LOG_KAPPA),
+            "paper",
+        )
+    )
     np.testing.assert_allclose(got, [14.9999989999995, -13.815510557964274, NEG], rtol=1e-9)
     lg, l1mg = hyp.score_terms(jnp.asarray([0.0, 1.0]))
-    np.testing.assert_allclose(np.asarray(lg), [-13.815510557964274, -1.000000500029089e-06],
-                               rtol=1e-9)
-    np.testing.assert_allclose(np.asarray(l1mg), [-1.000000500029089e-06, -13.815510557964274],
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(lg), [-13.815510557964274, -1.000000500029089e-06], rtol=1e-9
+    )
+    np.testing.assert_allclose(
+        np.asarray(l1mg), [-1.000000500029089e-06, -13.815510557964274], rtol=1e-9
+    )
 
 
 def test_empty_parents_have_no_children(x64):
@@ -123,8 +185,7 @@ def test_birth_log_weights(x64):
     used = jnp.asarray([True, False, True])
     scores = jnp.asarray([0.5, 0.9, 1.0])
     got = np.asarray(hyp.birth_log_weights(used, scores, jnp.asarray(False)))
-    np.testing.assert_allclose(got, [-0.6931471805599453, NEG, -1.000000500029089e-06],
-                               rtol=1e-12)
+    np.testing.assert_allclose(got, [-0.6931471805599453, NEG, -1.000000500029089e-06], rtol=1e-12)
     got = np.asarray(hyp.birth_log_weights(used, scores, jnp.asarray(True)))
     assert np.all(got == NEG)
 
@@ -133,7 +194,9 @@ def test_safe_logsumexp(x64):
     assert float(hyp.safe_logsumexp(jnp.asarray([NEG, NEG]))) == NEG
     np.testing.assert_allclose(
         float(hyp.safe_logsumexp(jnp.asarray([2.0, -1.0, 0.5, NEG, 0.5, -6.0]))),
-        2.403050763450664, rtol=1e-14)
+        2.403050763450664,
+        rtol=1e-14,
+    )
 
 
 # -- normalise and prune -------------------------------------------------------------------------
@@ -144,19 +207,27 @@ Z_C = 2.403050763450664
 
 
 def _prune(c, capacity, max_h=math.inf, thr=1e-4):
-    sel = hyp.normalise_and_prune(jnp.asarray(c), capacity, jnp.asarray(float(max_h)),
-                                  jnp.asarray(thr), topk="xla")
+    sel = hyp.normalise_and_prune(
+        jnp.asarray(c), capacity, jnp.asarray(float(max_h)), jnp.asarray(thr), topk="xla"
+    )
     keep = np.asarray(sel.keep)
-    return (np.asarray(sel.log_weight), np.asarray(sel.index)[keep].tolist(), keep,
-            float(sel.log_evidence))
+    return (
+        np.asarray(sel.log_weight),
+        np.asarray(sel.index)[keep].tolist(),
+        keep,
+        float(sel.log_evidence),
+    )
 
 
 def test_normalise_and_prune_top_k_with_ties(x64):
     lw, idx, keep, z = _prune(C, 4)
     assert z == pytest.approx(Z_C, rel=1e-14)
     assert idx == [0, 2, 4, 1]  # the tie 0.5 = 0.5: the lower flat index (2) first
-    np.testing.assert_allclose(lw, [-0.4028265559655049, -1.9028265559655049,
-                                    -1.9028265559655049, -3.402826555965505], rtol=1e-13)
+    np.testing.assert_allclose(
+        lw,
+        [-0.4028265559655049, -1.9028265559655049, -1.9028265559655049, -3.402826555965505],
+        rtol=1e-13,
+    )
     assert math.isclose(np.exp(lw).sum(), 1.0, rel_tol=1e-14)
 
 
@@ -165,22 +236,31 @@ def test_ties_lower_flat_index_first(x64):
     assert idx == [1, 3, 0]
 
 
-@pytest.mark.parametrize("max_h, want_idx, want_lw", [
-    (3, [0, 2, 4], [-0.3689811354013157, -1.8689811354013157, -1.8689811354013157]),
-    (2.7, [0, 2], [-0.20141327798275244, -1.7014132779827524]),  # floor
-    (0, [0], [0.0]),  # clipped up to 1
-    (-5, [0], [0.0]),
-    (100, [0, 2, 4, 1], [-0.4028265559655049, -1.9028265559655049, -1.9028265559655049,
-                         -3.402826555965505]),  # clipped down to the capacity
-    (math.inf, [0, 2, 4, 1], [-0.4028265559655049, -1.9028265559655049,
-                              -1.9028265559655049, -3.402826555965505]),
-])
+@pytest.mark.parametrize(
+    "max_h, want_idx, want_lw",
+    [
+        (3, [0, 2, 4], [-0.3689811354013157, -1.8689811354013157, -1.8689811354013157]),
+        (2.7, [0, 2], [-0.20141327798275244, -1.7014132779827524]),  # floor
+        (0, [0], [0.0]),  # clipped up to 1
+        (-5, [0], [0.0]),
+        (
+            100,
+            [0, 2, 4, 1],
+            [-0.4028265559655049, -1.9028265559655049, -1.9028265559655049, -3.402826555965505],
+        ),  # clipped down to the capacity
+        (
+            math.inf,
+            [0, 2, 4, 1],
+            [-0.4028265559655049, -1.9028265559655049, -1.9028265559655049, -3.402826555965505],
+        ),
+    ],
+)
 def test_max_hypotheses_clipped_to_one_and_capacity(x64, max_h, want_idx, want_lw):
     lw, idx, keep, z = _prune(C, 4, max_h=max_h)
     assert idx == want_idx
     assert z == pytest.approx(Z_C, rel=1e-14)  # Z is of all children, before pruning
     np.testing.assert_allclose(lw[: len(want_lw)], want_lw, rtol=1e-13, atol=1e-15)
-    assert np.all(lw[len(want_lw):] == NEG)
+    assert np.all(lw[len(want_lw) :] == NEG)
     assert keep.sum() == len(want_idx)
 
 
@@ -188,8 +268,9 @@ def test_prune_threshold(x64):
     # 0.1 drops the weight 0.033 child (and everything smaller)
     lw, idx, _, _ = _prune(C, 4, thr=0.1)
     assert idx == [0, 2, 4]
-    np.testing.assert_allclose(lw[:3], [-0.3689811354013157, -1.8689811354013157,
-                                        -1.8689811354013157], rtol=1e-13)
+    np.testing.assert_allclose(
+        lw[:3], [-0.3689811354013157, -1.8689811354013157, -1.8689811354013157], rtol=1e-13
+    )
     # 0.9: nobody reaches it, the best is always kept, with weight 1
     lw, idx, _, _ = _prune(C, 4, thr=0.9)
     assert idx == [0] and lw[0] == 0.0 and np.all(lw[1:] == NEG)
@@ -197,9 +278,17 @@ def test_prune_threshold(x64):
     lw, idx, keep, _ = _prune(C, 6, thr=0.0)
     assert idx == [0, 2, 4, 1, 5]
     assert not keep[5]
-    np.testing.assert_allclose(lw[:5], [-0.40305076345066393, -1.903050763450664,
-                                        -1.903050763450664, -3.403050763450664,
-                                        -8.403050763450665], rtol=1e-13)
+    np.testing.assert_allclose(
+        lw[:5],
+        [
+            -0.40305076345066393,
+            -1.903050763450664,
+            -1.903050763450664,
+            -3.403050763450664,
+            -8.403050763450665,
+        ],
+        rtol=1e-13,
+    )
     assert lw[5] == NEG
 
 
@@ -258,16 +347,25 @@ FRAME = (
 
 def _params(**kw):
     return mhekf_jax.Params.default((640, 480)).replace(
-        dt=1.0, accel_std_pos=1.0, accel_std_size=1.0, meas_std_pos=1.0, meas_std_size=1.0,
-        init_vel_std=1.0, clutter_density=1e-3, **kw)
+        dt=1.0,
+        accel_std_pos=1.0,
+        accel_std_size=1.0,
+        meas_std_pos=1.0,
+        meas_std_size=1.0,
+        init_vel_std=1.0,
+        clutter_density=1e-3,
+        **kw,
+    )
 
 
 def _step(assoc, capacity, params, init_box=BOX0):
     cfg = mhekf_jax.make_config(capacity, assoc, topk="xla")
-    state = mhekf_jax.init(params, cfg, init_box=None if init_box is None else
-                           jnp.asarray(init_box))
-    frame = mhekf_jax.Frame(jnp.asarray(FRAME[0]), jnp.asarray(FRAME[1]),
-                            jnp.asarray([True, True, True]))
+    state = mhekf_jax.init(
+        params, cfg, init_box=None if init_box is None else jnp.asarray(init_box)
+    )
+    frame = mhekf_jax.Frame(
+        jnp.asarray(FRAME[0]), jnp.asarray(FRAME[1]), jnp.asarray([True, True, True])
+    )
     return mhekf_jax.step(state, frame, params, cfg)
 
 
@@ -278,19 +376,27 @@ def test_step_pda_from_init_box(x64):
     assert float(info.log_evidence) == pytest.approx(2.692599214944639, rel=1e-12)
     np.testing.assert_allclose(
         np.asarray(info.weights),
-        [0.9210675090664319, 0.06770473132019464, 0.011227759613373753, 0.0], rtol=1e-11)
+        [0.9210675090664319, 0.06770473132019464, 0.011227759613373753, 0.0],
+        rtol=1e-11,
+    )
     assert np.asarray(info.parent).tolist() == [0, 0, 0, -1]
     assert np.asarray(info.det_index).tolist() == [0, -1, 1, -1]
     assert int(info.n_active) == 3 and bool(info.tracking)
     # MAP: updated with y1, K_p = 2.25 / 3.25; posterior variance 2.25 − 2.25²/3.25
-    np.testing.assert_allclose(np.asarray(info.map_box),
-                               [100.6923076923077, 99.3076923076923, 20.692307692307693, 30.0],
-                               rtol=1e-13)
-    np.testing.assert_allclose(np.asarray(info.map_cov), 0.6923076923076923 * np.eye(4),
-                               rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(np.asarray(state.mean[0, 4:]),
-                               [0.46153846153846156, -0.46153846153846156,
-                                0.46153846153846156, 0.0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(
+        np.asarray(info.map_box),
+        [100.6923076923077, 99.3076923076923, 20.692307692307693, 30.0],
+        rtol=1e-13,
+    )
+    np.testing.assert_allclose(
+        np.asarray(info.map_cov), 0.6923076923076923 * np.eye(4), rtol=1e-12, atol=1e-15
+    )
+    np.testing.assert_allclose(
+        np.asarray(state.mean[0, 4:]),
+        [0.46153846153846156, -0.46153846153846156, 0.46153846153846156, 0.0],
+        rtol=1e-12,
+        atol=1e-15,
+    )
     # predict-only child: the predicted mean (the init box, zero velocity)
     np.testing.assert_allclose(np.asarray(state.mean[1]), BOX0 + [0.0] * 4)
 
@@ -298,14 +404,16 @@ def test_step_pda_from_init_box(x64):
 def test_step_pda_max_hypotheses_and_gate(x64):
     # max_hypotheses = 2 keeps c0 and the predict-only child, renormalised
     _, info = _step("pda", 4, _params(max_hypotheses=2.0))
-    np.testing.assert_allclose(np.asarray(info.weights)[:2],
-                               [0.9315264642808733, 0.06847353571912675], rtol=1e-11)
+    np.testing.assert_allclose(
+        np.asarray(info.weights)[:2], [0.9315264642808733, 0.06847353571912675], rtol=1e-11
+    )
     assert np.asarray(info.det_index).tolist() == [0, -1, -1, -1]
     assert float(info.log_evidence) == pytest.approx(2.692599214944639, rel=1e-12)
     # gate 5 removes y2 (d² = 6.15); Z = log(e^c0 + 1) = 2.6813079482291937
     _, info = _step("pda", 4, _params(gate=5.0))
-    np.testing.assert_allclose(np.asarray(info.weights)[:2],
-                               [0.9315264642808733, 0.06847353571912675], rtol=1e-11)
+    np.testing.assert_allclose(
+        np.asarray(info.weights)[:2], [0.9315264642808733, 0.06847353571912675], rtol=1e-11
+    )
     assert float(info.log_evidence) == pytest.approx(2.6813079482291937, rel=1e-12)
 
 
@@ -316,7 +424,8 @@ def test_step_paper_from_init_box(x64):
     np.testing.assert_allclose(
         np.asarray(info.weights),
         [0.7060681891964579, 0.20760327152017538, 0.051900817880043845, 0.034427721403322925],
-        rtol=1e-11)
+        rtol=1e-11,
+    )
     assert np.asarray(info.parent).tolist() == [0, 0, 0, 0]
     assert np.asarray(info.det_index).tolist() == [0, -1, -1, 1]
     # the two false-positive children are identical predict-only states

@@ -35,8 +35,9 @@ def test_custom_model_equal_to_constant_velocity_gives_same_track():
     user = models.custom(lambda mu, dt: mu.at[:4].add(dt * mu[4:]), lambda mu: mu[:4])
     a = mk.track(dets, capacity=8)
     b = mk.track(dets, capacity=8, model=user)
-    np.testing.assert_allclose(np.asarray(a.map_box), np.asarray(b.map_box), rtol=1e-5,
-                               equal_nan=True)
+    np.testing.assert_allclose(
+        np.asarray(a.map_box), np.asarray(b.map_box), rtol=1e-5, equal_nan=True
+    )
 
 
 def test_log_size_model_keeps_boxes_positive():

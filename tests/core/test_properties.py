@@ -36,15 +36,23 @@ def scenarios(draw):
     return dets, changes, capacity, assoc, init
 
 
-COMMON = settings(max_examples=40, deadline=None,
-                  suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+COMMON = settings(
+    max_examples=40,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 
 
 def run(case):
     dets, changes, capacity, assoc, init = case
     p = mk.Params.default(IMAGE).replace(**changes)
-    out = mk.track(dets, p, capacity=capacity, assoc=assoc,
-                   init_box=[100.0, 100.0, 20.0, 20.0] if init else None)
+    out = mk.track(
+        dets,
+        p,
+        capacity=capacity,
+        assoc=assoc,
+        init_box=[100.0, 100.0, 20.0, 20.0] if init else None,
+    )
     return out, changes, capacity
 
 

@@ -19,8 +19,12 @@ def compare(dets, params, **kw):
     np.testing.assert_array_equal(np.asarray(got.det_index), want.det_index)
     for name in ("map_box", "map_cov", "mixture_box", "mixture_cov", "weights", "log_evidence"):
         np.testing.assert_allclose(
-            np.asarray(getattr(got, name)), getattr(want, name),
-            rtol=1e-8, atol=1e-8, equal_nan=True, err_msg=name,
+            np.asarray(getattr(got, name)),
+            getattr(want, name),
+            rtol=1e-8,
+            atol=1e-8,
+            equal_nan=True,
+            err_msg=name,
         )
 
 
@@ -83,9 +87,15 @@ def test_separable_and_general_paths_agree(x64, assoc):
     dets, gt = random_dets(40, num_frames=25, num_det=6)
     p = mk.Params.default(IMAGE).replace(prune_threshold=1e-4, gate=30.0)
     fast = mk.track(dets, p, capacity=16, assoc=assoc)
-    slow = mk.track(dets, p, capacity=16, assoc=assoc,
-                    model=mk.models.constant_velocity(separable=False))
+    slow = mk.track(
+        dets, p, capacity=16, assoc=assoc, model=mk.models.constant_velocity(separable=False)
+    )
     for name in fast._fields:
-        np.testing.assert_allclose(np.asarray(getattr(fast, name)),
-                                   np.asarray(getattr(slow, name)),
-                                   rtol=1e-9, atol=1e-9, equal_nan=True, err_msg=name)
+        np.testing.assert_allclose(
+            np.asarray(getattr(fast, name)),
+            np.asarray(getattr(slow, name)),
+            rtol=1e-9,
+            atol=1e-9,
+            equal_nan=True,
+            err_msg=name,
+        )

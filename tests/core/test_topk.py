@@ -12,8 +12,15 @@ import mhekf_jax as mk
 from mhekf_jax import native
 from mhekf_jax.core import topk as selection
 
-BACKENDS = ["xla", pytest.param("native", marks=pytest.mark.skipif(
-    not native.available(), reason="the native top-k extension is not installed"))]
+BACKENDS = [
+    "xla",
+    pytest.param(
+        "native",
+        marks=pytest.mark.skipif(
+            not native.available(), reason="the native top-k extension is not installed"
+        ),
+    ),
+]
 
 
 def awkward(rng, shape, dtype, nan=False):
@@ -39,8 +46,10 @@ def assert_same(x, k, backend="xla"):
     np.testing.assert_array_equal(np.asarray(got_v).view(itype), np.asarray(want_v).view(itype))
 
 
-@pytest.mark.parametrize("n,k", [(1, 1), (2, 1), (5, 5), (17, 3), (272, 16), (300, 200),
-                                 (1104, 64), (4368, 256), (5000, 1)])
+@pytest.mark.parametrize(
+    "n,k",
+    [(1, 1), (2, 1), (5, 5), (17, 3), (272, 16), (300, 200), (1104, 64), (4368, 256), (5000, 1)],
+)
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_equals_lax_top_k_float32(n, k, backend):
     rng = np.random.default_rng(n * 7 + k)
@@ -126,7 +135,8 @@ def test_backend_is_static_config_and_resolved(monkeypatch):
     assert cfg.topk in ("native", "xla")
     assert cfg.topk == ("native" if native.available() else "xla")
     assert mk.make_config(8, topk="xla") != mk.make_config(8, topk="auto") or not (
-        native.available())
+        native.available()
+    )
     if not native.available():
         with pytest.raises(ValueError, match="topk='native' but"):
             mk.make_config(8, topk="native")

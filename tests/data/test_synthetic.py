@@ -305,8 +305,14 @@ def test_image_size_scales_the_world():
 
 def test_overrides_replace_fields():
     dets, gt, world = make_scenario(
-        "easy", seed=0, num_frames=40, image_size=(320, 240), max_detections=5,
-        num_distractors=1, clutter_rate=2.0, return_world=True,
+        "easy",
+        seed=0,
+        num_frames=40,
+        image_size=(320, 240),
+        max_detections=5,
+        num_distractors=1,
+        clutter_rate=2.0,
+        return_world=True,
     )
     assert dets.boxes.shape == (40, 5, 4) and gt.shape == (40, 4)
     assert dets.image_size == (320, 240)
@@ -338,8 +344,14 @@ def test_unknown_preset_raises_listing_presets():
 
 @pytest.mark.parametrize(
     "bad",
-    [{"miss_prob": 1.5}, {"num_frames": -1}, {"max_detections": 0}, {"target_score_mean": 1.0},
-     {"size_bounds": (50.0, 10.0)}, {"image_size": (0, 480)}],
+    [
+        {"miss_prob": 1.5},
+        {"num_frames": -1},
+        {"max_detections": 0},
+        {"target_score_mean": 1.0},
+        {"size_bounds": (50.0, 10.0)},
+        {"image_size": (0, 480)},
+    ],
 )
 def test_bad_config_value_raises(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):

@@ -15,8 +15,9 @@ from mhekf_jax.io.tracks import TrackRecord, load_track, save_track, track_forma
 @pytest.fixture(scope="module")
 def track():
     # the same shapes as in test_render and test_cli: one compilation per test process
-    dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=16, image_size=(160, 120),
-                                          max_detections=6)
+    dets, gt = mk.synthetic.make_scenario(
+        "clutter", seed=0, num_frames=16, image_size=(160, 120), max_detections=6
+    )
     return mk.track(dets, capacity=8, init_box=gt[0])
 
 
@@ -24,8 +25,13 @@ def _lost_record():
     box = np.array([[10.0, 20, 4, 6], [np.nan] * 4, [30.5, 40.25, 8, 10]])
     cov = np.stack([np.eye(4) * (i + 1) for i in range(3)])
     cov[1] = np.nan
-    return TrackRecord(box, cov, np.array([True, False, True]), np.array([2, 0, 1]),
-                       weights=np.array([[0.75, 0.25], [0, 0], [1, 0]]))
+    return TrackRecord(
+        box,
+        cov,
+        np.array([True, False, True]),
+        np.array([2, 0, 1]),
+        weights=np.array([[0.75, 0.25], [0, 0], [1, 0]]),
+    )
 
 
 def test_json_round_trip_keeps_boxes_hypotheses_and_metadata(tmp_path, track):
@@ -97,16 +103,27 @@ def test_unknown_extension_is_refused_before_writing(tmp_path, track):
     [
         ("t.json", "{not json", "not valid JSON"),
         ("t.json", '{"frames": []}', "not an mhekf track file"),
-        ("t.json", '{"format": "mhekf-track", "frames": [{"frame": 0, "tracking": 1}]}',
-         "frame 0: field 'tracking'"),
-        ("t.json", '{"format": "mhekf-track", "frames": [{"frame": 0, "tracking": true, '
-                   '"box_cxcywh": [1, 2, 3]}]}', "box_cxcywh"),
+        (
+            "t.json",
+            '{"format": "mhekf-track", "frames": [{"frame": 0, "tracking": 1}]}',
+            "frame 0: field 'tracking'",
+        ),
+        (
+            "t.json",
+            '{"format": "mhekf-track", "frames": [{"frame": 0, "tracking": true, '
+            '"box_cxcywh": [1, 2, 3]}]}',
+            "box_cxcywh",
+        ),
         ("t.txt", "1,1,0,0,4,4,1\n2,1,0,0\n", "line 2"),
         ("t.txt", "1,1,0,0,4,4,1\n2,2,0,0,4,4,1\n", "one target"),
         ("t.txt", "0,1,0,0,4,4,1\n", "frame must be an integer >= 1"),
         ("t.csv", "a,b,c\n", "header"),
-        ("t.csv", "frame,tracking,n_active,cx,cy,w,h,x,y,var_cx,var_cy,var_w,var_h,map_weight\n"
-                  "0,1,1,,,,,,,,,,,\n", "line 2"),
+        (
+            "t.csv",
+            "frame,tracking,n_active,cx,cy,w,h,x,y,var_cx,var_cy,var_w,var_h,map_weight\n"
+            "0,1,1,,,,,,,,,,,\n",
+            "line 2",
+        ),
     ],
 )
 def test_malformed_files_name_the_file_and_place(tmp_path, name, text, match):

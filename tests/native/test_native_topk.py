@@ -143,15 +143,29 @@ def _build_ext(tmp_path: Path, **env: str) -> subprocess.CompletedProcess:
     full_env.pop("MHEKF_BUILD_VERBOSE", None)
     lib, temp = tmp_path / "lib", tmp_path / "temp"
     return subprocess.run(
-        [sys.executable, "setup.py", "build_ext", "--build-lib", str(lib), "--build-temp",
-         str(temp)],
-        cwd=ROOT, env=full_env, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "setup.py",
+            "build_ext",
+            "--build-lib",
+            str(lib),
+            "--build-temp",
+            str(temp),
+        ],
+        cwd=ROOT,
+        env=full_env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
 
 
 def _no_extension_built(tmp_path: Path) -> None:
-    built = [p for p in tmp_path.rglob("*") if p.name.startswith("_topk") and p.is_file()
-             and p.suffix in (".so", ".pyd", ".dylib")]
+    built = [
+        p
+        for p in tmp_path.rglob("*")
+        if p.name.startswith("_topk") and p.is_file() and p.suffix in (".so", ".pyd", ".dylib")
+    ]
     assert built == []
 
 
@@ -205,6 +219,7 @@ def test_build_retries_without_per_cpu_clones(tmp_path):
         "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)\n"
         "print(m.NO_CLONES, type(m.topk_f32()).__name__, type(m.topk_f64()).__name__)\n"
     )
-    out = subprocess.run([sys.executable, "-c", probe, str(built)], capture_output=True,
-                         text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-c", probe, str(built)], capture_output=True, text=True, timeout=60
+    )
     assert out.stdout.split() == ["1", "PyCapsule", "PyCapsule"], out.stdout + out.stderr

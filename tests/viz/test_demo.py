@@ -16,8 +16,15 @@ from mhekf_jax.io.tracks import load_track  # noqa: E402
 from mhekf_jax.viz.demo import DEMO_SCENARIO, SceneRenderer  # noqa: E402
 from mhekf_jax.viz.video import open_video  # noqa: E402
 
-FILES = ["detections.npz", "groundtruth_rect.txt", "metrics.json", "overlay.mp4", "scene.mp4",
-         "track.json", "trajectory.png"]
+FILES = [
+    "detections.npz",
+    "groundtruth_rect.txt",
+    "metrics.json",
+    "overlay.mp4",
+    "scene.mp4",
+    "track.json",
+    "trajectory.png",
+]
 
 
 def _table(stdout: str) -> dict[str, list[float]]:
@@ -33,9 +40,23 @@ def test_demo_end_to_end_writes_its_files_and_prints_accuracy(tmp_path):
     # One run checked several ways: the run is the expensive part (a JAX import, a compile).
     out = tmp_path / "out"
     res = subprocess.run(
-        [sys.executable, "-m", "mhekf_jax", "demo", "-o", str(out), "--frames", "40",
-         "--size", "320x240", "--capacity", "16"],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "mhekf_jax",
+            "demo",
+            "-o",
+            str(out),
+            "--frames",
+            "40",
+            "--size",
+            "320x240",
+            "--capacity",
+            "16",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in out.iterdir()) == FILES

@@ -27,8 +27,9 @@ SIZE, T = (160, 120), 16
 @pytest.fixture(scope="module")
 def scene():
     # the same shapes as in test_trackio and test_cli: one compilation per test process
-    dets, gt = mk.synthetic.make_scenario("clutter", seed=1, num_frames=T, image_size=SIZE,
-                                          max_detections=6)
+    dets, gt = mk.synthetic.make_scenario(
+        "clutter", seed=1, num_frames=T, image_size=SIZE, max_detections=6
+    )
     return dets, gt, mk.track(dets, capacity=8, init_box=gt[0])
 
 
@@ -47,9 +48,14 @@ def test_top_detection_is_the_highest_valid_score_and_nan_without_detections():
 
 
 def test_hypothesis_weights_sum_per_detection_and_split_off_predict_only():
-    rec = TrackRecord(np.zeros((1, 4)), np.zeros((1, 4, 4)), np.array([True]), np.array([4]),
-                      weights=np.array([[0.4, 0.3, 0.2, 0.1, 0.0]]),
-                      det_index=np.array([[2, 2, -1, 0, -1]]))
+    rec = TrackRecord(
+        np.zeros((1, 4)),
+        np.zeros((1, 4, 4)),
+        np.array([True]),
+        np.array([4]),
+        weights=np.array([[0.4, 0.3, 0.2, 0.1, 0.0]]),
+        det_index=np.array([[2, 2, -1, 0, -1]]),
+    )
     per_slot, predict_only = hypothesis_weights(rec, 0, 3)
     np.testing.assert_allclose(per_slot, [0.1, 0.0, 0.7])
     assert predict_only == pytest.approx(0.2)
@@ -66,25 +72,34 @@ def test_render_frame_draws_the_map_box_without_touching_the_input(scene):
 
 def test_side_by_side_is_twice_as_wide_with_the_raw_panel_left(scene):
     dets, gt, out = scene
-    img = render_frame(np.zeros((SIZE[1], SIZE[0], 3), np.uint8), 5, dets, out,
-                       side_by_side=True)
+    img = render_frame(np.zeros((SIZE[1], SIZE[0], 3), np.uint8), 5, dets, out, side_by_side=True)
     assert img.shape == (SIZE[1], 2 * SIZE[0], 3)
     orange = np.all(img == np.array(COLORS["raw_top"], np.uint8), axis=-1)
     green = np.all(img == np.array(COLORS["map"], np.uint8), axis=-1)
-    assert orange[:, : SIZE[0]].any() and not orange[:, SIZE[0]:].any()
-    assert green[:, SIZE[0]:].any() and not green[:, : SIZE[0]].any()
+    assert orange[:, : SIZE[0]].any() and not orange[:, SIZE[0] :].any()
+    assert green[:, SIZE[0] :].any() and not green[:, : SIZE[0]].any()
 
 
 @pytest.mark.parametrize(
     "side_by_side, scale, width",
     [(False, None, SIZE[0]), (True, None, 2 * SIZE[0]), (True, 2, 4 * SIZE[0])],
 )
-def test_render_video_writes_a_readable_mp4_with_every_frame(tmp_path, scene, side_by_side,
-                                                             scale, width):
+def test_render_video_writes_a_readable_mp4_with_every_frame(
+    tmp_path, scene, side_by_side, scale, width
+):
     dets, gt, out = scene
     calls = []
-    n = render_video(_black(), dets, out, tmp_path / "o.mp4", fps=10, side_by_side=side_by_side,
-                     gt=gt, scale=scale, progress=lambda d, t: calls.append((d, t)))
+    n = render_video(
+        _black(),
+        dets,
+        out,
+        tmp_path / "o.mp4",
+        fps=10,
+        side_by_side=side_by_side,
+        gt=gt,
+        scale=scale,
+        progress=lambda d, t: calls.append((d, t)),
+    )
     video = open_video(tmp_path / "o.mp4")
     assert n == T and sum(1 for _ in video) == T
     assert video.size[0] == width and video.fps == 10.0
@@ -106,8 +121,12 @@ def test_render_video_without_frames_is_an_error_and_writes_nothing(tmp_path, sc
 
 def test_a_track_without_hypotheses_renders(tmp_path, scene):
     dets, _, out = scene
-    rec = TrackRecord(np.asarray(out.map_box, float), np.full((T, 4, 4), np.nan),
-                      np.asarray(out.tracking), np.ones(T, int))
+    rec = TrackRecord(
+        np.asarray(out.map_box, float),
+        np.full((T, 4, 4), np.nan),
+        np.asarray(out.tracking),
+        np.ones(T, int),
+    )
     assert render_video(_black(), dets, rec, tmp_path / "o.mp4", side_by_side=True) == T
 
 

@@ -57,8 +57,10 @@ def test_writer_leaves_no_file_when_the_block_fails(tmp_path):
 
 
 def test_writer_rejects_a_frame_of_the_wrong_size(tmp_path):
-    with pytest.raises(ValueError, match="does not match"), \
-            VideoWriter(tmp_path / "a.mp4", fps=5, size=(32, 16)) as w:
+    with (
+        pytest.raises(ValueError, match="does not match"),
+        VideoWriter(tmp_path / "a.mp4", fps=5, size=(32, 16)) as w,
+    ):
         w.write(np.zeros((10, 10, 3), np.uint8))
     assert not (tmp_path / "a.mp4").exists()
 
@@ -87,8 +89,10 @@ def test_frame_folder_with_a_frame_of_another_size_names_it(tmp_path):
     [
         (lambda d: d / "missing.mp4", "video not found"),
         (lambda d: d, "no image files"),
-        (lambda d: (d / "fake.mp4").write_text("not a video") and d / "fake.mp4",
-         "cannot read video"),
+        (
+            lambda d: (d / "fake.mp4").write_text("not a video") and d / "fake.mp4",
+            "cannot read video",
+        ),
     ],
     ids=["missing", "empty-folder", "not-a-video"],
 )
