@@ -229,12 +229,7 @@ def main():
         rounds.append(rnd)
     wall = time.perf_counter() - t_start
     payload = dict(command=command, machine=machine, spec=spec0, rounds=rounds, wall_s=wall)
-    loads = [
-        x
-        for rnd in rounds
-        for c in rnd.values()
-        for x in (c.get("load_before"), c.get("load_after"))
-    ]
+    loads = hz.loads_of(c for rnd in rounds for c in rnd.values())
     hz.write_results(
         hz.result_name(__file__, args.quick), payload, report(payload, loads), args.out
     )

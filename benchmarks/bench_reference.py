@@ -59,7 +59,7 @@ def reference_case(spec: dict) -> dict:
 
 
 def report(p: dict) -> str:
-    loads = [p["result"].get("load_before"), p["result"].get("load_after")]
+    loads = hz.loads_of([p["result"]])
     lines = [
         hz.header_md(
             "bench_reference: the jitted filter against its NumPy oracle",

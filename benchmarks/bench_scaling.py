@@ -107,7 +107,7 @@ def main():
     payload = dict(
         command=command, machine=machine, spec=spec0, capacity=cap_res, length=len_res, wall_s=wall
     )
-    loads = [x for c in cap_res + len_res for x in (c.get("load_before"), c.get("load_after"))]
+    loads = hz.loads_of(cap_res + len_res)
     lines = [
         hz.header_md(
             "bench_scaling: capacity and length",

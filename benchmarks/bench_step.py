@@ -182,24 +182,14 @@ def main():
     if old:
         for step in ("auto", "xla"):
             hz.run_case(__file__, "warm_old", {}, pythonpath=str(old), env=hz.old_env(step))
-    rounds: list[dict] = []
     names = list(variants)
-    for r in range(spec0["rounds"]):
-        order = names[r % len(names) :] + names[: r % len(names)]
-        rnd = {}
-        for name in order:
-            is_old, env, topk = variants[name]
-            hz.log(f"round {r + 1}/{spec0['rounds']}: {name}")
-            rnd[name] = hz.run_case(
-                __file__,
-                "step_case",
-                dict(spec0, variant=name, topk=topk),
-                pythonpath=str(old) if is_old else None,
-                env=env,
-            )
+
+    def fusion_round(r):
         hz.log(f"round {r + 1}: fusion-emitter ablation")
-        rnd["fusion"] = hz.run_case(__file__, "fusion_case", dict(spec0, variant="fusion"))
-        rounds.append(rnd)
+        return {"fusion": hz.run_case(__file__, "fusion_case", dict(spec0, variant="fusion"))}
+
+    entries = {n: (o, e, dict(topk=k)) for n, (o, e, k) in variants.items()}
+    rounds = hz.run_rounds(__file__, "step_case", spec0, entries, old, after_round=fusion_round)
     wall = time.perf_counter() - t_start
     payload = dict(
         command=command,
@@ -210,12 +200,7 @@ def main():
         summary=summarize_rounds(rounds, names, spec0),
     )
     name = hz.result_name(__file__, args.quick)
-    loads = [
-        x
-        for rnd in rounds
-        for c in rnd.values()
-        for x in (c.get("load_before"), c.get("load_after"))
-    ]
+    loads = hz.loads_of(c for rnd in rounds for c in rnd.values())
     hz.write_results(name, payload, report(payload, loads), args.out)
 
 
@@ -240,7 +225,7 @@ def summarize_rounds(rounds, names, spec) -> dict:
             all_t = [t for c in cs for t in c["steady"]["times_s"]]
             per_round[n] = [c["steady"]["median_us"] for c in cs]
             cell["variants"][n] = dict(
-                steady=hz.summarize(all_t, spec["num_frames"]),
+                steady=hz.summarize(all_t, spec["num_frames"], keep_times=False),
                 round_medians_us=per_round[n],
                 first_call_s=float(np.median([c["first_call_s"] for c in cs])),
                 lower_s=float(np.median([c["lower_s"] for c in cs])),

@@ -148,35 +148,16 @@ def main():
         wall_s=wall,
         summary=summarize_rounds(rounds, list(variants), spec0),
     )
-    loads = [
-        x
-        for rnd in rounds
-        for c in rnd.values()
-        for x in (c.get("load_before"), c.get("load_after"))
-    ]
+    loads = hz.loads_of(c for rnd in rounds for c in rnd.values())
     hz.write_results(
         hz.result_name(__file__, args.quick), payload, report(payload, loads), args.out
     )
 
 
 def run_rounds(script, func, spec0, variants, old) -> list[dict]:
-    names = list(variants)
-    rounds = []
-    for r in range(spec0["rounds"]):
-        order = names[r % len(names) :] + names[: r % len(names)]
-        rnd = {}
-        for name in order:
-            is_old, env, topk, tuned = variants[name]
-            hz.log(f"round {r + 1}/{spec0['rounds']}: {name}")
-            rnd[name] = hz.run_case(
-                script,
-                func,
-                dict(spec0, variant=name, topk=topk, tuned=tuned, old=is_old),
-                pythonpath=str(old) if is_old else None,
-                env=env,
-            )
-        rounds.append(rnd)
-    return rounds
+    """`harness.run_rounds` over this script's variant tuples (name -> old?, env, topk, tuned)."""
+    entries = {n: (o, e, dict(topk=k, tuned=tu, old=o)) for n, (o, e, k, tu) in variants.items()}
+    return hz.run_rounds(script, func, spec0, entries, old)
 
 
 def summarize_rounds(rounds, names, spec, pairs=None) -> dict:
@@ -208,7 +189,7 @@ def summarize_rounds(rounds, names, spec, pairs=None) -> dict:
             per_round[v] = [c["per_setting"]["median_us"] for c in cs]
             all_t = [x for c in cs for x in c["per_setting"]["times_s"]]
             cell["variants"][v] = dict(
-                per_setting=hz.summarize(all_t, spec["num_frames"] * n),
+                per_setting=hz.summarize(all_t, spec["num_frames"] * n, keep_times=False),
                 round_medians_us=per_round[v],
                 first_call_s=float(np.median([c["first_call_s"] for c in cs])),
                 map_box_sum=cs[0]["map_box_sum"],

@@ -21,14 +21,10 @@ import bench_sweep
 import harness as hz
 import numpy as np
 
+# The vmapped sweep of bench_sweep, without its `mhekf_jax.sweep` part, plus the op alone.
 FULL = dict(
-    capacity=64,
-    num_dets=16,
-    num_frames=100,
-    sizes=[256, 1024],
+    bench_sweep.FULL,
     rounds=3,
-    min_repeats=3,
-    budget_s=3.0,
     with_sweep=False,
     sweep_n=0,
     op_rows=[1, 256, 1024],
@@ -37,14 +33,7 @@ FULL = dict(
     op_budget_s=1.5,
 )
 QUICK = dict(
-    capacity=16,
-    num_dets=16,
-    num_frames=50,
-    sizes=[64],
-    rounds=1,
-    min_repeats=2,
-    budget_s=0.2,
-    with_sweep=False,
+    bench_sweep.QUICK,
     sweep_n=0,
     op_rows=[1, 256],
     op_width=1104,
@@ -111,13 +100,7 @@ def main():
         wall_s=wall,
         summary=summary,
     )
-    loads = [
-        x
-        for rnd in rounds
-        for c in rnd.values()
-        for x in (c.get("load_before"), c.get("load_after"))
-    ]
-    loads += [op.get("load_before"), op.get("load_after")]
+    loads = hz.loads_of([*(c for rnd in rounds for c in rnd.values()), op])
     md = bench_sweep.report(
         payload,
         loads,

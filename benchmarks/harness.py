@@ -96,11 +96,15 @@ def repeat_timed(fn, *, min_repeats: int = 5, max_repeats: int = 1000, budget_s:
     return times
 
 
-def summarize(times_s, per: float = 1.0) -> dict:
-    """Median, quartiles, IQR, min and max of ``times_s / per`` in µs, with the raw times."""
+def summarize(times_s, per: float = 1.0, *, keep_times: bool = True) -> dict:
+    """Median, quartiles, IQR, min and max of ``times_s / per`` in µs, with the raw times.
+
+    ``keep_times=False`` leaves the raw times out: for a summary over times that the results
+    file already holds per case (the per-round results), so they are not stored twice.
+    """
     a = np.asarray(times_s, dtype=np.float64) / per * 1e6
     q1, med, q3 = np.percentile(a, [25, 50, 75])
-    return dict(
+    out = dict(
         median_us=float(med),
         q1_us=float(q1),
         q3_us=float(q3),
@@ -108,8 +112,10 @@ def summarize(times_s, per: float = 1.0) -> dict:
         min_us=float(a.min()),
         max_us=float(a.max()),
         repeats=int(a.size),
-        times_s=[float(t) for t in times_s],
     )
+    if keep_times:
+        out["times_s"] = [float(t) for t in times_s]
+    return out
 
 
 def median_ratio(num: list[float], den: list[float]) -> dict:
@@ -273,6 +279,38 @@ def _worker(script: str, func: str, spec_file: str, out_file: str) -> None:
     Path(out_file).write_text(json.dumps(res))
 
 
+def run_rounds(script, func, spec: dict, variants: dict, old, after_round=None) -> list[dict]:
+    """``spec["rounds"]`` rounds of one fresh process per variant, the order rotated each round.
+
+    ``variants``: name -> (runs in the old tree?, env, spec entries of that variant). Each case
+    gets ``dict(spec, variant=name, **entries)``. ``after_round(r)``, if given, returns more
+    results (name -> result) to add to round r.
+    """
+    names = list(variants)
+    rounds = []
+    for r in range(spec["rounds"]):
+        rnd = {}
+        for name in names[r % len(names) :] + names[: r % len(names)]:
+            is_old, env, entries = variants[name]
+            log(f"round {r + 1}/{spec['rounds']}: {name}")
+            rnd[name] = run_case(
+                script,
+                func,
+                dict(spec, variant=name, **entries),
+                pythonpath=str(old) if is_old else None,
+                env=env,
+            )
+        if after_round is not None:
+            rnd.update(after_round(r))
+        rounds.append(rnd)
+    return rounds
+
+
+def loads_of(results) -> list:
+    """The load averages before and after each case result of ``results`` (an iterable)."""
+    return [x for c in results for x in (c.get("load_before"), c.get("load_after"))]
+
+
 def warm_jax():
     """Start the backend before any timing."""
     import jax
@@ -332,7 +370,9 @@ def _atomic_write(path: Path, text: str) -> None:
 def write_results(name: str, payload: dict, markdown: str, out_dir: Path | str = RESULTS):
     """``<out_dir>/<name>.json`` and ``.md``, each written to a temporary file then renamed."""
     out_dir = Path(out_dir)
-    _atomic_write(out_dir / f"{name}.json", json.dumps(payload, indent=1, default=str) + "\n")
+    _atomic_write(
+        out_dir / f"{name}.json", json.dumps(payload, separators=(",", ":"), default=str) + "\n"
+    )
     _atomic_write(out_dir / f"{name}.md", markdown.rstrip() + "\n")
     log(f"wrote {out_dir / name}.md and .json")
 

@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mhekf_jax.cli.common import one_line
+
 __all__ = ["add_parser", "run", "main", "write_heatmap"]
 
 PROG = "mhekf sweep"
@@ -176,17 +178,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         return _run(args)
     except (UsageError, ValueError, TypeError, FileNotFoundError, IsADirectoryError) as e:
-        print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr)
+        print(f"{PROG}: error: {one_line(e)}", file=sys.stderr)
         return 2
     except (OSError, RuntimeError) as e:  # a write that fails, a backend that cannot run
-        print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr)
+        print(f"{PROG}: error: {one_line(e)}", file=sys.stderr)
         return 1
-
-
-def _one_line(e: Exception) -> str:
-    if isinstance(e, OSError) and e.filename is not None:
-        return f"{e.strerror or e}: {e.filename}"
-    return " ".join(str(e).split())
 
 
 def _command(args) -> str:

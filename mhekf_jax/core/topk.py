@@ -69,7 +69,7 @@ def top_k(x, k: int, backend: str = "xla"):
     if k == 1 and is_float:
         idx = _argmax_index(x)
     elif backend == "native" and is_float:
-        idx = _native_indices(jax.lax.stop_gradient(x), k)
+        idx = _native_indices(x, k)  # the kernel's call stops the gradient itself
     else:
         idx = jax.lax.top_k(x, k)[1]
     return jnp.take_along_axis(x, idx, axis=-1), idx

@@ -126,45 +126,16 @@ def test_gating_sets_updated_children_beyond_the_gate_to_minus_inf(x64):
 
 def test_scores_are_clipped_to_open_interval(x64):
     # one parent (ℓ = 0), one detection, log N = −5: γ = 1 → 1 − 1e−6, γ = 0 → 1e−6
-    got = np.asarray(
-        hyp.child_log_weights(
-            jnp.asarray([0.0]),
-            jnp.asarray([[-5.0]]),
-            jnp.asarray([[1.0]]),
-            jnp.asarray([True]),
-            jnp.asarray([1.0]),
-            jnp.asarray(math.inf),
-            jnp.asarray(LOG_KAPPA),
-            "pda",
-        )
-    )
+    def one_child(score, assoc):
+        args = ([0.0], [[-5.0]], [[1.0]], [True], [score], math.inf, LOG_KAPPA)
+        return np.asarray(hyp.child_log_weights(*map(jnp.asarray, args), assoc))
+
+    got = one_child(1.0, "pda")
     # (1 − 1e−6 is not exact in binary: a relative tolerance of 1e−9 absorbs its rounding)
     np.testing.assert_allclose(got, [28.81550955796377, 0.0], rtol=1e-9)
-    got = np.asarray(
-        hyp.child_log_weights(
-            jnp.asarray([0.0]),
-            jnp.asarray([[-5.0]]),
-            jnp.asarray([[1.0]]),
-            jnp.asarray([True]),
-            jnp.asarray([0.0]),
-            jnp.asarray(math.inf),
-            jnp.asarray(LOG_KAPPA),
-            "pda",
-        )
-    )
+    got = one_child(0.0, "pda")
     np.testing.assert_allclose(got, [1.1844904420362283, 0.0], rtol=1e-9)
-    got = np.asarray(
-        hyp.child_log_weights(
-            jnp.asarray([0.0]),
-            jnp.asarray([[-5.0]]),
-            jnp.asarray([[1.0]]),
-            jnp.asarray([True]),
-            jnp.asarray([1.0]),
-            jnp.asarray(math.inf),
-            jnp.asarray(LOG_KAPPA),
-            "paper",
-        )
-    )
+    got = one_child(1.0, "paper")
     np.testing.assert_allclose(got, [14.9999989999995, -13.815510557964274, NEG], rtol=1e-9)
     lg, l1mg = hyp.score_terms(jnp.asarray([0.0, 1.0]))
     np.testing.assert_allclose(
