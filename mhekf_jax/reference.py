@@ -39,10 +39,22 @@ Conventions fixed by the project where SPEC.md is silent (all of them are implem
   λ·(T_k · ê_i) to its log-weight (λ = ``appearance_weight``; a zero vector has cosine 0) and
   carries normalise((1 − ρ)·T_k + ρ·ê_i), ρ = ``template_rate``; predict-only children keep
   T_k.
+- Relative noise (docs/DESIGN.md, "Noise that means the same at every size and frame rate"):
+  per coordinate j = (cx, cy, w, h) the box size s_j = (w, h, w, h), floored at 1 px, and the
+  variance σ_abs,j² + (ρ_j·s_j)²: R at the predicted box h(μ̄), Q at the prior mean's box,
+  birth at the detection's box. With every ρ = 0 the matrices are exactly those of SPEC §2.
+- Context objects (``context`` = K > 0, off by default; docs/DESIGN.md, "Other instances:
+  context objects"): K other instances of the query class, each one Gaussian with an
+  existence probability r_j, compete with the target for the detections through loopy belief
+  propagation over the object–measurement graph; the target's children updated with detection
+  i get the message λ_i0 added, the context objects take a hard (argmax) update, a JIPDA
+  existence update, deletion and birth. The functions ``_context_*``, ``_association_weights``
+  and ``_belief_propagation`` below cite that section's step numbers 1–8.
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -173,42 +185,91 @@ def update(mean_bar: np.ndarray, inn: Innovation, y: np.ndarray):
 # =============================================================================================
 
 
+# Fields added to `Params` after SPEC §5 (docs/DESIGN.md, issue 14), with the values used when
+# a `Params` does not have them yet. The relative-noise fields default to 0 (SPEC §2 exactly);
+# the context fields matter only with ``context`` > 0.
+_EXTRA_DEFAULTS = {
+    "meas_rel_pos": 0.0,  # ρ of the cx, cy measurement noise (fraction of w, h)
+    "meas_rel_size": 0.0,  # ρ of the w, h measurement noise
+    "accel_rel_pos": 0.0,  # ρ of the cx, cy acceleration noise
+    "accel_rel_size": 0.0,  # ρ of the w, h acceleration noise
+    "init_vel_rel": 0.0,  # ρ of the birth velocity std
+    "detect_prob": 0.9,  # P_D of a context object
+    "context_survival": 0.95,  # P_S of a context object
+    "context_birth": 0.5,  # existence r of a newborn context object
+    "context_birth_threshold": 0.5,  # q_i a detection needs to start a context object
+    "context_death": 0.05,  # a context object with r < this is deleted
+}
+
+
+def _params_dict(params: Params) -> dict[str, float]:
+    """Every `Params` field as a float, plus the defaults of fields it does not have yet."""
+    p = {name: float(getattr(params, name)) for name in Params._fields}
+    for name, default in _EXTRA_DEFAULTS.items():
+        p.setdefault(name, float(default))
+    return p
+
+
+def _box_size(box: np.ndarray) -> np.ndarray:
+    """s = (w, h, w, h) of a box (cx, cy, w, h), each floored at 1 px (DESIGN, issue 14)."""
+    w, h = float(box[2]), float(box[3])
+    return np.maximum(np.array([w, h, w, h]), 1.0)
+
+
 class _ConstantVelocity:
-    """The SPEC §2 linear model written out in NumPy."""
+    """The SPEC §2 linear model written out in NumPy, with the relative noise of DESIGN.md.
+
+    Every variance is σ_abs,j² + (ρ_j·s_j)², computed exactly so (never through a square
+    root), so with ρ = 0 it is σ_abs,j² bit for bit.
+    """
 
     def __init__(self, p: dict[str, float]):
         dt = p["dt"]
+        self.dt = dt
         self.state_dim = 8
         I4, Z4 = np.eye(4), np.zeros((4, 4))
         self.F = np.block([[I4, dt * I4], [Z4, I4]])  # F = [[I₄, dt·I₄], [0, I₄]]
         self.H = np.hstack([I4, Z4])  # C = [I₄ 0]
-        # Q_j = σ_a,j² [[dt⁴/4, dt³/2], [dt³/2, dt²]] on (position j, velocity j).
-        var_a = np.array([p["accel_std_pos"]] * 2 + [p["accel_std_size"]] * 2) ** 2
-        self.Q = np.block(
-            [
-                [np.diag(var_a * dt**4 / 4), np.diag(var_a * dt**3 / 2)],
-                [np.diag(var_a * dt**3 / 2), np.diag(var_a * dt**2)],
-            ]
-        )
-        var_r = np.array([p["meas_std_pos"]] * 2 + [p["meas_std_size"]] * 2) ** 2
-        self.R = np.diag(var_r)
-        # P0 = diag(σ_pos², σ_pos², σ_size², σ_size², σ_v² ×4)  (SPEC §3 "Birth")
-        self.P0 = np.diag(np.concatenate([var_r, np.full(4, p["init_vel_std"] ** 2)]))
+        # Absolute variances σ_abs,j² (SPEC §2) and relative factors ρ_j, j = cx, cy, w, h.
+        self.var_accel = np.array([p["accel_std_pos"]] * 2 + [p["accel_std_size"]] * 2) ** 2
+        self.rel_accel = np.array([p["accel_rel_pos"]] * 2 + [p["accel_rel_size"]] * 2)
+        self.var_meas = np.array([p["meas_std_pos"]] * 2 + [p["meas_std_size"]] * 2) ** 2
+        self.rel_meas = np.array([p["meas_rel_pos"]] * 2 + [p["meas_rel_size"]] * 2)
+        self.var_vel = np.full(4, p["init_vel_std"] ** 2)
+        self.rel_vel = np.full(4, p["init_vel_rel"])
 
     def motion(self, mu):
         """(f(μ), F at μ)."""
         return self.F @ mu, self.F
 
     def process_noise(self, mu):
-        return self.Q
+        """Q_j = σ_a,j² [[dt⁴/4, dt³/2], [dt³/2, dt²]], σ_a,j² at the prior mean's box μ[:4]."""
+        dt = self.dt
+        var_a = self.var_accel + (self.rel_accel * _box_size(mu[:4])) ** 2
+        return np.block(
+            [
+                [np.diag(var_a * dt**4 / 4), np.diag(var_a * dt**3 / 2)],
+                [np.diag(var_a * dt**3 / 2), np.diag(var_a * dt**2)],
+            ]
+        )
+
+    def meas_noise(self, box):
+        """R = diag(σ_r,j²) with σ_r,j² = σ_abs,j² + (ρ_j·s_j)² at ``box`` (= h(μ̄))."""
+        return np.diag(self.var_meas + (self.rel_meas * _box_size(box)) ** 2)
 
     def measure(self, mu):
         """(h(μ), H at μ)."""
         return mu[:4].copy(), self.H
 
     def birth(self, y):
-        """μ = (y, 0, 0, 0, 0), Σ = P0."""
-        return np.concatenate([y, np.zeros(4)]), self.P0.copy()
+        """μ = (y, 0, 0, 0, 0), Σ = P0 at the detection box y (SPEC §3 "Birth").
+
+        P0 = diag(R's variances at y, σ_v² + (ρ_v·s_j)² for the four velocities).
+        """
+        s = _box_size(y)
+        var_box = self.var_meas + (self.rel_meas * s) ** 2
+        var_v = self.var_vel + (self.rel_vel * s) ** 2
+        return np.concatenate([y, np.zeros(4)]), np.diag(np.concatenate([var_box, var_v]))
 
 
 class _JaxModel:
@@ -222,8 +283,15 @@ class _JaxModel:
         self.model = model
         self.state_dim = int(model.state_dim)
         self.dt = p["dt"]
-        self.params = Params(**{k: jnp.asarray(v) for k, v in p.items()})
-        self.R = self._np(model.meas_noise(self.params))
+        self.params = Params(**{k: jnp.asarray(p[k]) for k in Params._fields})
+        # ``meas_noise(box, params)`` (DESIGN, issue 14: R at the predicted box). A model
+        # whose ``meas_noise`` still takes ``params`` alone (models.py before issue 14) is
+        # called that way: its R cannot depend on the box anyway.
+        try:
+            n_args = len(inspect.signature(model.meas_noise).parameters)
+        except (TypeError, ValueError):
+            n_args = 2
+        self._meas_takes_box = n_args != 1
 
     @staticmethod
     def _np(x):
@@ -240,6 +308,12 @@ class _JaxModel:
         """Q evaluated at the prior mean μ."""
         return self._np(self.model.process_noise(self._jnp.asarray(mu), self.params))
 
+    def meas_noise(self, box):
+        """R evaluated at ``box`` = h(μ̄), the predicted box."""
+        if self._meas_takes_box:
+            return self._np(self.model.meas_noise(self._jnp.asarray(box), self.params))
+        return self._np(self.model.meas_noise(self.params))
+
     def measure(self, mu):
         """(h(μ), H = ∂h/∂μ at μ)."""
         m = self._jnp.asarray(mu)
@@ -248,6 +322,20 @@ class _JaxModel:
     def birth(self, y):
         mu, P0 = self.model.init(self._jnp.asarray(y), self.params)
         return self._np(mu), self._np(P0)
+
+
+def _predict_innovate(lin, mean: np.ndarray, cov: np.ndarray):
+    """Predict one Gaussian and innovate it once (SPEC §3 steps 1–2).
+
+    F and Q at the prior mean (SPEC §7), H and R at the predicted mean / box.
+
+    Returns:
+        (μ̄, Σ̄, `Innovation`).
+    """
+    f_mu, F = lin.motion(mean)
+    mean_bar, cov_bar = predict(f_mu, cov, F, lin.process_noise(mean))
+    y_hat, H = lin.measure(mean_bar)
+    return mean_bar, cov_bar, innovate(mean_bar, cov_bar, y_hat, H, lin.meas_noise(y_hat))
 
 
 # =============================================================================================
@@ -334,8 +422,19 @@ def _used_detections(boxes, scores, valid, score_threshold: float, emb=None) -> 
     return used
 
 
-def _branch(slots: _Slots, used: list[_Used], lin, p: dict[str, float], assoc: str):
+def _branch(
+    slots: _Slots,
+    used: list[_Used],
+    lin,
+    p: dict[str, float],
+    assoc: str,
+    lam: dict[int, float] | None = None,
+):
     """Children of every active parent, flattened parent-major (SPEC §3 steps 1–3, §7).
+
+    ``lam`` (context objects only): detection slot -> λ_i0, the belief-propagation message
+    added to the log-weight of every child updated with detection i (DESIGN "Other
+    instances", step 5); None (K = 0) adds nothing.
 
     Returns the children (un-normalised log-weights) in flat order.
     """
@@ -345,12 +444,9 @@ def _branch(slots: _Slots, used: list[_Used], lin, p: dict[str, float], assoc: s
         l_k = slots.log_weight[k]
         if l_k == -np.inf:
             continue  # empty parent: no children
-        # Step 1: predict (F and Q at the prior mean μ_k, SPEC §7).
-        f_mu, F = lin.motion(slots.mean[k])
-        mean_bar, cov_bar = predict(f_mu, slots.cov[k], F, lin.process_noise(slots.mean[k]))
-        # Step 2: innovate once per parent (H at the predicted mean).
-        y_hat, H = lin.measure(mean_bar)
-        inn = innovate(mean_bar, cov_bar, y_hat, H, lin.R)
+        # Steps 1–2: predict (F and Q at the prior mean μ_k, SPEC §7), innovate once per
+        # parent (H and R at the predicted mean).
+        mean_bar, cov_bar, inn = _predict_innovate(lin, slots.mean[k], slots.cov[k])
         miss = int(slots.misses[k]) + 1  # a predict-only child's miss count
         # every child of parent k descends from k one frame back, then from k's ancestors
         anc = (k, *slots.ancestors[k][:-1].tolist()) if slots.ancestors.shape[1] else ()
@@ -369,6 +465,8 @@ def _branch(slots: _Slots, used: list[_Used], lin, p: dict[str, float], assoc: s
                 lw = l_k + det.log_gamma - det.log_1m_gamma + L
             else:  # "paper": the true child ...
                 lw = l_k + det.log_gamma + L
+            if lam is not None:  # context objects: + λ_i0 (DESIGN "Other instances", step 5)
+                lw = lw + lam[det.slot]
             if d2 > p["gate"]:
                 lw = -np.inf  # gating: an updated child with d² > gate gets −∞
             children.append(_Child(float(lw), mean_i, inn.cov, k, det.slot, 0, anc, tmpl_i))
@@ -382,19 +480,26 @@ def _branch(slots: _Slots, used: list[_Used], lin, p: dict[str, float], assoc: s
     return children
 
 
-def _birth(used: list[_Used], lin, n_scan: int = 0) -> list[_Child]:
+def _birth(
+    used: list[_Used], lin, n_scan: int = 0, lam: dict[int, float] | None = None
+) -> list[_Child]:
     """Birth children, one per used detection (SPEC §3 "Birth", §7).
 
-    Log-weights are already normalised: c̃_i = log γ_i − logsumexp(log γ_used).
+    Log-weights are already normalised: c̃_i = log γ_i − logsumexp(log γ_used). With context
+    objects (``lam``: detection slot -> λ_i0, DESIGN "Other instances", step 5) the birth
+    child of detection i gets + λ_i0 before that normalisation:
+    c̃_i = log γ_i + λ_i0 − logsumexp_i′(log γ_i′ + λ_i′0).
     A birth has no ancestors (all −1).
     """
-    log_z = _logsumexp([d.log_gamma for d in used])
+    if lam is None:
+        log_w = [d.log_gamma for d in used]
+    else:
+        log_w = [d.log_gamma + lam[d.slot] for d in used]
+    log_z = _logsumexp(log_w)
     children = []
-    for det in used:
+    for det, lw in zip(used, log_w, strict=True):
         mean, cov = lin.birth(det.y)
-        children.append(
-            _Child(det.log_gamma - log_z, mean, cov, -1, det.slot, 0, (-1,) * n_scan, det.e)
-        )
+        children.append(_Child(lw - log_z, mean, cov, -1, det.slot, 0, (-1,) * n_scan, det.e))
     return children
 
 
@@ -462,6 +567,244 @@ def _prune(
         parent[s] = ch.parent
         det_index[s] = ch.det_index
     return slots, parent, det_index
+
+
+# =============================================================================================
+# Context objects: the other instances of the query class (DESIGN.md "Other instances: context
+# objects (issue 14)", steps 1–8)
+# =============================================================================================
+
+
+class _Context(NamedTuple):
+    """The K context-object slots; slots never move, so a slot index is a stable identity.
+
+    An empty slot has existence r = 0 (log r = −∞), placeholder mean 0 and covariance I.
+    """
+
+    mean: np.ndarray  # [K, n]
+    cov: np.ndarray  # [K, n, n]
+    exist: np.ndarray  # [K] existence probability r_j (0: empty slot)
+
+
+def _empty_context(num: int, n: int) -> _Context:
+    return _Context(np.zeros((num, n)), np.tile(np.eye(n), (num, 1, 1)), np.zeros(num))
+
+
+class _PredictedObject(NamedTuple):
+    """One non-empty context object after steps 1–2 of a frame."""
+
+    mean_bar: np.ndarray  # μ̄_j
+    cov_bar: np.ndarray  # Σ̄_j
+    inn: Innovation  # ŷ_j, S_j, K_j and the Joseph-form updated covariance
+    r_bar: float  # r̄_j = P_S · r_j
+    updated: dict  # detection slot -> (updated mean μ̄_j + K_j ν, d²_ji, log N_ji)
+
+
+def _context_predict(ctx: _Context, used: list[_Used], lin, p: dict[str, float]) -> list:
+    """Steps 1–2: predict every context object with the model, r̄_j = P_S · r_j; innovate it
+    and evaluate it at every used detection. Empty slots give None."""
+    objects = []
+    for j in range(len(ctx.exist)):
+        if ctx.exist[j] == 0.0:
+            objects.append(None)  # empty slot
+            continue
+        mean_bar, cov_bar, inn = _predict_innovate(lin, ctx.mean[j], ctx.cov[j])
+        updated = {det.slot: update(mean_bar, inn, det.y) for det in used}
+        r_bar = p["context_survival"] * float(ctx.exist[j])  # r̄_j = P_S · r_j
+        objects.append(_PredictedObject(mean_bar, cov_bar, inn, r_bar, updated))
+    return objects
+
+
+def _target_association(slots: _Slots, used: list[_Used], lin, p: dict[str, float]) -> dict:
+    """Step 3, the target's row: a_0i = logsumexp_k (ℓ_k + o_i + log N_ki − log κ + A_ki)
+    over the active slots k whose child is not gated out (d²_ki ≤ gate), i.e. the logsumexp
+    of the ``"pda"`` updated children of detection i (−∞ with no active slot).
+
+    Returns detection slot -> a_0i.
+    """
+    log_kappa = np.log(p["clutter_density"])
+    terms: dict[int, list[float]] = {det.slot: [] for det in used}
+    for k in range(len(slots.log_weight)):
+        l_k = slots.log_weight[k]
+        if l_k == -np.inf:
+            continue  # empty slot: no children
+        mean_bar, _, inn = _predict_innovate(lin, slots.mean[k], slots.cov[k])
+        tmpl = slots.template[k] if slots.template.shape[1] else None
+        for det in used:
+            _, d2, log_n = update(mean_bar, inn, det.y)
+            if d2 > p["gate"]:
+                continue  # a gated-out child is not in the sum
+            L = log_n - log_kappa
+            if tmpl is not None:  # A_ki, the appearance term
+                L = L + p["appearance_weight"] * float(tmpl @ det.e)
+            terms[det.slot].append(l_k + det.log_gamma - det.log_1m_gamma + L)
+    return {i: _logsumexp(v) for i, v in terms.items()}
+
+
+def _association_weights(
+    slots: _Slots, objects: list, used: list[_Used], lin, p: dict[str, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Step 3: the association weights a [J, U] and missed weights b [J], in log space.
+
+    Rows j = 0 (the target) and 1..K (the context objects, slot j − 1); columns the used
+    detections in slot order (an unused or padding detection would have a_ji = −∞ for every
+    j, so it is left out: it adds exp(−∞) = 0 to every sum of step 4).
+
+    - target: a_0i from `_target_association`, b_0 = 0;
+    - context object j: a_ji = log r̄_j + log P_D + o_i + log N_ji − log κ where
+      d²_ji ≤ gate, else −∞; b_j = log(1 − r̄_j · P_D); an empty slot has a_ji = −∞, b_j = 0.
+    """
+    log_kappa = np.log(p["clutter_density"])
+    num_objects = 1 + len(objects)
+    a = np.full((num_objects, len(used)), -np.inf)
+    b = np.zeros(num_objects)
+    a0 = _target_association(slots, used, lin, p)
+    for u, det in enumerate(used):
+        a[0, u] = a0[det.slot]
+    b[0] = 0.0  # the target's predict-only children, whose weights sum to 1
+    for j, obj in enumerate(objects, start=1):
+        if obj is None:
+            continue  # empty slot: a_ji = −∞, b_j = 0
+        log_r_pd = np.log(obj.r_bar) + np.log(p["detect_prob"])  # log r̄_j + log P_D
+        for u, det in enumerate(used):
+            _, d2, log_n = obj.updated[det.slot]
+            if d2 <= p["gate"]:
+                a[j, u] = log_r_pd + (det.log_gamma - det.log_1m_gamma) + log_n - log_kappa
+        b[j] = np.log1p(-obj.r_bar * p["detect_prob"])  # log(1 − r̄_j P_D)
+    return a, b
+
+
+def _belief_propagation(a: np.ndarray, b: np.ndarray, iters: int):
+    """Step 4: loopy belief propagation on the object–measurement graph, in log space.
+
+    λ⁽⁰⁾_ij = 0; for n = 1..N:
+      ν⁽ⁿ⁾_ji = a_ji − logaddexp(b_j, LSE_{i′≠i}(a_ji′ + λ⁽ⁿ⁻¹⁾_i′j))   (object → measurement)
+      λ⁽ⁿ⁾_ij = −logaddexp(0, LSE_{j′≠j} ν⁽ⁿ⁾_j′i)                    (measurement → object)
+    LSE of an empty set is −∞. A missing edge (a_ji = −∞) sends ν_ji = −∞ (it would be
+    −∞ − (−∞) when b_j = −∞ as well).
+
+    Args:
+        a: [J, U] association weights; b: [J] missed weights; iters: N ≥ 1.
+
+    Returns:
+        (λ⁽ᴺ⁾ [U, J], ν⁽ᴺ⁾ [J, U]).
+    """
+    num_objects, num_dets = a.shape
+    lam = np.zeros((num_dets, num_objects))  # λ⁽⁰⁾ = 0
+    nu = np.full((num_objects, num_dets), -np.inf)
+    for _ in range(iters):
+        nu = np.full((num_objects, num_dets), -np.inf)
+        for j in range(num_objects):  # object → measurement
+            for i in range(num_dets):
+                if a[j, i] == -np.inf:
+                    continue
+                rest = _logsumexp([a[j, i2] + lam[i2, j] for i2 in range(num_dets) if i2 != i])
+                nu[j, i] = a[j, i] - np.logaddexp(b[j], rest)
+        lam = np.zeros((num_dets, num_objects))
+        for i in range(num_dets):  # measurement → object
+            for j in range(num_objects):
+                rest = _logsumexp([nu[j2, i] for j2 in range(num_objects) if j2 != j])
+                lam[i, j] = -np.logaddexp(0.0, rest)
+    return lam, nu
+
+
+def _association_marginals(a: np.ndarray, b: np.ndarray, lam: np.ndarray, nu: np.ndarray):
+    """Step 4, results: the marginals of every object and the "no object" probability.
+
+    log p_ji = a_ji + λ_ij − logaddexp(b_j, LSE_i′(a_ji′ + λ_i′j)),
+    log p_j∅ = b_j − logaddexp(b_j, LSE_i′(a_ji′ + λ_i′j)),
+    log q_i = −logaddexp(0, LSE_{j≥0} ν_ji).
+
+    Returns:
+        (log p [J, U], log p∅ [J], log q [U]).
+    """
+    num_objects, num_dets = a.shape
+    log_p = np.full((num_objects, num_dets), -np.inf)
+    log_p_miss = np.zeros(num_objects)
+    for j in range(num_objects):
+        norm = np.logaddexp(b[j], _logsumexp([a[j, i] + lam[i, j] for i in range(num_dets)]))
+        for i in range(num_dets):
+            if a[j, i] > -np.inf:
+                log_p[j, i] = a[j, i] + lam[i, j] - norm
+        log_p_miss[j] = b[j] - norm
+    log_q = np.array(
+        [-np.logaddexp(0.0, _logsumexp(nu[:, i])) for i in range(num_dets)], dtype=np.float64
+    )
+    return log_p, log_p_miss, log_q
+
+
+def _context_update(
+    objects: list,
+    used: list[_Used],
+    log_p: np.ndarray,
+    log_p_miss: np.ndarray,
+    num_slots: int,
+    p: dict[str, float],
+    n: int,
+) -> _Context:
+    """Step 6: hard update of every context object with its most probable association.
+
+    The choice is the argmax of (log p_j0, …, log p_j,M−1, log p_j∅) over the M detection
+    slots (−∞ for unused and padding ones) and the missed state last, first index among ties.
+    Detection i: μ̄ + K(y_i − ŷ) and the Joseph-form covariance; missed: μ̄, Σ̄. Existence
+    (JIPDA): r_j = (1 − p_j∅) + p_j∅ · r̄_j (1 − P_D) / (1 − r̄_j P_D); r_j < context_death
+    deletes the object (empty slot).
+
+    Args:
+        objects: `_context_predict`'s list (None for empty slots); row j + 1 of log_p.
+        num_slots: M, detection slots per frame.
+    """
+    ctx = _empty_context(len(objects), n)
+    P_D = p["detect_prob"]
+    for j, obj in enumerate(objects):
+        if obj is None:
+            continue  # empty stays empty
+        row = j + 1  # row 0 is the target
+        choices = np.full(num_slots + 1, -np.inf)
+        for u, det in enumerate(used):
+            choices[det.slot] = log_p[row, u]
+        choices[num_slots] = log_p_miss[row]  # the missed state, last
+        c = int(np.argmax(choices))  # np.argmax: the first of the maxima
+        if c < num_slots:
+            mean, cov = obj.updated[c][0], obj.inn.cov  # Kalman update with y_c
+        else:
+            mean, cov = obj.mean_bar, obj.cov_bar  # missed: predict only
+        p_miss = float(np.exp(log_p_miss[row]))
+        r = (1.0 - p_miss) + p_miss * obj.r_bar * (1.0 - P_D) / (1.0 - obj.r_bar * P_D)
+        if r < p["context_death"]:
+            continue  # deleted: the slot is empty
+        ctx.mean[j], ctx.cov[j], ctx.exist[j] = mean, cov, r
+    return ctx
+
+
+def _context_births(ctx: _Context, used: list[_Used], log_q: np.ndarray, lin, p) -> _Context:
+    """Step 7 (after the deletions of step 6): newborn context objects.
+
+    Candidates: used detections with q_i ≥ context_birth_threshold, ranked by q_i descending,
+    lower detection slot first among ties. Free slots in increasing slot order; the n-th
+    candidate fills the n-th free slot while both exist. A newborn has the model's birth state
+    of y_i and r = context_birth.
+    """
+    q = np.exp(log_q)
+    candidates = [
+        (float(q[u]), det) for u, det in enumerate(used) if q[u] >= p["context_birth_threshold"]
+    ]
+    candidates.sort(key=lambda c: (-c[0], c[1].slot))
+    free = [j for j in range(len(ctx.exist)) if ctx.exist[j] == 0.0]
+    for j, (_, det) in zip(free, candidates, strict=False):
+        ctx.mean[j], ctx.cov[j] = lin.birth(det.y)
+        ctx.exist[j] = p["context_birth"]
+    return ctx
+
+
+def _context_outputs(ctx: _Context, lin) -> dict:
+    """Step 8: context_box [K, 4] (h(μ_j), NaN for empty slots), context_exist [K]."""
+    num = len(ctx.exist)
+    boxes = np.full((num, 4), np.nan)
+    for j in range(num):
+        if ctx.exist[j] > 0.0:
+            boxes[j] = lin.measure(ctx.mean[j])[0]
+    return dict(context_box=boxes, context_exist=ctx.exist.copy())
 
 
 # =============================================================================================
@@ -533,11 +876,15 @@ def track(
     init_box: Sequence[float] | None = None,
     model: Model | str | None = None,
     n_scan: int = 0,
+    context: int = 0,
+    context_iters: int = 10,
 ) -> Track:
     """Run the MHEKF over a sequence in plain NumPy float64 (the oracle of SPEC.md).
 
     Per frame (SPEC §3): birth while no slot is active, otherwise predict → innovate →
     branch → normalise → prune; then the outputs of §4 and the ``max_misses`` reset (§7).
+    With ``context`` = K > 0 the frame is that of docs/DESIGN.md "Other instances: context
+    objects" steps 1–8 (belief propagation between the target and K context objects first).
 
     Args:
         dets: the padded `Detections` of one sequence (SPEC §1).
@@ -548,9 +895,14 @@ def track(
         init_box: optional (cx, cy, w, h) target box given at frame 0 (SPEC §7).
         model: a `Model`, a model name, or None for the constant-velocity model of SPEC §2.
         n_scan: N-scan pruning depth N (0 = off); see the module docstring.
+        context: K, the number of context-object slots (0 = off: SPEC §3 exactly).
+        context_iters: N ≥ 1, the belief-propagation iterations per frame (used when K > 0).
 
     Returns:
-        A `Track` of NumPy arrays with leading axis T (float64, bool, int64).
+        A `Track` of NumPy arrays with leading axis T (float64, bool, int64). With K > 0 it
+        also has ``context_box`` [T, K, 4] and ``context_exist`` [T, K] (fields of `Track`
+        when `Track` has them, else attributes of a `Track` subclass); with K = 0 they are
+        None (or absent).
 
     Example:
         >>> d = Detections.from_frames(
@@ -570,9 +922,19 @@ def track(
     if isinstance(n_scan, bool) or not isinstance(n_scan, int | np.integer) or n_scan < 0:
         raise ValueError(f"n_scan must be a non-negative integer, got {n_scan!r}")
     n_scan = int(n_scan)
+    if isinstance(context, bool) or not isinstance(context, int | np.integer) or context < 0:
+        raise ValueError(f"context must be a non-negative integer, got {context!r}")
+    context = int(context)
+    if (
+        isinstance(context_iters, bool)
+        or not isinstance(context_iters, int | np.integer)
+        or context_iters < 1
+    ):
+        raise ValueError(f"context_iters must be a positive integer, got {context_iters!r}")
+    context_iters = int(context_iters)
     if params is None:
         params = Params.default(dets.image_size)
-    p = {name: float(getattr(params, name)) for name in Params._fields}
+    p = _params_dict(params)
 
     model = get_model(model)
     lin = _ConstantVelocity(p) if model is constant_velocity() else _JaxModel(model, p)
@@ -581,15 +943,17 @@ def track(
     boxes = np.asarray(dets.boxes, dtype=np.float64)
     scores = np.asarray(dets.scores, dtype=np.float64)
     valid = np.asarray(dets.valid, dtype=bool)
-    T = boxes.shape[0]
+    T, M = boxes.shape[0], boxes.shape[1]
     emb = None if dets.embeddings is None else np.asarray(dets.embeddings, dtype=np.float64)
     d_emb = 0 if emb is None else emb.shape[-1]
 
     slots = _empty_slots(capacity, n, n_scan, d_emb)
+    ctx = _empty_context(context, n)
     frames = []
     for t in range(T):
         if t == 0 and init_box is not None:
-            # init_box: frame 0 is exactly the initial hypothesis; its detections are unused.
+            # init_box: frame 0 is exactly the initial hypothesis; its detections are unused,
+            # and there are no context objects yet (they are born from frame 1 on).
             mean, cov = lin.birth(np.asarray(init_box, dtype=np.float64).reshape(4))
             slots = _empty_slots(capacity, n, n_scan, d_emb)  # template 0: set by 1st update
             slots.mean[0], slots.cov[0], slots.log_weight[0] = mean, cov, 0.0
@@ -603,27 +967,62 @@ def track(
                 p["score_threshold"],
                 None if emb is None else emb[t],
             )
+            lam0 = None  # K = 0: no messages, SPEC §3 exactly
+            if context:
+                # Context steps 1–2: predict and innovate the context objects (the target's
+                # slots are predicted in _target_association and _branch, identically).
+                objects = _context_predict(ctx, used, lin, p)
+                # Step 3: association weights a [1 + K, U], b [1 + K].
+                a, b = _association_weights(slots, objects, used, lin, p)
+                # Step 4: belief propagation, then the marginals.
+                lam, nu = _belief_propagation(a, b, context_iters)
+                log_p, log_p_miss, log_q = _association_marginals(a, b, lam, nu)
+                lam0 = {det.slot: float(lam[u, 0]) for u, det in enumerate(used)}
+            # The target (context step 5: λ_i0 added to the children updated with detection
+            # i and to the birth child of detection i).
             if np.all(slots.log_weight == -np.inf):
                 # Birth (SPEC §3 "Birth"): Z_t = 0; no used detection -> no track.
-                children, log_z = _birth(used, lin, n_scan), 0.0
+                children, log_z = _birth(used, lin, n_scan, lam0), 0.0
             else:
-                children = _branch(slots, used, lin, p, assoc)
+                children = _branch(slots, used, lin, p, assoc, lam0)
                 # Step 4: normalise, Z_t = logsumexp(c), c̃ = c − Z_t.
                 log_z = _logsumexp([ch.log_weight for ch in children])
                 children = [ch._replace(log_weight=ch.log_weight - log_z) for ch in children]
             children = _n_scan(children, n_scan)
             slots, parent, det_index = _prune(children, p, capacity, n, n_scan, d_emb)
             out = _frame_outputs(slots, parent, det_index, log_z, lin)
+            if context:
+                # Context step 6: hard update, existence, deletion; step 7: births.
+                ctx = _context_update(objects, used, log_p, log_p_miss, M, p, n)
+                ctx = _context_births(ctx, used, log_q, lin, p)
+        if context:
+            out.update(_context_outputs(ctx, lin))  # context step 8, after the births
         frames.append(out)
         # Reset (SPEC §7): after the outputs, if the MAP slot has missed max_misses frames.
+        # It empties the target's slots only; the context objects carry on.
         if out["tracking"] and slots.misses[0] >= p["max_misses"]:
             slots = _empty_slots(capacity, n, n_scan, d_emb)
 
-    return _stack(frames, capacity)
+    return _stack(frames, capacity, context)
 
 
-def _stack(frames: list[dict], capacity: int) -> Track:
-    """Stack per-frame outputs into a `Track` with leading axis T (T may be 0)."""
+class _ContextTrack(Track):
+    """A `Track` with ``context_box`` and ``context_exist`` as attributes.
+
+    Used only while `mhekf_jax.core.types.Track` does not have those two fields yet.
+    """
+
+    context_box: np.ndarray
+    context_exist: np.ndarray
+
+
+def _stack(frames: list[dict], capacity: int, context: int = 0) -> Track:
+    """Stack per-frame outputs into a `Track` with leading axis T (T may be 0).
+
+    With K = ``context`` > 0 also context_box [T, K, 4] and context_exist [T, K]: `Track`
+    fields when `Track` has them, else attributes of a `_ContextTrack`. With K = 0 they are
+    None (Track's defaults) or absent.
+    """
     shapes = dict(
         map_box=((4,), np.float64),
         map_cov=((4, 4), np.float64),
@@ -636,10 +1035,21 @@ def _stack(frames: list[dict], capacity: int) -> Track:
         det_index=((capacity,), np.int64),
         log_evidence=((), np.float64),
     )
+    if context:
+        shapes.update(
+            context_box=((context, 4), np.float64),
+            context_exist=((context,), np.float64),
+        )
     fields = {}
     for name, (shape, dtype) in shapes.items():
         if frames:
             fields[name] = np.stack([np.asarray(f[name], dtype=dtype) for f in frames])
         else:
             fields[name] = np.zeros((0, *shape), dtype=dtype)
-    return Track(**fields)
+    extra = {k: v for k, v in fields.items() if k not in Track._fields}
+    out = Track(**{k: v for k, v in fields.items() if k in Track._fields})
+    if extra:  # Track does not have the context fields yet: attach them
+        out = _ContextTrack(*out)
+        for k, v in extra.items():
+            setattr(out, k, v)
+    return out

@@ -165,7 +165,8 @@ def _kf_frame(prev_mean, prev_cov, y, det, start, tracking, init_state, params, 
     dtype = prev_mean.dtype
     q = model.process_noise(prev_mean, params)
     mean_bar, cov_bar = gaussian.predict(prev_mean, prev_cov, model.f, q.astype(dtype), params.dt)
-    innov = gaussian.innovate(mean_bar, cov_bar, model.h, model.meas_noise(params).astype(dtype))
+    r = model.meas_noise(model.h(mean_bar), params).astype(dtype)  # R at the predicted box
+    innov = gaussian.innovate(mean_bar, cov_bar, model.h, r)
     upd_mean = gaussian.update_mean(mean_bar, innov, y)
     born_mean, born_cov = model.init(y, params)
     init_mean, init_cov = init_state

@@ -55,6 +55,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.params import Params, grid_params
 from mhekf_jax.eval import metrics
 
@@ -293,7 +294,7 @@ def _padded(cases: list[SweepCase]):
     return (boxes, scores, valid, gt, counted, init), has_init.pop()
 
 
-def _batched_params(grid, base: Params | None, image_size) -> tuple[Params, list[dict]]:
+def _batched_params(grid, base: Params | None, image_size, fps=None) -> tuple[Params, list[dict]]:
     if isinstance(grid, Params):
         shapes = {jnp.shape(v) for v in grid}
         if len(shapes) != 1 or len(next(iter(shapes))) != 1:
@@ -308,7 +309,7 @@ def _batched_params(grid, base: Params | None, image_size) -> tuple[Params, list
     for k, v in grid.items():
         if isinstance(v, str) or not isinstance(v, Sequence | np.ndarray) or len(v) == 0:
             raise ValueError(f"grid field {k!r} must be a non-empty list of values")
-    base = Params.default(image_size) if base is None else base
+    base = Params.default(image_size, fps=fps) if base is None else base
     batched, settings = grid_params(base, grid)
     settings = [{k: float(v) for k, v in s.items()} for s in settings]
     return batched, settings
@@ -318,7 +319,7 @@ def _batched_params(grid, base: Params | None, image_size) -> tuple[Params, list
 
 
 def _chunk_metrics(
-    params, boxes, scores, valid, gt, counted, init, *, capacity, assoc, model, has_init
+    params, boxes, scores, valid, gt, counted, init, *, capacity, assoc, model, has_init, context
 ):
     """Metrics [C, S] of C settings on S padded sequences (one device's share of a chunk)."""
     from mhekf_jax.core.filter import track
@@ -328,7 +329,13 @@ def _chunk_metrics(
     def one(p, b, s, v, g, c, ib):
         d = Detections(b, s, v, image_size)
         out = track(
-            d, p, capacity=capacity, assoc=assoc, model=model, init_box=ib if has_init else None
+            d,
+            p,
+            capacity=capacity,
+            assoc=assoc,
+            model=model,
+            init_box=ib if has_init else None,
+            context=context,
         )
         return metrics.compute(out.map_box, g, valid=c, tracking=out.tracking)
 
@@ -435,6 +442,7 @@ def sweep(
     model=None,
     base: Params | None = None,
     devices: Sequence | None = None,
+    context: int = DEFAULT_CONTEXT,
 ) -> SweepResult:
     """Filter + metrics for every setting of ``grid`` as one compiled, vmapped computation.
 
@@ -451,8 +459,9 @@ def sweep(
             the number of devices.
         model: as for `mhekf_jax.track`.
         base: the Params the grid's fields replace (default
-            ``Params.default(first sequence's image_size)``).
+            ``Params.default(first sequence's image_size, fps=its fps)``).
         devices: devices to shard the settings over (default ``jax.devices()``).
+        context: context objects K, as for `mhekf_jax.track` (static).
 
     Returns:
         A `SweepResult`; its metrics are averaged over the sequences.
@@ -464,7 +473,7 @@ def sweep(
     if grid is None:
         raise ValueError("grid is required")
     t0 = time.perf_counter()
-    params, settings = _batched_params(grid, base, cases[0].dets.image_size)
+    params, settings = _batched_params(grid, base, cases[0].dets.image_size, cases[0].dets.fps)
     arrays, has_init = _padded(cases)
     n = len(settings)
     if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
@@ -492,7 +501,9 @@ def sweep(
         _global_array(counted, replicated),
         _global_array(init.astype(fdt), replicated),
     ]
-    static = dict(capacity=int(capacity), assoc=assoc, model=model, has_init=has_init)
+    static = dict(
+        capacity=int(capacity), assoc=assoc, model=model, has_init=has_init, context=int(context)
+    )
 
     def chunk_params(i):
         sl = slice(i * chunk, (i + 1) * chunk)

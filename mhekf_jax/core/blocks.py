@@ -39,22 +39,14 @@ class Innovation(NamedTuple):
     cov_post: jnp.ndarray  # Joseph-form updated blocks [..., 4, 3]
 
 
-def stds(params):
-    """Per-coordinate (accel, meas) standard deviations, each [4] (cx, cy, w, h)."""
-    acc = jnp.stack(
-        [params.accel_std_pos, params.accel_std_pos, params.accel_std_size, params.accel_std_size]
-    )
-    meas = jnp.stack(
-        [params.meas_std_pos, params.meas_std_pos, params.meas_std_size, params.meas_std_size]
-    )
-    return acc, meas
+def predict(mean, blocks, dt, accel_var):
+    """Predict every coordinate: p' = p + dt v, P' = F P Fᵀ + Q_j (elementwise over [..., 4]).
 
-
-def predict(mean, blocks, dt, accel_std):
-    """Predict every coordinate: p' = p + dt v, P' = F P Fᵀ + Q_j (elementwise over [..., 4])."""
+    ``accel_var`` [..., 4] is σ_a,j² per coordinate (`mhekf_jax.core.models.accel_var`).
+    """
     p, v = mean[..., :4], mean[..., 4:]
     a, b, c = blocks[..., 0], blocks[..., 1], blocks[..., 2]
-    var = accel_std**2
+    var = accel_var
     a2 = a + dt * (2 * b + dt * c) + var * dt**4 / 4
     b2 = b + dt * c + var * dt**3 / 2
     c2 = c + var * dt**2
@@ -91,12 +83,11 @@ def update_mean(mean_bar, innov: Innovation, y):
     return mean_bar + jnp.concatenate([innov.gain_pos * nu, innov.gain_vel * nu], -1)
 
 
-def birth(y, params):
-    """Birth state of boxes y [..., 4]: mean (y, 0), blocks (σ_meas², 0, σ_v²)."""
-    _, meas = stds(params)
+def birth(y, meas_var, vel_var):
+    """Birth state of boxes y [..., 4]: mean (y, 0), blocks (σ_meas², 0, σ_v²) per coordinate."""
     mean = jnp.concatenate([y, jnp.zeros_like(y)], -1)
-    a = jnp.broadcast_to(meas**2, y.shape).astype(y.dtype)
-    c = jnp.broadcast_to(params.init_vel_std**2, y.shape).astype(y.dtype)
+    a = jnp.broadcast_to(meas_var, y.shape).astype(y.dtype)
+    c = jnp.broadcast_to(vel_var, y.shape).astype(y.dtype)
     return mean, jnp.stack([a, jnp.zeros_like(a), c], -1)
 
 

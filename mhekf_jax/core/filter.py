@@ -25,21 +25,34 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mhekf_jax.core import context as ctx_lib
 from mhekf_jax.core import gaussian, hypotheses
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.models import get_model
 from mhekf_jax.core.params import FilterConfig, Params
 from mhekf_jax.core.types import FilterState, Frame, Track
 
-__all__ = ["init", "step", "run", "track", "make_config", "state_covariances"]
+__all__ = ["init", "step", "run", "track", "make_config", "state_covariances", "DEFAULT_CONTEXT"]
+
+DEFAULT_CONTEXT = 16  # context objects of `track` (docs/DESIGN.md, "Other instances")
 
 
 def make_config(
-    capacity: int = 64, assoc: str = "pda", model=None, n_scan: int = 0, topk: str = "auto"
+    capacity: int = 64,
+    assoc: str = "pda",
+    model=None,
+    n_scan: int = 0,
+    topk: str = "auto",
+    context: int = 0,
 ) -> FilterConfig:
     """The static configuration (hashable, so jit caches on it)."""
     return FilterConfig(
-        capacity=capacity, assoc=assoc, model=get_model(model), n_scan=n_scan, topk=topk
+        capacity=capacity,
+        assoc=assoc,
+        model=get_model(model),
+        n_scan=n_scan,
+        topk=topk,
+        context=context,
     )
 
 
@@ -71,6 +84,9 @@ def init(params: Params, config: FilterConfig, init_box=None, emb_dim=None) -> F
         cov = cov.at[0].set(p0.astype(dtype))
         log_w = log_w.at[0].set(0.0)
     template = None if emb_dim is None else jnp.zeros((config.capacity, emb_dim), dtype)
+    ctx = None
+    if config.context > 0:
+        ctx = ctx_lib.empty(config.model, config.context, dtype)
     return FilterState(
         mean,
         cov,
@@ -78,6 +94,7 @@ def init(params: Params, config: FilterConfig, init_box=None, emb_dim=None) -> F
         jnp.zeros((config.capacity,), jnp.int32),
         hypotheses.empty_ancestors(config.capacity, config.n_scan),
         template,
+        ctx,
     )
 
 
@@ -96,6 +113,9 @@ def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_ev
     dev = boxes - mix
     mix_cov = jnp.sum(w[:, None, None] * (box_covs + dev[:, :, None] * dev[:, None, :]), axis=0)
     nan = jnp.asarray(jnp.nan, boxes.dtype)
+    ctx_box = ctx_exist = None
+    if state.context is not None:
+        ctx_box, ctx_exist = ctx_lib.outputs(state.context, config.model)
     return Track(
         map_box=jnp.where(tracking, boxes[0], nan),
         map_cov=jnp.where(tracking, box_covs[0], nan),
@@ -107,6 +127,8 @@ def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_ev
         parent=jnp.where(alive, parent, -1).astype(jnp.int32),
         det_index=jnp.where(alive, det_index, -1).astype(jnp.int32),
         log_evidence=jnp.where(tracking, log_evidence, 0.0).astype(boxes.dtype),
+        context_box=ctx_box,
+        context_exist=ctx_exist,
     )
 
 
@@ -116,17 +138,24 @@ def initial_outputs(state: FilterState, config: FilterConfig) -> Track:
     return _outputs(state, config, minus, minus, jnp.zeros((), state.mean.dtype))
 
 
-def _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb=None):
+def _appearance(state, emb, params):
+    """[H, M] appearance term of the updated children, or None without appearance."""
+    if emb is None or state.template is None:
+        return None
+    return hypotheses.appearance_scores(state.template, emb, params.appearance_weight)
+
+
+def _branch_and_prune(state, used, scores, log_lik, d2, params, config, log_clutter, app, lam0):
     """SPEC §3 steps 3–5 plus birth: one candidate vector, one top_k.
 
-    With appearance (``emb`` [M, D] unit embeddings and templates in the state), every updated
-    child of parent k and detection i gets + appearance_weight · cos(template_k, ê_i).
+    With appearance (``app`` [H, M]), every updated child of parent k and detection i gets
+    + appearance_weight · cos(template_k, ê_i). ``lam0`` [M] (context objects only, else
+    None) is the target's message λ_i0, added to every child updated with, and every birth
+    child of, detection i (docs/DESIGN.md, "Other instances" step 5).
     """
     num_m = used.shape[0]
     any_active = jnp.any(jnp.isfinite(state.log_weight))
-    app = None
-    if emb is not None and state.template is not None:
-        app = hypotheses.appearance_scores(state.template, emb, params.appearance_weight)
+    eff_clutter = log_clutter if lam0 is None else log_clutter - lam0
     c = hypotheses.child_log_weights(
         state.log_weight,
         log_lik,
@@ -134,11 +163,13 @@ def _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb=None
         used,
         scores,
         params.gate,
-        jnp.log(params.clutter_density),
+        eff_clutter,
         config.assoc,
         app,
     )
     born_c = hypotheses.birth_log_weights(used, scores, any_active)
+    if lam0 is not None:
+        born_c = born_c + lam0
     cands = jnp.concatenate([c, born_c])
     allowed = None
     if config.n_scan > 0:  # N-scan (paper Fig. 4): keep only the best's family
@@ -174,7 +205,7 @@ def _survivor_templates(state, org, emb, params):
     return jnp.where(org.born[:, None], e, t)
 
 
-def _finish(state, sel, org, mean, cov, z, params, config, template=None):
+def _finish(state, sel, org, mean, cov, z, params, config, template=None, ctx=None):
     """Assemble the pruned state, write the frame's outputs, then apply the reset."""
     dtype = state.mean.dtype
     fresh = org.updated | org.born
@@ -194,6 +225,7 @@ def _finish(state, sel, org, mean, cov, z, params, config, template=None):
         misses=jnp.where(keep, misses, 0).astype(jnp.int32),
         ancestors=ancestors,
         template=None if template is None else jnp.where(keep[:, None], template, 0.0),
+        context=ctx,
     )
     parent = jnp.where(org.born, -1, org.parent)
     det_index = jnp.where(fresh, org.det, -1)
@@ -208,6 +240,7 @@ def _finish(state, sel, org, mean, cov, z, params, config, template=None):
         misses=jnp.where(reset, 0, new.misses),
         ancestors=None if ancestors is None else jnp.where(reset, -1, ancestors),
         template=None if new.template is None else jnp.where(reset, 0.0, new.template),
+        context=ctx,  # the reset empties the target's slots only
     )
     return new, info
 
@@ -225,6 +258,17 @@ def _frame_inputs(frame: Frame, params: Params, dtype):
     y = jnp.where(used[:, None], frame.boxes.astype(dtype), 0.0)
     scores = jnp.where(used, frame.scores.astype(dtype), 0.5)
     return used, y, scores
+
+
+def _log_clutter(y, used, params):
+    """log κ_i = log(κ + κ_rel / (w_i h_i)²) per detection [M] (w, h floored at 1 px).
+
+    With ``clutter_rel`` = 0 this is exactly log κ of SPEC §3 (κ + 0 is κ).
+    """
+    wh = jnp.maximum(y[:, 2:4], 1.0)
+    area = wh[:, 0] * wh[:, 1]
+    kappa = params.clutter_density + params.clutter_rel / area**2
+    return jnp.where(used, jnp.log(kappa), 0.0)
 
 
 def _frame_embeddings(frame: Frame, used, dtype):
@@ -264,9 +308,21 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     innov = model.innovate(mean_bar, cov_bar, params)
     log_lik, d2 = model.log_likelihood(innov, y)  # [H, M]
 
-    # 3.–5. branch, normalise, prune (births included)
+    log_clutter = _log_clutter(y, used, params)
     emb = _frame_embeddings(frame, used, dtype)
-    sel, org, z = _branch_and_prune(state, used, scores, log_lik, d2, params, config, emb)
+    app = _appearance(state, emb, params)
+
+    # Context objects compete for the detections (docs/DESIGN.md, "Other instances")
+    lam0 = ctx = None
+    if config.context > 0:
+        lam0, ctx = _context_frame(
+            state, used, y, scores, log_lik, d2, log_clutter, app, params, config
+        )
+
+    # 3.–5. branch, normalise, prune (births included)
+    sel, org, z = _branch_and_prune(
+        state, used, scores, log_lik, d2, params, config, log_clutter, app, lam0
+    )
     template = _survivor_templates(state, org, emb, params)
 
     # The survivors' Gaussians: born, updated with their detection, or predict-only.
@@ -280,7 +336,28 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     cov_upd, cov_born = _expand(org.updated, cov_bar), _expand(org.born, cov_bar)
     mean = jnp.where(born, born_mean, jnp.where(upd, upd_mean, prior_mean))
     cov = jnp.where(cov_born, born_cov, jnp.where(cov_upd, innov_p.cov_post, prior_cov))
-    return _finish(state, sel, org, mean, cov, z, params, config, template)
+    return _finish(state, sel, org, mean, cov, z, params, config, template, ctx)
+
+
+def _context_frame(state, used, y, scores, log_lik, d2, log_clutter, app, params, config):
+    """Steps 1–4, 6 and 7 of docs/DESIGN.md "Other instances": the target's message λ_i0 [M]
+    and the updated context objects."""
+    model = config.model
+    ctx_bar = ctx_lib.predict(state.context, model, params)
+    c_innov = model.innovate(ctx_bar.mean, ctx_bar.cov, params)
+    c_lik, c_d2 = model.log_likelihood(c_innov, y)
+    log_g, log_1mg = hypotheses.score_terms(scores)
+    a_ctx, b_ctx = ctx_lib.association_weights(
+        ctx_bar, c_lik, c_d2, used, log_g - log_1mg, log_clutter, params
+    )
+    a_tgt = hypotheses.detection_log_weights(
+        state.log_weight, log_lik, d2, used, scores, params.gate, log_clutter, app
+    )
+    a = jnp.concatenate([a_tgt[None, :], a_ctx], 0)
+    b = jnp.concatenate([jnp.zeros((1,), b_ctx.dtype), b_ctx])
+    lam, log_p, log_q = ctx_lib.propagate(a, b, config.context_iters)
+    new_ctx = ctx_lib.update(ctx_bar, c_innov, y, used, log_p[1:], log_q, model, params)
+    return lam[0], new_ctx
 
 
 def _expand(mask, like):
@@ -346,7 +423,7 @@ _NO_BOX = np.zeros(4)  # placeholder init box when there is none (a host array: 
 
 def _check_params(params, dets: Detections):
     if params is None:
-        return Params.default(dets.image_size)
+        return Params.default(dets.image_size, fps=dets.fps)
     if not isinstance(params, Params):
         raise TypeError(f"params must be a mhekf_jax.Params, got {type(params).__name__}")
     return params
@@ -376,12 +453,14 @@ def track(
     outputs=None,
     n_scan: int = 0,
     topk: str = "auto",
+    context: int = DEFAULT_CONTEXT,
 ) -> Track:
     """Run the MHEKF over a whole sequence in one jitted `lax.scan`.
 
     Args:
         dets: validated `Detections` (T frames, M slots).
-        params: traced `Params` (default `Params.default(dets.image_size)`); may be traced,
+        params: traced `Params` (default ``Params.default(dets.image_size, fps=dets.fps)``);
+            may be traced,
             e.g. under ``jax.vmap`` over a batched Params.
         capacity: hypothesis slots H (static).
         assoc: "pda" (default) or "paper" branching (static).
@@ -394,6 +473,10 @@ def track(
             top-k, threshold and renormalisation as usual (`mhekf_jax.core.hypotheses`).
         topk: top-k backend of the pruning (static): "auto" (default), "native" or "xla";
             all give the same result (`mhekf_jax.core.params.FilterConfig`).
+        context: K, the number of context objects (static; default 16): the other instances
+            of the query class, tracked beside the target so that a detection well explained
+            by one of them stops being evidence for the target (docs/DESIGN.md, "Other
+            instances"); their boxes are ``Track.context_box``. 0 is SPEC §3's filter exactly.
 
     Appearance: when ``dets.embeddings`` is set, each hypothesis carries a unit template and
     an updated child gets + ``params.appearance_weight`` · cos(template, ê_i) in its
@@ -420,7 +503,7 @@ def track(
     """
     if not isinstance(dets, Detections):
         raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
-    config = make_config(capacity, assoc, model, n_scan, topk)
+    config = make_config(capacity, assoc, model, n_scan, topk, context)
     params = _check_params(params, dets)
     init_box = _check_init_box(init_box)
     has_init = init_box is not None

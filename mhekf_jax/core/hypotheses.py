@@ -45,7 +45,8 @@ def child_log_weights(
         d2: [H, M] Mahalanobis² of each (parent, detection).
         used: [M] detection used (valid and above threshold).
         scores: [M] raw scores.
-        gate, log_clutter: scalars (gate on d², log κ).
+        gate: scalar gate on d²; log_clutter: log κ, a scalar or per detection [M] (the
+            effective clutter of docs/DESIGN.md "Other instances" step 5).
         assoc: "pda" or "paper" (static).
         appearance: optional [H, M] term added to every updated child's log-weight
             (λ·cos(template_k, e_i), see `appearance_scores`); None adds nothing.
@@ -67,6 +68,24 @@ def child_log_weights(
         none = jnp.where(jnp.any(used), NEG_INF, parent)
         c = jnp.concatenate([pairs, none], axis=1)
     return c.reshape(-1)
+
+
+def detection_log_weights(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance=None):
+    """[M] a_0i: logsumexp over parents of the ``"pda"`` updated children of detection i.
+
+    The target's association weight in the context-object competition (docs/DESIGN.md,
+    "Other instances" step 3); −inf for unused detections and when no parent is active.
+    """
+    log_g, log_1mg = score_terms(scores)
+    lik_ratio = log_lik - log_clutter
+    if appearance is not None:
+        lik_ratio = lik_ratio + appearance
+    ok = used[None, :] & ~(d2 > gate)
+    upd = jnp.where(ok, log_w[:, None] + (log_g - log_1mg)[None, :] + lik_ratio, NEG_INF)
+    m = jnp.max(upd, axis=0, initial=NEG_INF)
+    m_safe = jnp.where(jnp.isfinite(m), m, 0.0)
+    s = jnp.sum(jnp.exp(upd - m_safe), axis=0)
+    return jnp.where(s > 0, jnp.log(jnp.where(s > 0, s, 1.0)) + m_safe, NEG_INF)
 
 
 def unit(x, axis=-1):

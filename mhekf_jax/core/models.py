@@ -6,7 +6,9 @@ A `Model` is static configuration: the filter takes the Jacobians of ``f`` and `
 - ``f(mu, dt) -> mu'``: motion, state [n] -> state [n].
 - ``h(mu) -> y``: measurement, state [n] -> box (cx, cy, w, h) [4]. The box a hypothesis
   reports is ``h(mu)``, its covariance ``H Σ Hᵀ``.
-- ``process_noise(mu, params) -> Q`` [n, n] and ``meas_noise(params) -> R`` [4, 4].
+- ``process_noise(mu, params) -> Q`` [n, n] (at the prior mean) and
+  ``meas_noise(box, params) -> R`` [4, 4] (at the predicted box h(μ̄), so noise can scale with
+  the object: docs/DESIGN.md, "Noise that means the same at every size and frame rate").
 - ``init(y, params) -> (mu, P0)``: the birth state of a detection box y (SPEC §3 "Birth").
 
 `constant_velocity()` is the default (the SPEC's linear model, in the exact 2x2-block
@@ -39,8 +41,8 @@ class Model:
         name: short name used in reprs and files.
         f: motion function ``f(mu, dt)``.
         h: measurement function ``h(mu)`` returning a (cx, cy, w, h) box.
-        process_noise: ``Q(mu, params)``.
-        meas_noise: ``R(params)``.
+        process_noise: ``Q(mu, params)`` at the prior mean.
+        meas_noise: ``R(box, params)`` at the predicted box ``h(μ̄)``.
         init: ``(mu, P0) = init(y, params)``.
         state_dim: n, the length of the state.
         layout: how each slot's covariance is stored (a static choice):
@@ -96,7 +98,7 @@ class Model:
     def birth(self, y, params):
         """Birth state (μ, P0) of boxes y [..., 4] (SPEC §3 "Birth")."""
         if self.layout == "blocks":
-            return blocks.birth(y, params)
+            return blocks.birth(y, meas_var(params, y), vel_var(params, y))
         if y.ndim == 1:
             mu, p0 = self.init(y, params)
             return mu.astype(y.dtype), p0.astype(y.dtype)
@@ -106,8 +108,7 @@ class Model:
     def predict(self, mean, cov, params):
         """Predict every slot (SPEC §3 step 1): μ̄ = f(μ), Σ̄ = F Σ Fᵀ + Q."""
         if self.layout == "blocks":
-            accel_std, _ = blocks.stds(params)
-            return blocks.predict(mean, cov, params.dt, accel_std)
+            return blocks.predict(mean, cov, params.dt, accel_var(params, mean[..., :4]))
         q = jax.vmap(self.process_noise, in_axes=(0, None))(mean, params)
         return jax.vmap(gaussian.predict, in_axes=(0, 0, None, 0, None))(
             mean, cov, self.f, q, params.dt
@@ -120,10 +121,16 @@ class Model:
         `mhekf_jax.core.gaussian.Innovation` or `mhekf_jax.core.blocks.Innovation`.
         """
         if self.layout == "blocks":
-            _, meas_std = blocks.stds(params)
-            return blocks.innovate(mean_bar, cov_bar, meas_std**2)
-        r = self.meas_noise(params).astype(cov_bar.dtype)
-        return jax.vmap(gaussian.innovate, in_axes=(0, 0, None, None))(mean_bar, cov_bar, self.h, r)
+            return blocks.innovate(mean_bar, cov_bar, meas_var(params, mean_bar[..., :4]))
+        r = self.meas_noise_at(mean_bar, params).astype(cov_bar.dtype)
+        return jax.vmap(gaussian.innovate, in_axes=(0, 0, None, 0))(mean_bar, cov_bar, self.h, r)
+
+    def meas_noise_at(self, mean_bar, params):
+        """R at the predicted box h(μ̄) of each slot: mean_bar [..., n] → [..., 4, 4]."""
+        fn = lambda m: self.meas_noise(self.h(m), params)  # noqa: E731
+        for _ in range(mean_bar.ndim - 1):
+            fn = jax.vmap(fn)
+        return fn(mean_bar)
 
     def log_likelihood(self, innov, y):
         """log N(y_i; ŷ_k, S_k) and d²_ki for every slot k and box y_i [M, 4] → [H, M] each."""
@@ -167,35 +174,85 @@ def white_noise_accel_q(dt, sigmas):
 
     Q_j = σ_j² [[dt⁴/4, dt³/2], [dt³/2, dt²]] on (position j, velocity j) (SPEC §2).
     """
-    var = sigmas**2
+    return white_noise_accel_q_var(dt, sigmas**2)
+
+
+def white_noise_accel_q_var(dt, var):
+    """`white_noise_accel_q` from the variances σ_j² [4]."""
     q_pp = jnp.diag(var * dt**4 / 4)
     q_pv = jnp.diag(var * dt**3 / 2)
     q_vv = jnp.diag(var * dt**2)
     return jnp.block([[q_pp, q_pv], [q_pv, q_vv]])
 
 
+MIN_SIZE = 1.0  # px: box sizes are floored at this where noise scales with them (and for logs)
+
+
+def box_scale(box):
+    """Per-coordinate size (w, h, w, h) of boxes [..., 4] (cx, cy, w, h), floored at 1 px.
+
+    Horizontal quantities (cx, w) scale with the width, vertical ones (cy, h) with the height,
+    as in ByteTrack's ``KalmanFilterXYWH`` (docs/DESIGN.md, "Noise that means the same ...").
+    """
+    wh = jnp.maximum(box[..., 2:4], MIN_SIZE)
+    return jnp.concatenate([wh, wh], -1)
+
+
+def _per_coord(pos, size):
+    return jnp.stack([pos, pos, size, size])
+
+
+def _abs_rel_var(abs_std, rel, box):
+    # σ² = σ_abs² + (ρ·s)²: with ρ = 0 exactly σ_abs² (x + 0 is x in floating point)
+    return abs_std**2 + (rel * box_scale(box)) ** 2
+
+
+def accel_var(params, box):
+    """σ_a,j² per coordinate [..., 4] for boxes [..., 4] (the prior mean's box)."""
+    return _abs_rel_var(
+        _per_coord(params.accel_std_pos, params.accel_std_size),
+        _per_coord(params.accel_rel_pos, params.accel_rel_size),
+        box,
+    )
+
+
+def meas_var(params, box):
+    """σ_r,j² per coordinate [..., 4] at boxes [..., 4] (the predicted box)."""
+    return _abs_rel_var(
+        _per_coord(params.meas_std_pos, params.meas_std_size),
+        _per_coord(params.meas_rel_pos, params.meas_rel_size),
+        box,
+    )
+
+
+def vel_var(params, box):
+    """Birth velocity variance per coordinate [..., 4] at detection boxes [..., 4]."""
+    v = jnp.stack([params.init_vel_std] * 4)
+    r = jnp.stack([params.init_vel_rel] * 4)
+    return _abs_rel_var(v, r, box)
+
+
+def _cv_f(mu, dt):
+    # F = [[I4, dt I4], [0, I4]]
+    return jnp.concatenate([mu[:4] + dt * mu[4:], mu[4:]])
+
+
+def _cv_h(mu):
+    return mu[:4]
+
+
 def _cv_q(mu, params):
-    del mu
-    s = jnp.stack(
-        [params.accel_std_pos, params.accel_std_pos, params.accel_std_size, params.accel_std_size]
-    )
-    return white_noise_accel_q(params.dt, s)
+    return white_noise_accel_q_var(params.dt, accel_var(params, mu[:4]))
 
 
-def _cv_r(params):
-    s = jnp.stack(
-        [params.meas_std_pos, params.meas_std_pos, params.meas_std_size, params.meas_std_size]
-    )
-    return jnp.diag(s**2)
+def _cv_r(box, params):
+    return jnp.diag(meas_var(params, box))
 
 
 def _cv_init(y, params):
     mu = jnp.concatenate([y, jnp.zeros_like(y)])
-    s = jnp.stack(
-        [params.meas_std_pos, params.meas_std_pos, params.meas_std_size, params.meas_std_size]
-        + [params.init_vel_std] * 4
-    )
-    return mu.astype(y.dtype), jnp.diag(s**2).astype(y.dtype)
+    var = jnp.concatenate([meas_var(params, y), vel_var(params, y)])
+    return mu.astype(y.dtype), jnp.diag(var).astype(y.dtype)
 
 
 @functools.cache
@@ -215,12 +272,14 @@ def constant_velocity(separable: bool = True) -> Model:
     return Model(name, _cv_f, _cv_h, _cv_q, _cv_r, _cv_init, 8, "blocks" if separable else "dense")
 
 
-def linear_matrices(params) -> dict:
+def linear_matrices(params, box=None) -> dict:
     """The constant-velocity model's F, Q, H, R and birth covariance P0 as arrays (SPEC §2).
 
     The same functions the filter uses (`white_noise_accel_q`, the model's R and birth), for
     code that runs the model outside JAX, such as the SORT baseline
     (`mhekf_jax.eval.baselines`). ``params`` must be unbatched; the arrays have its dtype.
+    Noise that scales with the box (the ``*_rel`` fields) is evaluated at ``box`` (cx, cy,
+    w, h); the default, None, is a box of 1 px (so only the absolute parts are meaningful).
 
     Example:
         >>> import mhekf_jax as mk
@@ -228,17 +287,16 @@ def linear_matrices(params) -> dict:
         >>> m["F"].shape, m["Q"].shape, m["H"].shape, m["R"].shape, m["P0"].shape
         ((8, 8), (8, 8), (4, 8), (4, 4), (8, 8))
     """
-    zero = jnp.zeros(8, jnp.result_type(params.dt))
+    dtype = jnp.result_type(params.dt)
+    zero = jnp.zeros(8, dtype)
+    at = zero.at[:4].set(jnp.zeros(4) if box is None else jnp.asarray(box, dtype))
     return {
         "F": jax.jacfwd(_cv_f)(zero, params.dt),
-        "Q": _cv_q(zero, params),
+        "Q": _cv_q(at, params),
         "H": jax.jacfwd(_cv_h)(zero),
-        "R": _cv_r(params),
-        "P0": _cv_init(zero[:4], params)[1],
+        "R": _cv_r(at[:4], params),
+        "P0": _cv_init(at[:4], params)[1],
     }
-
-
-_MIN_SIZE = 1.0  # px: sizes below this are floored before taking logs at birth
 
 
 def _ls_h(mu):
@@ -246,27 +304,19 @@ def _ls_h(mu):
 
 
 def _ls_q(mu, params):
-    # accel_std_size is in px / frame²; divide by the current size for log units.
-    size = jnp.maximum(jnp.exp(mu[2:4]), _MIN_SIZE)
-    s = jnp.concatenate(
-        [jnp.stack([params.accel_std_pos, params.accel_std_pos]), params.accel_std_size / size]
-    )
-    return white_noise_accel_q(params.dt, s)
+    # the size variances are in px²; divide by the current size² for log units.
+    box = _ls_h(mu)
+    size = jnp.maximum(box[2:4], MIN_SIZE)
+    var = accel_var(params, box)
+    return white_noise_accel_q_var(params.dt, jnp.concatenate([var[:2], var[2:] / size**2]))
 
 
 def _ls_init(y, params):
-    size = jnp.maximum(y[2:4], _MIN_SIZE)
+    size = jnp.maximum(y[2:4], MIN_SIZE)
     mu = jnp.concatenate([y[:2], jnp.log(size), jnp.zeros(4, y.dtype)])
-    pos = jnp.stack([params.meas_std_pos, params.meas_std_pos])
-    s = jnp.concatenate(
-        [
-            pos,
-            params.meas_std_size / size,
-            jnp.stack([params.init_vel_std] * 2),
-            params.init_vel_std / size,
-        ]
-    )
-    return mu.astype(y.dtype), jnp.diag(s**2).astype(y.dtype)
+    meas, vel = meas_var(params, y), vel_var(params, y)
+    var = jnp.concatenate([meas[:2], meas[2:] / size**2, vel[:2], vel[2:] / size**2])
+    return mu.astype(y.dtype), jnp.diag(var).astype(y.dtype)
 
 
 @functools.cache
@@ -275,8 +325,8 @@ def log_size() -> Model:
 
     Motion is constant velocity in that state; the measurement
     h(μ) = (cx, cy, exp(log w), exp(log h)) is nonlinear, so boxes keep a positive size and
-    the filter's H = ∂h/∂μ varies with the state. Size noise is converted to log units by the
-    current size (first order).
+    the filter's H = ∂h/∂μ varies with the state. Size noise (px) is converted to log units
+    by the current size (first order); R is that of `constant_velocity` at the predicted box.
 
     Example:
         >>> m = log_size()

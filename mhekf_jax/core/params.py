@@ -9,9 +9,12 @@ A batched `Params` has a leading axis on every leaf.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
+import json
 import math
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -40,6 +43,22 @@ class Params(NamedTuple):
             the log-weight of an updated child (0 = off, the default; only used when the
             detections carry embeddings, see `mhekf_jax.appearance`).
         template_rate: ρ of the template update normalise((1 − ρ)·template + ρ·ê_i).
+        meas_rel_pos, meas_rel_size: measurement noise std per unit of box size (cx and w by
+            the width, cy and h by the height), added in variance to the absolute parts:
+            σ² = meas_std² + (meas_rel · size)² at the predicted box (docs/DESIGN.md, "Noise
+            that means the same at every size and frame rate"). 0 = SPEC §2.
+        accel_rel_pos, accel_rel_size: the same for the acceleration noise (box sizes per
+            time unit², at the prior mean's box).
+        init_vel_rel: the same for the birth velocity std (box sizes per time unit).
+        clutter_rel: scale-free clutter: the density at detection i is
+            κ_i = clutter_density + clutter_rel / (w_i · h_i)² (w, h of the detection, floored
+            at 1 px); 0 = SPEC §3.
+        detect_prob: P_D of a context object (issue 14; docs/DESIGN.md, "Other instances").
+        context_survival: P_S, a context object's existence is multiplied by it every frame.
+        context_birth: existence probability of a newborn context object.
+        context_birth_threshold: a detection starts a context object when the probability
+            that it is no object's, q_i, is at least this (and a context slot is free).
+        context_death: a context object whose existence falls below this is deleted.
 
     Example:
         >>> p = Params.default((640, 480)).replace(meas_std_pos=4.0)
@@ -61,38 +80,58 @@ class Params(NamedTuple):
     max_misses: Any
     appearance_weight: Any
     template_rate: Any
+    meas_rel_pos: Any
+    meas_rel_size: Any
+    accel_rel_pos: Any
+    accel_rel_size: Any
+    init_vel_rel: Any
+    clutter_rel: Any
+    detect_prob: Any
+    context_survival: Any
+    context_birth: Any
+    context_birth_threshold: Any
+    context_death: Any
 
     @classmethod
-    def default(cls, image_size=(640, 480), dtype=None) -> Params:
-        """Defaults scaled to the image diagonal D (D = 800 px for 640 x 480).
+    def default(cls, image_size=(640, 480), dtype=None, fps: float | None = None) -> Params:
+        """The calibrated defaults: box-relative noise, seconds, context-object rules.
+
+        The values come from ``benchmarks/calibrate_defaults.py`` (a search on a fixed
+        training set of real and synthetic sequences, validated on others; the numbers and
+        the command are in ``benchmarks/results/calibrate_defaults.md``), stored in
+        ``mhekf_jax/core/default_params.json``. Noise is relative to the box size and time is
+        in seconds: ``dt = 1 / fps`` (``fps`` default 30; `mhekf_jax.track` passes
+        ``Detections.fps`` when it makes the defaults itself). The image size only bounds
+        nothing here; it is kept so the absolute fallbacks scale like `spec_default`.
+        dtype defaults to JAX's default float (float32 unless x64 is on).
+
+        Example:
+            >>> p = Params.default((640, 480), fps=25.0)
+            >>> round(float(p.dt), 6)
+            0.04
+        """
+        _check_size(image_size)
+        fps = 30.0 if fps is None else float(fps)
+        if not (math.isfinite(fps) and fps > 0):
+            raise ValueError(f"field 'fps' must be positive, got {fps!r}")
+        values = {**spec_values(image_size), **_calibrated(), "dt": 1.0 / fps}
+        return cls.from_dict(values, dtype=dtype)
+
+    @classmethod
+    def spec_default(cls, image_size=(640, 480), dtype=None) -> Params:
+        """The SPEC §5 filter in absolute pixels and frames (the defaults before issue 14).
 
         accel_std_pos = D/400, accel_std_size = D/800, meas_std_pos = D/100,
-        meas_std_size = D/50, init_vel_std = D/100, score_threshold = 0.3 (the paper's),
-        clutter_density = 1/(W·H)², gate = inf, max_hypotheses = inf, prune_threshold = 1e-4,
-        max_misses = inf, appearance_weight = 0 (off), template_rate = 0.1. dtype defaults to
-        JAX's default float (float32 unless x64 is on).
+        meas_std_size = D/50, init_vel_std = D/100 (D the image diagonal, 800 px for
+        640 x 480), dt = 1 frame, score_threshold = 0.3 (the paper's), clutter_density =
+        1/(W·H)², gate = inf, max_hypotheses = inf, prune_threshold = 1e-4, max_misses = inf,
+        appearance off, every relative field 0. With ``context=0`` this is exactly SPEC §3.
+
+        Example:
+            >>> float(Params.spec_default((640, 480)).meas_std_pos)
+            8.0
         """
-        w, h = (float(v) for v in image_size)
-        if not (w > 0 and h > 0):
-            raise ValueError(f"field 'image_size' must be positive, got {image_size!r}")
-        d = math.hypot(w, h)
-        values = dict(
-            dt=1.0,
-            accel_std_pos=d / 400,
-            accel_std_size=d / 800,
-            meas_std_pos=d / 100,
-            meas_std_size=d / 50,
-            init_vel_std=d / 100,
-            score_threshold=0.3,
-            clutter_density=1.0 / (w * h) ** 2,
-            gate=math.inf,
-            max_hypotheses=math.inf,
-            prune_threshold=1e-4,
-            max_misses=math.inf,
-            appearance_weight=0.0,
-            template_rate=0.1,
-        )
-        return cls.from_dict(values, dtype=dtype)
+        return cls.from_dict(spec_values(image_size), dtype=dtype)
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], dtype=None) -> Params:
@@ -133,8 +172,66 @@ class Params(NamedTuple):
         return jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))), self)
 
 
-# Fields added after the first release: absent from older saved settings, filled in on load.
-_OPTIONAL_DEFAULTS = {"appearance_weight": 0.0, "template_rate": 0.1}
+# Fields added after the first release: absent from older saved settings, filled in on load
+# with the values that give the filter of that release (relative noise and clutter off; the
+# context rules only matter with context objects, `FilterConfig.context` > 0).
+_OPTIONAL_DEFAULTS = {
+    "appearance_weight": 0.0,
+    "template_rate": 0.1,
+    "meas_rel_pos": 0.0,
+    "meas_rel_size": 0.0,
+    "accel_rel_pos": 0.0,
+    "accel_rel_size": 0.0,
+    "init_vel_rel": 0.0,
+    "clutter_rel": 0.0,
+    "detect_prob": 0.9,
+    "context_survival": 0.95,
+    "context_birth": 0.5,
+    "context_birth_threshold": 0.5,
+    "context_death": 0.05,
+}
+
+DEFAULTS_FILE = Path(__file__).with_name("default_params.json")
+
+
+def _check_size(image_size):
+    w, h = (float(v) for v in image_size)
+    if not (w > 0 and h > 0):
+        raise ValueError(f"field 'image_size' must be positive, got {image_size!r}")
+    return w, h
+
+
+def spec_values(image_size=(640, 480)) -> dict[str, float]:
+    """The SPEC §5 default values as plain floats (see `Params.spec_default`)."""
+    w, h = _check_size(image_size)
+    d = math.hypot(w, h)
+    return {
+        **_OPTIONAL_DEFAULTS,
+        "dt": 1.0,
+        "accel_std_pos": d / 400,
+        "accel_std_size": d / 800,
+        "meas_std_pos": d / 100,
+        "meas_std_size": d / 50,
+        "init_vel_std": d / 100,
+        "score_threshold": 0.3,
+        "clutter_density": 1.0 / (w * h) ** 2,
+        "gate": math.inf,
+        "max_hypotheses": math.inf,
+        "prune_threshold": 1e-4,
+        "max_misses": math.inf,
+    }
+
+
+@functools.cache
+def _calibrated() -> dict[str, float]:
+    """The calibrated values of `Params.default` (``default_params.json``, written by
+    ``benchmarks/calibrate_defaults.py``); read once."""
+    data = json.loads(DEFAULTS_FILE.read_text())
+    values = {k: float(v) for k, v in data["values"].items()}
+    unknown = set(values) - set(Params._fields)
+    if unknown:
+        raise ValueError(f"{DEFAULTS_FILE}: unknown Params field(s) {sorted(unknown)}")
+    return values
 
 
 def grid_params(base: Params, grid: Mapping[str, Sequence[float]]) -> tuple[Params, list[dict]]:
@@ -190,6 +287,10 @@ class FilterConfig:
             (default, from ``MHEKF_TOPK`` in `mhekf_jax.settings`), which becomes
             ``"native"`` where the kernel is installed and ``"xla"`` elsewhere. Both give the
             same result bit for bit.
+        context: K, the number of context objects (other instances of the query class that
+            compete with the target for the detections; docs/DESIGN.md, "Other instances").
+            0 (this dataclass's default) is the filter of SPEC §3 exactly.
+        context_iters: iterations of the belief propagation among them (default 10).
 
     Example:
         >>> FilterConfig(16, topk="xla").topk
@@ -201,6 +302,8 @@ class FilterConfig:
     model: Any = None
     n_scan: int = 0
     topk: str = "auto"
+    context: int = 0
+    context_iters: int = 10
 
     def __post_init__(self):
         if not isinstance(self.capacity, int | np.integer) or self.capacity < 1:
@@ -213,6 +316,11 @@ class FilterConfig:
             or self.n_scan < 0
         ):
             raise ValueError(f"n_scan must be a non-negative integer, got {self.n_scan!r}")
+        for name in ("context", "context_iters"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+            object.__setattr__(self, name, int(v))
         from mhekf_jax.core.models import get_model
 
         object.__setattr__(self, "model", get_model(self.model))

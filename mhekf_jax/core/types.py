@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from jaxtyping import Array, Bool, Float, Int
 
@@ -32,6 +32,7 @@ class FilterState(NamedTuple):
     misses: Int[Array, " H"]  # consecutive predict-only frames (SPEC §7)
     ancestors: Int[Array, "H N"] | None = None  # N-scan history, newest first
     template: Float[Array, "H D"] | None = None  # appearance templates (unit norm or zero)
+    context: Any = None  # `mhekf_jax.core.context.ContextState` of K > 0 context objects
 
 
 class Frame(NamedTuple):
@@ -61,6 +62,9 @@ class Track(NamedTuple):
         det_index: [T, H] detection slot the survivor was updated with (-1: predict-only).
         log_evidence: [T] Z_t, log normaliser of the frame's children (0 on birth/init frames
             and frames with no track); its sum is the sequence's log evidence.
+        context_box: [T, K, 4] boxes of the K context objects (the other instances; NaN for
+            empty slots), None without context objects (docs/DESIGN.md, "Other instances").
+        context_exist: [T, K] their existence probabilities (0 for empty slots), or None.
     """
 
     map_box: Float[Array, "T 4"]
@@ -73,3 +77,5 @@ class Track(NamedTuple):
     parent: Int[Array, "T H"]
     det_index: Int[Array, "T H"]
     log_evidence: Float[Array, " T"]
+    context_box: Float[Array, "T K 4"] | None = None
+    context_exist: Float[Array, "T K"] | None = None

@@ -1,0 +1,202 @@
+"""Context objects: the other instances of the query class, and the target's competition with them.
+
+docs/DESIGN.md, "Other instances: context objects", is the specification of this module; its
+step numbers are cited below. K context objects live in fixed slots (a slot index is a stable
+identity), each one Gaussian in the model's covariance layout with an existence probability.
+Per frame the target (object 0, through its hypotheses' association weights) and the context
+objects share the detections under mutual exclusion, approximated by loopy belief propagation
+(Williams & Lau 2014; Meyer et al. 2018); the target receives one log-message per detection,
+λ_i0, which the filter adds to the log-weight of its children updated with detection i.
+
+Knows log-weights, Gaussians through the `Model` interface, and slots; nothing of files.
+
+Example:
+    >>> import jax.numpy as jnp
+    >>> a = jnp.array([[0.0], [2.0]])  # two objects, one detection
+    >>> lam, log_p, log_q = propagate(a, jnp.array([0.0, -1.0]), iters=5)
+    >>> bool(lam[0, 0] < 0)  # object 1 explains part of the detection, so object 0 gets less
+    True
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+NEG_INF = -jnp.inf
+_P_MAX = 1 - 1e-6  # P_D and r are clipped below 1, so log(1 − r P_D) stays finite
+
+
+class ContextState(NamedTuple):
+    """K context objects: mean [K, n], cov in the model layout, log existence [K] (−inf: empty)."""
+
+    mean: Float[Array, "K n"]
+    cov: Float[Array, "K n n"] | Float[Array, "K 4 3"]
+    log_exist: Float[Array, " K"]
+
+
+def empty(model, num: int, dtype) -> ContextState:
+    """K empty slots: placeholder mean 0, covariance I, log r = −∞."""
+    mean, cov = model.empty(num, dtype)
+    return ContextState(mean, cov, jnp.full((num,), NEG_INF, dtype))
+
+
+def _lse(x, axis):
+    """logsumexp along ``axis``; −∞ (not NaN, with finite gradients) when every entry is −∞."""
+    m = jax.lax.stop_gradient(jnp.max(x, axis=axis, keepdims=True))
+    m = jnp.where(jnp.isfinite(m), m, 0.0)
+    s = jnp.sum(jnp.exp(x - m), axis=axis, keepdims=True)
+    pos = s > 0
+    out = jnp.where(pos, jnp.log(jnp.where(pos, s, 1.0)) + m, NEG_INF)
+    return jnp.squeeze(out, axis)
+
+
+def loo_lse(x, axis):
+    """Leave-one-out logsumexp: entry i is the logsumexp of every other entry along ``axis``.
+
+    Exclusive prefix and suffix sums of exp(x − max) (no subtraction, so no cancellation);
+    −∞ where every other entry is −∞ (or underflows below the largest by ≈ 87 in float32).
+
+    Example:
+        >>> import numpy as np
+        >>> np.round(np.exp(loo_lse(jnp.log(jnp.array([1.0, 2.0, 3.0])), 0)), 5).tolist()
+        [5.0, 4.0, 3.0]
+    """
+    x = jnp.moveaxis(x, axis, -1)
+    m = jax.lax.stop_gradient(jnp.max(x, axis=-1, keepdims=True))
+    m = jnp.where(jnp.isfinite(m), m, 0.0)
+    e = jnp.exp(x - m)
+    zero = jnp.zeros_like(e[..., :1])
+    pre = jnp.concatenate([zero, jnp.cumsum(e, -1)[..., :-1]], -1)
+    suf = jnp.concatenate([jnp.cumsum(e[..., ::-1], -1)[..., ::-1][..., 1:], zero], -1)
+    s = pre + suf
+    pos = s > 0
+    out = jnp.where(pos, jnp.log(jnp.where(pos, s, 1.0)) + m, NEG_INF)
+    return jnp.moveaxis(out, -1, axis)
+
+
+def propagate(a, b, iters: int):
+    """Loopy belief propagation for the association marginals (DESIGN "Other instances" step 4).
+
+    Args:
+        a: [J, M] log association weights of object j and detection i (ratios to clutter).
+        b: [J] log weight of object j taking no detection (finite).
+        iters: N, the number of iterations (static).
+
+    Returns:
+        ``(lam, log_p, log_q)``: the measurement-to-object log-messages λ [J, M] (the filter
+        uses row 0, the target's), the objects' log marginals [J, M + 1] (detections, then the
+        missed state last), and log q [M], the log probability that detection i is no object's.
+    """
+    num_j, num_m = a.shape
+    lam0 = jnp.zeros_like(a)
+    if num_m == 0:
+        log_p = jnp.zeros((num_j, 1), a.dtype)
+        return lam0, log_p, jnp.zeros((0,), a.dtype)
+    b_col = b[:, None]
+
+    def messages(lam):
+        nu = a - jnp.logaddexp(b_col, loo_lse(a + lam, 1))  # object → measurement
+        lam = -jnp.logaddexp(0.0, loo_lse(nu, 0))  # measurement → object
+        return nu, lam
+
+    def body(_, carry):
+        return messages(carry[1])
+
+    nu, lam = jax.lax.fori_loop(0, iters, body, (jnp.full_like(a, NEG_INF), lam0))
+    x = a + lam
+    total = jnp.logaddexp(b, _lse(x, 1))[:, None]
+    log_p = jnp.concatenate([x - total, b_col - total], 1)
+    log_q = -jnp.logaddexp(0.0, _lse(nu, 0))
+    return lam, log_p, log_q
+
+
+def association_weights(ctx: ContextState, log_lik, d2, used, log_odds, log_clutter, params):
+    """a_ji and b_j of the context objects (DESIGN "Other instances" step 3).
+
+    Args:
+        ctx: the *predicted* context objects (log existence r̄ already times P_S).
+        log_lik, d2: [K, M] log N_ji and d²_ji.
+        used: [M]; log_odds: [M] o_i = log γ_i − log(1 − γ_i); log_clutter: [M] log κ_i.
+    """
+    p_d = jnp.clip(params.detect_prob, 0.0, _P_MAX)
+    r = jnp.minimum(jnp.exp(ctx.log_exist), _P_MAX)
+    ok = used[None, :] & ~(d2 > params.gate) & jnp.isfinite(ctx.log_exist)[:, None]
+    a = ctx.log_exist[:, None] + jnp.log(p_d) + log_odds + log_lik - log_clutter
+    return jnp.where(ok, a, NEG_INF), jnp.log1p(-r * p_d)
+
+
+def predict(ctx: ContextState, model, params):
+    """Step 1: predict every slot with the model; log r̄ = log P_S + log r."""
+    mean, cov = model.predict(ctx.mean, ctx.cov, params)
+    log_r = jnp.where(
+        jnp.isfinite(ctx.log_exist), ctx.log_exist + jnp.log(params.context_survival), NEG_INF
+    )
+    return ContextState(mean, cov, log_r)
+
+
+def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params):
+    """Steps 6 and 7: each object's hard update, existence, deletion, then births.
+
+    Args:
+        ctx_bar: predicted objects; innov: their innovation (leading axis K).
+        y: [M, 4] detection boxes (zeros where unused); used: [M].
+        log_p: [K, M + 1] context marginals (missed last); log_q: [M].
+    """
+    num_k = ctx_bar.log_exist.shape[0]
+    num_m = y.shape[0]
+    dtype = ctx_bar.mean.dtype
+    alive = jnp.isfinite(ctx_bar.log_exist)
+    empty_mean, empty_cov = model.empty(num_k, dtype)
+
+    # 6. hard update with the most probable association (first among ties, missed last)
+    choice = jnp.argmax(log_p, axis=1)
+    takes = alive & (choice < num_m)
+    if num_m > 0:
+        y_sel = y[jnp.clip(choice, 0, num_m - 1)]
+    else:
+        y_sel = jnp.zeros((num_k, 4), dtype)
+    upd_mean = model.update_mean(ctx_bar.mean, innov, y_sel)
+    mean = jnp.where(takes[:, None], upd_mean, ctx_bar.mean)
+    cov = jnp.where(_expand(takes, ctx_bar.cov), innov.cov_post, ctx_bar.cov)
+    # JIPDA existence: r = (1 − p∅) + p∅ · r̄ (1 − P_D) / (1 − r̄ P_D)
+    p_d = jnp.clip(params.detect_prob, 0.0, _P_MAX)
+    r_bar = jnp.minimum(jnp.exp(ctx_bar.log_exist), _P_MAX)
+    p_miss = jnp.exp(log_p[:, -1])
+    r = (1 - p_miss) + p_miss * r_bar * (1 - p_d) / (1 - r_bar * p_d)
+    keep = alive & (r >= params.context_death)
+    log_r = jnp.where(keep, jnp.log(jnp.where(keep, r, 1.0)), NEG_INF)
+
+    # 7. births: the n-th best unexplained detection fills the n-th free slot
+    if num_m > 0:
+        free = ~keep
+        cand = used & (log_q >= jnp.log(params.context_birth_threshold))
+        key = jnp.where(cand, log_q, NEG_INF)
+        order = jnp.argsort(-key, stable=True)
+        n_cand = jnp.sum(cand)
+        rank = jnp.cumsum(free) - 1
+        born = free & (rank < n_cand)
+        y_born = y[order[jnp.clip(rank, 0, num_m - 1)]]
+        born_mean, born_cov = model.birth(y_born, params)
+        mean = jnp.where(born[:, None], born_mean, mean)
+        cov = jnp.where(_expand(born, cov), born_cov, cov)
+        log_r = jnp.where(born, jnp.log(params.context_birth).astype(dtype), log_r)
+        keep = keep | born
+    mean = jnp.where(keep[:, None], mean, empty_mean)
+    cov = jnp.where(_expand(keep, cov), cov, empty_cov)
+    return ContextState(mean, cov, log_r)
+
+
+def outputs(ctx: ContextState, model):
+    """Step 8: boxes h(μ_j) [K, 4] (NaN for empty slots) and existence r_j [K] (0 if empty)."""
+    boxes, _ = model.observe(ctx.mean, ctx.cov)
+    alive = jnp.isfinite(ctx.log_exist)
+    nan = jnp.asarray(jnp.nan, boxes.dtype)
+    return jnp.where(alive[:, None], boxes, nan), jnp.where(alive, jnp.exp(ctx.log_exist), 0.0)
+
+
+def _expand(mask, like):
+    return mask.reshape((-1,) + (1,) * (like.ndim - 1))
