@@ -43,6 +43,9 @@ Conventions fixed by the project where SPEC.md is silent (all of them are implem
   per coordinate j = (cx, cy, w, h) the box size s_j = (w, h, w, h), floored at 1 px, and the
   variance σ_abs,j² + (ρ_j·s_j)²: R at the predicted box h(μ̄), Q at the prior mean's box,
   birth at the detection's box. With every ρ = 0 the matrices are exactly those of SPEC §2.
+- Scale-free clutter (``clutter_rel``, defined by the `Params` docstring): the clutter density
+  at detection i is κ_i = clutter_density + clutter_rel / (w_i · h_i)², w and h floored at
+  1 px; with clutter_rel = 0 it is κ of SPEC §3.
 - Context objects (``context`` = K > 0, off by default; docs/DESIGN.md, "Other instances:
   context objects"): K other instances of the query class, each one Gaussian with an
   existence probability r_j, compete with the target for the detections through loopy belief
@@ -56,7 +59,7 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -194,6 +197,7 @@ _EXTRA_DEFAULTS = {
     "accel_rel_pos": 0.0,  # ρ of the cx, cy acceleration noise
     "accel_rel_size": 0.0,  # ρ of the w, h acceleration noise
     "init_vel_rel": 0.0,  # ρ of the birth velocity std
+    "clutter_rel": 0.0,  # scale-free clutter: κ_i = κ + clutter_rel / (w_i h_i)²
     "detect_prob": 0.9,  # P_D of a context object
     "context_survival": 0.95,  # P_S of a context object
     "context_birth": 0.5,  # existence r of a newborn context object
@@ -202,11 +206,27 @@ _EXTRA_DEFAULTS = {
 }
 
 
-def _params_dict(params: Params) -> dict[str, float]:
-    """Every `Params` field as a float, plus the defaults of fields it does not have yet."""
-    p = {name: float(getattr(params, name)) for name in Params._fields}
+def _default_params(dets: Detections) -> Params:
+    """``Params.default`` for these detections: their image size and, where `Params.default`
+    takes one (DESIGN, issue 14: dt = 1/fps), their frame rate."""
+    if "fps" in inspect.signature(Params.default).parameters:
+        return Params.default(dets.image_size, fps=dets.fps)
+    return Params.default(dets.image_size)
+
+
+def _params_dict(params) -> dict[str, float]:
+    """Every parameter as a float: the fields of a `Params` (or the items of a mapping), plus
+    the defaults of `_EXTRA_DEFAULTS` for those it does not have (yet)."""
+    if isinstance(params, Mapping):
+        values = dict(params)
+    else:
+        values = {name: getattr(params, name) for name in params._fields}
+    p = {name: float(v) for name, v in values.items()}
     for name, default in _EXTRA_DEFAULTS.items():
         p.setdefault(name, float(default))
+    missing = set(Params._fields) - set(p)
+    if missing:
+        raise ValueError(f"missing Params field(s) {sorted(missing)}")
     return p
 
 
@@ -375,6 +395,7 @@ class _Used(NamedTuple):
     log_gamma: float
     log_1m_gamma: float
     e: np.ndarray | None = None  # unit embedding ê_i (None: no embeddings)
+    log_kappa: float = 0.0  # log κ_i, the clutter density at this detection
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -404,19 +425,31 @@ def _logsumexp(c: Sequence[float]) -> float:
     return float(m + np.log(np.sum(np.exp(c - m))))
 
 
-def _used_detections(boxes, scores, valid, score_threshold: float, emb=None) -> list[_Used]:
+def _clutter_density(box: np.ndarray, p: dict[str, float]) -> float:
+    """κ_i = clutter_density + clutter_rel / (w_i · h_i)², w and h floored at 1 px.
+
+    ``clutter_rel`` is the "scale-free clutter" of `Params` (its docstring is the definition;
+    docs/DESIGN.md does not describe it yet). With clutter_rel = 0, κ_i = κ of SPEC §3.
+    """
+    w, h = max(float(box[2]), 1.0), max(float(box[3]), 1.0)
+    return p["clutter_density"] + p["clutter_rel"] / (w * h) ** 2
+
+
+def _used_detections(boxes, scores, valid, p: dict[str, float], emb=None) -> list[_Used]:
     """Used detections of one frame, in slot order (SPEC §1; padding never looked at)."""
     used = []
     for i in range(len(scores)):
-        if valid[i] and scores[i] >= score_threshold:
+        if valid[i] and scores[i] >= p["score_threshold"]:
             gamma = float(np.clip(scores[i], _GAMMA_EPS, 1 - _GAMMA_EPS))
+            y = np.asarray(boxes[i], np.float64)
             used.append(
                 _Used(
                     i,
-                    np.asarray(boxes[i], np.float64),
+                    y,
                     float(np.log(gamma)),
                     float(np.log1p(-gamma)),
                     None if emb is None else _unit(np.asarray(emb[i], np.float64)),
+                    float(np.log(_clutter_density(y, p))),
                 )
             )
     return used
@@ -438,7 +471,6 @@ def _branch(
 
     Returns the children (un-normalised log-weights) in flat order.
     """
-    log_kappa = np.log(p["clutter_density"])
     children: list[_Child] = []
     for k in range(len(slots.log_weight)):  # parents in slot order, best first
         l_k = slots.log_weight[k]
@@ -455,7 +487,7 @@ def _branch(
         tmpl = slots.template[k] if slots.template.shape[1] else None
         for det in used:  # detection slots 0..M−1; unused/padding slots have no children
             mean_i, d2, log_n = update(mean_bar, inn, det.y)
-            L = log_n - log_kappa  # L_ki = log N_ki − log κ
+            L = log_n - det.log_kappa  # L_ki = log N_ki − log κ
             tmpl_i = None
             if tmpl is not None:  # appearance: + λ·cos(T_k, ê_i); T ← normalise((1−ρ)T + ρê)
                 L = L + p["appearance_weight"] * float(tmpl @ det.e)
@@ -622,7 +654,6 @@ def _target_association(slots: _Slots, used: list[_Used], lin, p: dict[str, floa
 
     Returns detection slot -> a_0i.
     """
-    log_kappa = np.log(p["clutter_density"])
     terms: dict[int, list[float]] = {det.slot: [] for det in used}
     for k in range(len(slots.log_weight)):
         l_k = slots.log_weight[k]
@@ -634,7 +665,7 @@ def _target_association(slots: _Slots, used: list[_Used], lin, p: dict[str, floa
             _, d2, log_n = update(mean_bar, inn, det.y)
             if d2 > p["gate"]:
                 continue  # a gated-out child is not in the sum
-            L = log_n - log_kappa
+            L = log_n - det.log_kappa
             if tmpl is not None:  # A_ki, the appearance term
                 L = L + p["appearance_weight"] * float(tmpl @ det.e)
             terms[det.slot].append(l_k + det.log_gamma - det.log_1m_gamma + L)
@@ -653,8 +684,9 @@ def _association_weights(
     - target: a_0i from `_target_association`, b_0 = 0;
     - context object j: a_ji = log r̄_j + log P_D + o_i + log N_ji − log κ where
       d²_ji ≤ gate, else −∞; b_j = log(1 − r̄_j · P_D); an empty slot has a_ji = −∞, b_j = 0.
+
+    κ is the detection's κ_i (`_clutter_density`), as in the target's L_ki.
     """
-    log_kappa = np.log(p["clutter_density"])
     num_objects = 1 + len(objects)
     a = np.full((num_objects, len(used)), -np.inf)
     b = np.zeros(num_objects)
@@ -669,7 +701,8 @@ def _association_weights(
         for u, det in enumerate(used):
             _, d2, log_n = obj.updated[det.slot]
             if d2 <= p["gate"]:
-                a[j, u] = log_r_pd + (det.log_gamma - det.log_1m_gamma) + log_n - log_kappa
+                o_i = det.log_gamma - det.log_1m_gamma
+                a[j, u] = log_r_pd + o_i + log_n - det.log_kappa
         b[j] = np.log1p(-obj.r_bar * p["detect_prob"])  # log(1 − r̄_j P_D)
     return a, b
 
@@ -784,12 +817,16 @@ def _context_births(ctx: _Context, used: list[_Used], log_q: np.ndarray, lin, p)
     lower detection slot first among ties. Free slots in increasing slot order; the n-th
     candidate fills the n-th free slot while both exist. A newborn has the model's birth state
     of y_i and r = context_birth.
+
+    Both the threshold and the ranking compare log q_i, never exp(log q_i): a detection that
+    no object claims has q_i = 1 − ε with ε far below float64's resolution at 1 (often
+    1e−20 … 1e−300), so in linear space they would all be 1.0 and tie, although their q_i
+    (and log q_i) differ. Only exactly equal log q_i (for example −0, no edge at all) are ties.
     """
-    q = np.exp(log_q)
-    candidates = [
-        (float(q[u]), det) for u, det in enumerate(used) if q[u] >= p["context_birth_threshold"]
-    ]
-    candidates.sort(key=lambda c: (-c[0], c[1].slot))
+    thr = p["context_birth_threshold"]
+    log_thr = np.log(thr) if thr > 0 else -np.inf
+    candidates = [(float(log_q[u]), det) for u, det in enumerate(used) if log_q[u] >= log_thr]
+    candidates.sort(key=lambda c: (-c[0], c[1].slot))  # q descending, then lower slot
     free = [j for j in range(len(ctx.exist)) if ctx.exist[j] == 0.0]
     for j, (_, det) in zip(free, candidates, strict=False):
         ctx.mean[j], ctx.cov[j] = lin.birth(det.y)
@@ -869,7 +906,7 @@ def _frame_outputs(slots: _Slots, parent, det_index, log_evidence: float, lin) -
 
 def track(
     dets: Detections,
-    params: Params | None = None,
+    params: Params | Mapping[str, float] | None = None,
     *,
     capacity: int = 64,
     assoc: str = "pda",
@@ -888,8 +925,11 @@ def track(
 
     Args:
         dets: the padded `Detections` of one sequence (SPEC §1).
-        params: traced parameters (SPEC §5); None means ``Params.default(dets.image_size)``.
-            Each leaf must be a scalar; it is converted with ``float``.
+        params: traced parameters (SPEC §5); None means ``Params.default(dets.image_size)``
+            (with ``fps=dets.fps`` where `Params.default` takes it). A mapping of field ->
+            value is accepted too; it may carry fields `Params` does not have yet (those it
+            lacks take the values of ``_EXTRA_DEFAULTS``). Each leaf must be a scalar; it is
+            converted with ``float``.
         capacity: number of hypothesis slots H.
         assoc: "pda" (default) or "paper" branching (SPEC §3 step 3).
         init_box: optional (cx, cy, w, h) target box given at frame 0 (SPEC §7).
@@ -933,7 +973,7 @@ def track(
         raise ValueError(f"context_iters must be a positive integer, got {context_iters!r}")
     context_iters = int(context_iters)
     if params is None:
-        params = Params.default(dets.image_size)
+        params = _default_params(dets)
     p = _params_dict(params)
 
     model = get_model(model)
@@ -964,7 +1004,7 @@ def track(
                 boxes[t],
                 scores[t],
                 valid[t],
-                p["score_threshold"],
+                p,
                 None if emb is None else emb[t],
             )
             lam0 = None  # K = 0: no messages, SPEC §3 exactly

@@ -5,13 +5,18 @@ The filter's appearance term (issue 6 part 4) needs one vector per detection slo
 L2-normalised joint colour histogram of each valid box crop (``bins``³ values), zeros for
 padding and for boxes with no pixel inside the image; `attach_color_histograms` returns a copy
 of the detections carrying them. A detector's own features can be attached the same way with
-`Detections.with_embeddings`.
+`Detections.with_embeddings`. `init_embedding` is the same histogram of the target's own init
+box, for ``mhekf_jax.track(..., init_embedding=...)``.
+
+Frames are BGR, as OpenCV reads them (``cv2.imread``, ``cv2.VideoCapture``). The frames of
+`mhekf_jax.video.open_video` are RGB: pass ``(f[..., ::-1] for f in open_video(path))``.
 
 With embeddings, every hypothesis carries a unit template; an updated child of parent k and
 detection i gets ``appearance_weight · cos(template_k, ê_i)`` added to its log-weight, and its
 template becomes normalise((1 − ρ)·template_k + ρ·ê_i), ρ = ``template_rate`` (births start at
-ê_i; an ``init_box`` hypothesis starts at zero, so its first update sets the template). The
-weight is a traced `Params` field (default 0: off), so it can be swept under ``jax.vmap``.
+ê_i; an ``init_box`` hypothesis starts at its ``init_embedding`` when one is given, else at
+zero, so that its first update, possibly on a look-alike, sets the template). The weight is
+a traced `Params` field (default 0: off), so it can be swept under ``jax.vmap``.
 
 OpenCV is imported only when a histogram is computed.
 
@@ -23,6 +28,8 @@ Example:
     >>> e = color_histograms([frame], d, bins=4)
     >>> e.shape, round(float(np.linalg.norm(e[0, 0])), 6), float(e[0, 0] @ e[0, 1])
     ((1, 2, 64), 1.0, 0.0)
+    >>> bool(np.array_equal(init_embedding(frame, [5, 10, 10, 20], bins=4), e[0, 0]))
+    True
 """
 
 from __future__ import annotations
@@ -33,7 +40,13 @@ import numpy as np
 
 from mhekf_jax.core.detections import Detections
 
-__all__ = ["COLOR_SPACES", "attach_color_histograms", "color_histograms", "crop_histogram"]
+__all__ = [
+    "COLOR_SPACES",
+    "attach_color_histograms",
+    "color_histograms",
+    "crop_histogram",
+    "init_embedding",
+]
 
 COLOR_SPACES = ("hsv", "bgr", "lab")
 
@@ -53,6 +66,15 @@ def _as_image(frame, t: int) -> np.ndarray:
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"frame {t}: expected an [H, W, 3] BGR image, got {list(img.shape)}")
     return np.ascontiguousarray(img.astype(np.uint8, copy=False))
+
+
+def _check_histogram(bins, space: str) -> int:
+    """``bins`` as an int, after checking it and ``space`` (ValueError otherwise)."""
+    if space not in COLOR_SPACES:
+        raise ValueError(f"space must be one of {COLOR_SPACES}, got {space!r}")
+    if isinstance(bins, bool) or not isinstance(bins, int | np.integer) or bins < 1:
+        raise ValueError(f"bins must be a positive integer, got {bins!r}")
+    return int(bins)
 
 
 def crop_histogram(image: np.ndarray, box, *, bins: int = 8, space: str = "hsv") -> np.ndarray:
@@ -100,10 +122,7 @@ def color_histograms(
     Raises:
         ValueError: on a bad ``bins``/``space`` or when the frame count differs from T.
     """
-    if space not in COLOR_SPACES:
-        raise ValueError(f"space must be one of {COLOR_SPACES}, got {space!r}")
-    if isinstance(bins, bool) or not isinstance(bins, int | np.integer) or bins < 1:
-        raise ValueError(f"bins must be a positive integer, got {bins!r}")
+    bins = _check_histogram(bins, space)
     t_len, m = dets.num_frames, dets.max_detections
     boxes, valid = np.asarray(dets.boxes), np.asarray(dets.valid)
     out = np.zeros((t_len, m, int(bins) ** 3))
@@ -127,3 +146,44 @@ def attach_color_histograms(
 ) -> Detections:
     """A copy of ``dets`` carrying `color_histograms` as its ``embeddings``."""
     return dets.with_embeddings(color_histograms(frames_iterable, dets, bins=bins, space=space))
+
+
+def init_embedding(frame, box, *, bins: int = 8, space: str = "hsv") -> np.ndarray:
+    """The [bins³] embedding of the target's init box: its crop's colour histogram.
+
+    Exactly the histogram `color_histograms` gives a detection with the same box in the same
+    frame (`crop_histogram`, L2-normalised), so ``mhekf_jax.track(dets, init_box=box,
+    init_embedding=init_embedding(frame0, box))`` compares the detections with the target's
+    own appearance from the first update on, instead of with whichever detection that update
+    took. Use the same ``bins`` and ``space`` as for the detections' embeddings.
+
+    Args:
+        frame: the init frame (the frame of ``box``; with an ``init_box``, frame 0 of the
+            detections), a BGR uint8 array [H, W, 3] or an image path.
+        box: the init box (cx, cy, w, h) in pixels.
+        bins: bins per channel (D = bins³).
+        space: "hsv" (default), "bgr" or "lab".
+
+    Returns:
+        A float64 [bins³] vector of unit norm, or all zeros when the box has no pixel inside
+        the image (the same convention as `color_histograms`). A zero ``init_embedding`` is
+        the same as none in `mhekf_jax.track`: the init hypothesis then starts with a zero
+        template.
+
+    Raises:
+        ValueError: on a bad ``bins``/``space``, a box that is not 4 finite numbers with
+            w, h >= 0, or a frame that is not an image.
+
+    Example:
+        >>> frame = np.zeros((20, 20, 3), np.uint8); frame[:, :10] = (0, 0, 255)
+        >>> e = init_embedding(frame, [5, 10, 10, 20], bins=4)
+        >>> e.shape, round(float(e @ e), 6), int(np.flatnonzero(e)[0])  # red: hue bin 0
+        ((64,), 1.0, 15)
+        >>> float(np.abs(init_embedding(frame, [50, 50, 4, 4], bins=4)).sum())  # off image
+        0.0
+    """
+    bins = _check_histogram(bins, space)
+    b = np.asarray(box, dtype=np.float64)
+    if b.shape != (4,) or not np.isfinite(b).all() or (b[2:] < 0).any():
+        raise ValueError(f"box must be a finite (cx, cy, w, h) box with w, h >= 0, got {box!r}")
+    return crop_histogram(_as_image(frame, 0), b, bins=bins, space=space)

@@ -243,6 +243,7 @@ def _track_many(
     n_scan,
     params_axis,
     has_init,
+    context,
 ):
     from mhekf_jax.core.filter import track
 
@@ -257,6 +258,7 @@ def _track_many(
             outputs=outputs,
             n_scan=n_scan,
             init_box=box if has_init else None,
+            context=context,
         )
 
     return jax.vmap(one, in_axes=(0, 0, 0, params_axis, 0))(
@@ -274,6 +276,7 @@ def track_many(
     model=None,
     outputs=None,
     n_scan: int = 0,
+    context: int | None = None,
 ) -> Track:
     """Track every query of a `MultiDetections` in one vmapped, jitted call.
 
@@ -281,7 +284,8 @@ def track_many(
         stacked: from `stack_detections` or `load_multi_detections`.
         params: one `Params` for all queries, or a batched one with leading axis Q
             (default `Params.default(image_size)`).
-        capacity, assoc, model, outputs, n_scan: as for `mhekf_jax.track` (static).
+        capacity, assoc, model, outputs, n_scan, context: as for `mhekf_jax.track` (static;
+            ``context`` None = `mhekf_jax.track`'s default).
         init_boxes: None, or [Q, 4] (cx, cy, w, h) boxes, one per query, at frame 0.
 
     Returns:
@@ -300,7 +304,7 @@ def track_many(
         raise TypeError(f"stacked must be a MultiDetections, got {type(stacked).__name__}")
     q = stacked.num_queries
     if params is None:
-        params = Params.default(stacked.image_size)
+        params = Params.default(stacked.image_size, fps=stacked.fps)
     if not isinstance(params, Params):
         raise TypeError(f"params must be a mhekf_jax.Params, got {type(params).__name__}")
     batch = params.batch_shape
@@ -319,7 +323,7 @@ def track_many(
         if (init_boxes[:, 2:] < 0).any():
             raise ValueError("init_boxes must have w, h >= 0")
     boxes0 = jnp.asarray(init_boxes if has_init else np.zeros((q, 4)), dtype)
-    from mhekf_jax.core.filter import _check_outputs
+    from mhekf_jax.core.filter import DEFAULT_CONTEXT, _check_outputs
     from mhekf_jax.core.models import get_model
 
     return _track_many(
@@ -336,6 +340,7 @@ def track_many(
         n_scan=int(n_scan),
         params_axis=None if batch == () else 0,
         has_init=has_init,
+        context=DEFAULT_CONTEXT if context is None else int(context),
     )
 
 

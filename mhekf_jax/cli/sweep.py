@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from mhekf_jax.cli.common import one_line
+from mhekf_jax.core.filter import DEFAULT_CONTEXT
 
 __all__ = ["add_parser", "run", "main", "write_heatmap"]
 
@@ -68,6 +69,13 @@ def add_parser(
     p.add_argument("--grid", required=True, help="JSON file: Params field -> list of values")
     p.add_argument("--capacity", type=int, default=16, help="hypothesis slots (default 16)")
     p.add_argument("--assoc", choices=("pda", "paper"), default="pda")
+    p.add_argument(
+        "--context",
+        type=int,
+        default=DEFAULT_CONTEXT,
+        metavar="K",
+        help=f"context objects (default {DEFAULT_CONTEXT}; 0 = the SPEC filter)",
+    )
     init = p.add_mutually_exclusive_group()
     init.add_argument(
         "--init-box", metavar="X,Y,W,H", help="target box (top-left, size) at frame 0"
@@ -230,6 +238,8 @@ def _run(args) -> int:
             raise UsageError(f"--heatmap needs two different grid fields, got {args.heatmap!r}")
     if args.capacity < 1:
         raise UsageError(f"--capacity must be >= 1, got {args.capacity}")
+    if args.context < 0:
+        raise UsageError(f"--context must be >= 0, got {args.context}")
     if args.chunk_size < 1:
         raise UsageError(f"--chunk-size must be >= 1, got {args.chunk_size}")
     init_box = None
@@ -260,6 +270,7 @@ def _run(args) -> int:
         assoc=args.assoc,
         init_box=init_box,
         chunk_size=args.chunk_size,
+        context=args.context,
     )
 
     t = result.timing

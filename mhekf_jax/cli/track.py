@@ -3,7 +3,8 @@ multi-query file).
 
 ::
 
-    mhekf track DETS -o TRACK [--capacity N] [--assoc pda|paper] [--set name=value ...]
+    mhekf track DETS -o TRACK [--capacity N] [--context K] [--assoc pda|paper]
+                [--set name=value ...]
                 [--init-box x,y,w,h | --init-from-gt GT] [--model cv|log_size]
 """
 
@@ -22,6 +23,7 @@ from mhekf_jax.cli.common import (
     box_xywh,
     check_output,
     example,
+    non_negative_int,
     parse_set,
     positive_float,
     positive_int,
@@ -29,6 +31,7 @@ from mhekf_jax.cli.common import (
     read_gt,
     size_wxh,
 )
+from mhekf_jax.core.filter import DEFAULT_CONTEXT
 
 __all__ = ["add_parser", "run"]
 
@@ -62,6 +65,14 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         help="track file to write (.json, .txt, .csv)",
     )
     p.add_argument("--capacity", type=positive_int, default=64, help="hypothesis slots (64)")
+    p.add_argument(
+        "--context",
+        type=non_negative_int,
+        default=DEFAULT_CONTEXT,
+        metavar="K",
+        help=f"context objects: other instances that compete for the detections "
+        f"(default {DEFAULT_CONTEXT}; 0 = the SPEC filter)",
+    )
     p.add_argument(
         "--assoc", choices=("pda", "paper"), default="pda", help="branching rule (default pda)"
     )
@@ -122,11 +133,12 @@ def run(args) -> int:
                 f"--init-from-gt: the ground truth has no box in frame 0 ({args.init_from_gt})"
             )
         init_box = np.asarray(gt[0]).tolist()
-    params = mk.Params.default(dets.image_size).replace(**changes)
+    params = mk.Params.default(dets.image_size, fps=dets.fps).replace(**changes)
     prog = Progress("mhekf track", quiet=args.quiet)
     prog.note(
         f"{dets.num_frames} frames, up to {dets.max_detections} detections each; "
-        f"capacity {args.capacity}, assoc {args.assoc}, model {args.model}"
+        f"capacity {args.capacity}, context {args.context}, assoc {args.assoc}, "
+        f"model {args.model}"
     )
     out = mk.track(
         dets,
@@ -135,6 +147,7 @@ def run(args) -> int:
         assoc=args.assoc,
         init_box=init_box,
         model=MODELS[args.model],
+        context=args.context,
     )
     meta = {
         "image_size": list(dets.image_size),
@@ -142,6 +155,7 @@ def run(args) -> int:
         "query": dets.query,
         "detector": dets.detector,
         "capacity": args.capacity,
+        "context": args.context,
         "assoc": args.assoc,
         "model": MODELS[args.model],
         "params": params.to_dict(),
@@ -189,14 +203,19 @@ def _track_multi_query(args, changes) -> int:
         stacked = multi.load_multi_detections(args.dets)
     except Exception as e:
         raise CLIError(about("cannot load detections", args.dets, e)) from None
-    params = mk.Params.default(stacked.image_size).replace(**changes)
+    params = mk.Params.default(stacked.image_size, fps=stacked.fps).replace(**changes)
     prog = Progress("mhekf track", quiet=args.quiet)
     prog.note(
         f"{stacked.num_queries} queries {list(stacked.queries)} in one call; "
         f"capacity {args.capacity}, assoc {args.assoc}, model {args.model}"
     )
     out = multi.track_many(
-        stacked, params, capacity=args.capacity, assoc=args.assoc, model=MODELS[args.model]
+        stacked,
+        params,
+        capacity=args.capacity,
+        assoc=args.assoc,
+        model=MODELS[args.model],
+        context=args.context,
     )
     for query, one in zip(stacked.queries, multi.unstack(out, stacked), strict=True):
         path = _query_output(args.output, query)
@@ -206,6 +225,7 @@ def _track_multi_query(args, changes) -> int:
             "query": query,
             "detector": stacked.detector,
             "capacity": args.capacity,
+            "context": args.context,
             "assoc": args.assoc,
             "model": MODELS[args.model],
             "params": params.to_dict(),

@@ -60,12 +60,16 @@ def _dtype_of(params: Params):
     return jnp.result_type(params.dt)
 
 
-def init(params: Params, config: FilterConfig, init_box=None, emb_dim=None) -> FilterState:
+def init(
+    params: Params, config: FilterConfig, init_box=None, emb_dim=None, init_template=None
+) -> FilterState:
     """Initial state: all slots empty, or one hypothesis of weight 1 at ``init_box`` (cxcywh).
 
     ``emb_dim`` D (detections with embeddings only) adds all-zero appearance templates [H, D];
     the ``init_box`` slot's template is also zero, so its first update sets it to that
-    detection's (unit) embedding, and its first updated children get no appearance term.
+    detection's (unit) embedding, and its first updated children get no appearance term —
+    unless ``init_template`` [D] (the target's own embedding, e.g. of the init box's crop:
+    `mhekf_jax.appearance.init_embedding`) is given, which becomes slot 0's unit template.
 
     ``cov`` is in the model's layout: per-coordinate 2x2 blocks [H, 4, 3] for
     `constant_velocity` (`mhekf_jax.core.blocks`), full matrices [H, n, n] otherwise.
@@ -84,6 +88,9 @@ def init(params: Params, config: FilterConfig, init_box=None, emb_dim=None) -> F
         cov = cov.at[0].set(p0.astype(dtype))
         log_w = log_w.at[0].set(0.0)
     template = None if emb_dim is None else jnp.zeros((config.capacity, emb_dim), dtype)
+    if template is not None and init_template is not None and init_box is not None:
+        # the target's own appearance, e.g. the embedding of the init box's crop
+        template = template.at[0].set(hypotheses.unit(jnp.asarray(init_template, dtype)))
     ctx = None
     if config.context > 0:
         ctx = ctx_lib.empty(config.model, config.context, dtype)
@@ -388,7 +395,16 @@ def run(state: FilterState, frames: Frame, params: Params, config: FilterConfig,
 
 @functools.partial(jax.jit, static_argnames=("config", "has_init", "outputs"))
 def _track_arrays(
-    boxes, scores, valid, params, init_box, config, has_init, outputs=None, embeddings=None
+    boxes,
+    scores,
+    valid,
+    params,
+    init_box,
+    config,
+    has_init,
+    outputs=None,
+    embeddings=None,
+    init_template=None,
 ):
     dtype = _dtype_of(params)
     emb_dim = None
@@ -397,7 +413,7 @@ def _track_arrays(
         emb_dim = embeddings.shape[-1]
     frames = Frame(boxes.astype(dtype), scores.astype(dtype), valid, embeddings)
     if has_init:
-        state0 = init(params, config, init_box, emb_dim)
+        state0 = init(params, config, init_box, emb_dim, init_template)
         first = select_outputs(initial_outputs(state0, config), outputs)
         rest = jax.tree.map(lambda a: a[1:], frames)
         _, outs = run(state0, rest, params, config, outputs)
@@ -454,6 +470,7 @@ def track(
     n_scan: int = 0,
     topk: str = "auto",
     context: int = DEFAULT_CONTEXT,
+    init_embedding=None,
 ) -> Track:
     """Run the MHEKF over a whole sequence in one jitted `lax.scan`.
 
@@ -477,6 +494,10 @@ def track(
             of the query class, tracked beside the target so that a detection well explained
             by one of them stops being evidence for the target (docs/DESIGN.md, "Other
             instances"); their boxes are ``Track.context_box``. 0 is SPEC §3's filter exactly.
+        init_embedding: optional [D] appearance embedding of the target itself (with
+            ``init_box`` and detections that carry embeddings of the same D), e.g.
+            `mhekf_jax.appearance.init_embedding` of the first frame's crop: the init
+            hypothesis starts with it as its template instead of a zero one.
 
     Appearance: when ``dets.embeddings`` is set, each hypothesis carries a unit template and
     an updated child gets + ``params.appearance_weight`` · cos(template, ê_i) in its
@@ -520,4 +541,19 @@ def track(
         has_init=has_init,
         outputs=_check_outputs(outputs),
         embeddings=dets.embeddings,
+        init_template=_check_init_embedding(init_embedding, dets, init_box),
     )
+
+
+def _check_init_embedding(emb, dets: Detections, init_box):
+    if emb is None:
+        return None
+    if dets.embeddings is None or init_box is None:
+        raise ValueError("init_embedding needs an init_box and detections with embeddings")
+    if isinstance(emb, jax.core.Tracer):
+        return emb
+    e = np.asarray(emb, dtype=np.float64)
+    d = dets.embeddings.shape[-1]
+    if e.shape != (d,) or not np.isfinite(e).all():
+        raise ValueError(f"init_embedding must be a finite vector of length {d}, got {e.shape}")
+    return e

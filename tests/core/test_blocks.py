@@ -60,7 +60,7 @@ def _random_blocks(rng, n):
 
 
 def _params():
-    return mk.Params.default((640, 480)).replace(
+    return mk.Params.spec_default((640, 480)).replace(
         dt=DT,
         accel_std_pos=ACC[0],
         accel_std_size=ACC[2],
@@ -162,7 +162,8 @@ class BlocksTest(chex.TestCase):
     @chex.variants(with_jit=True, without_jit=True)
     def test_birth(self):
         p = _params()
-        mean, bl = self.variant(blocks.birth)(jnp.asarray(self.y), p)
+        y = jnp.asarray(self.y)
+        mean, bl = self.variant(blocks.birth)(y, models.meas_var(p, y), models.vel_var(p, y))
         chex.assert_shape([mean, bl], [(2, 8), (2, 4, 3)])
         chex.assert_type([mean, bl], jnp.float64)
         p0 = np.diag(np.concatenate([MEAS**2, [25.0] * 4]))
@@ -175,10 +176,36 @@ class BlocksTest(chex.TestCase):
         chex.assert_trees_all_close(mu_d, mean[0])
         chex.assert_trees_all_close(p_d, blocks.to_dense(bl[0]), rtol=1e-12)
 
-    def test_stds(self):
-        acc, meas = blocks.stds(_params())
-        chex.assert_trees_all_close(acc, ACC)
-        chex.assert_trees_all_close(meas, MEAS)
+    def test_variances_absolute(self):
+        box = jnp.asarray(self.y)
+        chex.assert_trees_all_close(models.accel_var(_params(), box), np.tile(ACC**2, (2, 1)))
+        chex.assert_trees_all_close(models.meas_var(_params(), box), np.tile(MEAS**2, (2, 1)))
+        chex.assert_trees_all_close(models.vel_var(_params(), box), np.full((2, 4), 25.0))
+
+    def test_variances_relative_by_hand(self):
+        # σ² = σ_abs² + (ρ s)², s = (w, h, w, h) floored at 1 px
+        p = _params().replace(
+            meas_rel_pos=0.1,
+            meas_rel_size=0.2,
+            accel_rel_pos=0.5,
+            accel_rel_size=0.25,
+            init_vel_rel=2.0,
+        )
+        box = jnp.array([[10.0, 20.0, 30.0, 60.0], [0.0, 0.0, 0.5, -3.0]])
+        meas = np.array(
+            [[4 + 9, 4 + 36, 16 + 36, 16 + 144], [4 + 0.01, 4 + 0.01, 16 + 0.04, 16 + 0.04]]
+        )
+        acc = np.array([[9 + 225, 9 + 900, 2.25 + 56.25, 2.25 + 225], [9.25, 9.25, 2.3125, 2.3125]])
+        vel = np.array([[25 + 3600, 25 + 14400, 25 + 3600, 25 + 14400], [29.0] * 4])
+        chex.assert_trees_all_close(models.meas_var(p, box), meas, rtol=1e-12)
+        chex.assert_trees_all_close(models.accel_var(p, box), acc, rtol=1e-12)
+        chex.assert_trees_all_close(models.vel_var(p, box), vel, rtol=1e-12)
+
+    def test_relative_zero_is_bitwise_absolute(self):
+        p = _params()
+        box = jnp.asarray(self.y)
+        assert np.array_equal(models.meas_var(p, box)[0], jnp.asarray(MEAS) ** 2)
+        assert np.array_equal(models.accel_var(p, box)[0], jnp.asarray(ACC) ** 2)
 
     def test_empty(self):
         e = blocks.empty(5, jnp.float64)

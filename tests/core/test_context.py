@@ -1,0 +1,250 @@
+"""`core.context`: leave-one-out sums, belief propagation against brute-force enumeration, and
+the context objects inside the filter (docs/DESIGN.md, "Other instances")."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import clean_sequence
+
+import mhekf_jax as mk
+from mhekf_jax.core import context
+
+
+def _brute_marginals(a, b):
+    """Exact association marginals by enumerating every joint assignment.
+
+    Object j takes detection i (weight e^{a_ji}) or none (e^{b_j}); no detection twice; an
+    untaken detection has weight 1. Returns p [J, M + 1] (missed last) and q [M].
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    num_j, num_m = a.shape
+    p = np.zeros((num_j, num_m + 1))
+    q = np.zeros(num_m)
+    total = 0.0
+    for assign in itertools.product(range(-1, num_m), repeat=num_j):
+        taken = [i for i in assign if i >= 0]
+        if len(taken) != len(set(taken)):
+            continue
+        w = math.prod(math.exp(b[j]) if i < 0 else math.exp(a[j, i]) for j, i in enumerate(assign))
+        total += w
+        for j, i in enumerate(assign):
+            p[j, i if i >= 0 else num_m] += w
+        for i in range(num_m):
+            if i not in taken:
+                q[i] += w
+    return p / total, q / total
+
+
+@pytest.mark.usefixtures("x64")
+class TestLeaveOneOut:
+    def test_against_direct_sums(self):
+        rng = np.random.default_rng(0)
+        x = rng.normal(0, 3, (5, 7))
+        x[1, 3] = -np.inf
+        x[2, :] = -np.inf
+        x[3, :6] = -np.inf  # one finite entry: its leave-one-out is empty (−inf)
+        got = np.asarray(context.loo_lse(jnp.asarray(x), 1))
+        for r in range(5):
+            for i in range(7):
+                others = np.delete(x[r], i)
+                fin = others[np.isfinite(others)]
+                want = np.log(np.exp(fin).sum()) if fin.size else -np.inf
+                if np.isfinite(want):
+                    np.testing.assert_allclose(got[r, i], want, rtol=1e-12)
+                else:
+                    assert got[r, i] == -np.inf
+        np.testing.assert_allclose(
+            np.asarray(context.loo_lse(jnp.asarray(x.T), 0)), got.T, rtol=0, atol=0
+        )
+
+    def test_gradient_finite_with_infinities(self):
+        x = jnp.array([0.5, -jnp.inf, 2.0, -jnp.inf])
+        g = jax.grad(lambda v: jnp.sum(jnp.where(jnp.isfinite(context.loo_lse(v, 0)),
+                                                 context.loo_lse(v, 0), 0.0)))(x)
+        assert np.isfinite(np.asarray(g)).all()
+
+
+@pytest.mark.usefixtures("x64")
+class TestPropagate:
+    @pytest.mark.parametrize("shape", [(4, 1), (1, 5), (3, 1)])
+    def test_exact_on_trees(self, shape):
+        # one detection (a star) or one object: the graph is a tree, so LBP is exact
+        rng = np.random.default_rng(sum(shape))
+        a = rng.normal(0, 2, shape)
+        b = np.log(rng.uniform(0.05, 1.0, shape[0]))
+        _, log_p, log_q = context.propagate(jnp.asarray(a), jnp.asarray(b), iters=20)
+        p, q = _brute_marginals(a, b)
+        np.testing.assert_allclose(np.exp(log_p), p, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.exp(log_q), q, rtol=1e-9, atol=1e-12)
+
+    def test_loopy_close_to_exact(self):
+        # 3 objects x 3 detections has loops: LBP is an approximation, close for this graph
+        rng = np.random.default_rng(7)
+        a = rng.normal(0, 1.5, (3, 3))
+        b = np.log(rng.uniform(0.1, 0.9, 3))
+        _, log_p, log_q = context.propagate(jnp.asarray(a), jnp.asarray(b), iters=50)
+        p, q = _brute_marginals(a, b)
+        np.testing.assert_allclose(np.exp(log_p), p, atol=0.05)
+        np.testing.assert_allclose(np.exp(log_q), q, atol=0.05)
+        chex.assert_trees_all_close(np.exp(log_p).sum(1), np.ones(3), atol=1e-12)
+
+    def test_no_other_object_means_zero_message(self):
+        # only object 0 can take anything: its messages are exactly 0 (nothing changes)
+        a = jnp.array([[1.0, -2.0], [-jnp.inf, -jnp.inf]])
+        lam, _, _ = context.propagate(a, jnp.array([0.0, 0.0]), iters=10)
+        assert np.array_equal(np.asarray(lam[0]), np.zeros(2))
+
+    def test_unused_detection_is_nobodys(self):
+        a = jnp.array([[1.0, -jnp.inf], [0.5, -jnp.inf]])
+        lam, log_p, log_q = context.propagate(a, jnp.array([0.0, -1.0]), iters=10)
+        assert float(log_q[1]) == 0.0
+        assert np.asarray(jnp.exp(log_p[:, 1])).max() == 0.0
+        assert float(lam[0, 1]) == 0.0
+
+
+def _crossing(num_frames=30, gap=(13, 21), seed=0):
+    """Target A walks right past a standing look-alike B; A is missed (occluded) in ``gap``."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(num_frames)
+    a = np.stack([100 + 12 * t, 200 + 0 * t, 40 + 0 * t, 90 + 0 * t], -1).astype(float)
+    b = np.stack([280 + 0 * t, 200 + 0 * t, 40 + 0 * t, 90 + 0 * t], -1).astype(float)
+    boxes = np.stack([a, b], 1) + rng.normal(0, 1.0, (num_frames, 2, 4))
+    valid = np.ones((num_frames, 2), bool)
+    valid[gap[0] : gap[1], 0] = False  # A occluded by B
+    scores = np.full((num_frames, 2), 0.9)
+    dets = mk.Detections.from_arrays(boxes, scores, valid, image_size=(640, 480), fps=25)
+    return dets, a, b
+
+
+def _spec(dets):
+    return mk.Params.spec_default(dets.image_size).replace(
+        meas_std_pos=3.0, meas_std_size=3.0, accel_std_pos=1.0, accel_std_size=0.2,
+        init_vel_std=15.0, clutter_density=1e-12,
+        detect_prob=0.9, context_birth=0.5, context_birth_threshold=0.5,
+    )  # fmt: skip
+
+
+class TestInFilter:
+    def test_crossing_look_alike(self):
+        # without context the target stops on B during the occlusion; with it, it stays on A
+        dets, a, b = _crossing()
+        p = _spec(dets)
+        plain = np.asarray(mk.track(dets, p, capacity=8, init_box=a[0], context=0).map_box)
+        ctx = np.asarray(mk.track(dets, p, capacity=8, init_box=a[0], context=4).map_box)
+        assert np.abs(plain[-1, 0] - b[-1, 0]) < 20  # lost to the look-alike
+        assert np.abs(ctx[-1, 0] - a[-1, 0]) < 20  # kept
+
+    def test_no_context_object_ever_born_is_the_plain_filter(self):
+        # context objects that never exist send messages of exactly 0: bit-identical outputs
+        dets, _ = clean_sequence()
+        p = _spec(dets).replace(context_birth_threshold=2.0)
+        plain = mk.track(dets, p, capacity=8, context=0)
+        ctx = mk.track(dets, p, capacity=8, context=3)
+        for f in ("map_box", "weights", "log_evidence", "det_index"):
+            assert np.array_equal(np.asarray(getattr(plain, f)), np.asarray(getattr(ctx, f))), f
+        assert np.all(np.asarray(ctx.context_exist) == 0)
+        assert np.isnan(np.asarray(ctx.context_box)).all()
+        assert plain.context_box is None and plain.context_exist is None
+
+    def test_outputs_shapes_and_ranges(self):
+        dets, a, b = _crossing()
+        out = mk.track(dets, _spec(dets), capacity=8, init_box=a[0], context=5)
+        chex.assert_shape([out.context_box, out.context_exist], [(30, 5, 4), (30, 5)])
+        ex = np.asarray(out.context_exist)
+        assert ((ex >= 0) & (ex <= 1)).all()
+        alive = ex > 0
+        assert np.isfinite(np.asarray(out.context_box)[alive]).all()
+        assert np.isnan(np.asarray(out.context_box)[~alive]).all()
+        assert not alive[0].any()  # the init_box frame has no context objects
+        # B is one context object: some slot follows it closely from frame 1 on
+        cb = np.asarray(out.context_box)[5:]
+        err = np.nanmin(np.abs(cb[..., 0] - b[5:, None, 0]), axis=1)
+        assert (err < 10).all()
+
+    def test_vmap_over_context_params_equals_loop(self):
+        dets, a, _ = _crossing()
+        base = _spec(dets)
+        grid, settings = mk.grid_params(
+            base, {"detect_prob": [0.5, 0.9], "context_survival": [0.8, 0.99]}
+        )
+
+        def run(p):
+            return mk.track(dets, p, capacity=8, init_box=a[0], context=3).map_box
+
+        batched = jax.vmap(run)(grid)
+        for i, s in enumerate(settings):
+            one = run(base.replace(**s))
+            np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(one), rtol=1e-5)
+
+    @pytest.mark.usefixtures("x64")
+    @pytest.mark.parametrize(
+        "field", ["detect_prob", "context_survival", "clutter_rel", "meas_rel_pos"]
+    )
+    def test_gradient_matches_finite_difference(self, field):
+        dets, a, _ = _crossing()
+        base = _spec(dets).replace(clutter_rel=1e-4, meas_rel_pos=0.02)
+
+        def loss(v):
+            p = base.replace(**{field: v})
+            out = mk.track(dets, p, capacity=8, init_box=a[0], context=3)
+            return jnp.sum(out.log_evidence)
+
+        v0 = float(getattr(base, field))
+        g = float(jax.grad(loss)(jnp.asarray(v0)))
+        h = 1e-6 * max(abs(v0), 1e-3)
+        fd = (float(loss(v0 + h)) - float(loss(v0 - h))) / (2 * h)
+        assert np.isfinite(g)
+        np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6)
+
+
+class TestParamsDefaults:
+    def test_spec_default_is_the_spec(self):
+        p = mk.Params.spec_default((640, 480))
+        assert float(p.dt) == 1.0 and float(p.meas_std_pos) == 8.0
+        for f in ("meas_rel_pos", "meas_rel_size", "accel_rel_pos", "accel_rel_size",
+                  "init_vel_rel", "clutter_rel"):  # fmt: skip
+            assert float(getattr(p, f)) == 0.0
+
+    def test_default_dt_from_fps(self):
+        assert float(mk.Params.default((640, 480), fps=7.0).dt) == pytest.approx(1 / 7)
+        with pytest.raises(ValueError, match="fps"):
+            mk.Params.default((640, 480), fps=0.0)
+
+    def test_default_comes_from_the_calibration_file(self):
+        import json
+
+        from mhekf_jax.core.params import DEFAULTS_FILE
+
+        values = json.loads(DEFAULTS_FILE.read_text())["values"]
+        p = mk.Params.default((1920, 1080), fps=30.0)
+        for k, v in values.items():
+            assert float(getattr(p, k)) == pytest.approx(float(v), rel=1e-6), k
+
+    def test_old_saved_settings_load_as_the_spec_filter(self):
+        old = {k: v for k, v in mk.Params.spec_default().to_dict().items()}
+        for f in ("meas_rel_pos", "clutter_rel", "detect_prob", "context_death"):
+            old.pop(f)
+        p = mk.Params.from_dict(old)
+        assert float(p.meas_rel_pos) == 0.0 and float(p.clutter_rel) == 0.0
+
+    def test_track_without_params_uses_the_detections_fps(self):
+        dets, _ = clean_sequence(10)
+        d7 = dets.replace(fps=7.0)
+        out = mk.track(d7, capacity=4)
+        want = mk.track(d7, mk.Params.default(d7.image_size, fps=7.0), capacity=4)
+        np.testing.assert_array_equal(np.asarray(out.map_box), np.asarray(want.map_box))
+        other = mk.track(d7, mk.Params.default(d7.image_size, fps=30.0), capacity=4)
+        assert not np.array_equal(np.asarray(out.map_box), np.asarray(other.map_box))
+
+    def test_bad_context_config(self):
+        with pytest.raises(ValueError, match="context"):
+            mk.make_config(4, context=-1)
+        with pytest.raises(ValueError, match="context"):
+            mk.make_config(4, context=True)
