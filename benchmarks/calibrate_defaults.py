@@ -2,27 +2,27 @@
 
 The split is fixed before any tuning (issue 14, "Defaults from data, reproducibly"):
 
-- **train**: TUD-Campus (25 fps, 640x480) and PETS09-S2L1 (7 fps, 768x576) under the
-  single-target protocol (`benchmarks/protocol.py`: every ground-truth id present in >= 40
-  frames, started from its first box, every detection a measurement), 24 targets;
-- **reported beside the training set, not optimised**: the synthetic presets "clutter",
-  "occlusion" and "distractors" (seeds 0–3 each). Their dynamics are per frame and their fps
-  is metadata only (`mhekf_jax.data.synthetic`), so they cannot calibrate noise in seconds;
-  the first calibration run, which gave them a third of the objective, let them pull the
-  acceleration noise to 4x what both real training sequences prefer (the search path of that
-  run is in ``benchmarks/results/calibrate_defaults_first_run.json``);
+- **train**: three groups, TUD-Campus (25 fps, 640x480, 5 targets), PETS09-S2L1 (7 fps,
+  768x576, 19 targets) under the single-target protocol (`benchmarks/protocol.py`: every
+  ground-truth id present in >= 40 frames, started from its first box, every detection a
+  measurement), and the synthetic presets "clutter", "occlusion" and "distractors" (seeds 0–3
+  each, 30 fps);
 - **validation** (never used to choose anything): TUD-Stadtmitte, ADL-Rundle-6 (30 fps,
   1920x1080), ETH-Sunnyday (14 fps, moving camera).
 
 Search: coordinate ascent from a fixed start over a fixed list of candidate values per field
 (below), `mhekf_jax.sweep` of each field's values on every training group with the current
-values of the others, `context=16`, capacity 16. The objective is the mean success AUC over
-the 24 real training targets (each target counts once). A field moves to the value whose objective,
-weighted 2 and averaged with its neighbours in the list (weight 1 each), is best (a broad
-optimum rather than a spike), and only when that beats the current value's by more than
-`MIN_GAIN`; passes repeat until a pass
-changes nothing (at most `MAX_PASSES`). Everything is deterministic, so rerunning the script
-reproduces the values.
+values of the others, `context=16`, capacity 16. The objective is the mean over the three
+training groups of their mean success AUC: each group counts once, so no single sequence's
+motion (PETS09 at 7 fps is far smoother per second than Campus or the synthetic worlds)
+decides the noise for all. (Two earlier runs are kept in ``benchmarks/results/``: the first
+used this objective with 6 candidates per field; the second pooled the 24 real targets and
+left the synthetic worlds out, which let PETS09 pull the acceleration noise down 16x.)
+A field moves to the value whose objective, weighted 2 and averaged with its neighbours in
+the list (weight 1 each), is best (a broad optimum rather than a spike), and only when that
+beats the current value's by more than `MIN_GAIN`; passes repeat until a pass changes nothing
+(at most `MAX_PASSES`). Everything is deterministic, so rerunning the script reproduces the
+values.
 
 Writes ``mhekf_jax/core/default_params.json`` (the values `Params.default` loads),
 ``benchmarks/results/calibrate_defaults.md`` and ``.json`` (the path of the search, the
@@ -63,8 +63,7 @@ from mhekf_jax.io import atomic_write_text  # noqa: E402
 RESULTS = ROOT / "benchmarks" / "results"
 CAPACITY = 16
 CONTEXT = 16
-TRAIN_REAL = ("TUD-Campus", "PETS09-S2L1")  # the objective
-REPORTED = ("synthetic",)  # evaluated with the training set, not optimised
+TRAIN = ("TUD-Campus", "PETS09-S2L1", "synthetic")  # the objective: one vote per group
 VALID_REAL = ("TUD-Stadtmitte", "ADL-Rundle-6", "ETH-Sunnyday")
 SYNTHETIC = ("clutter", "occlusion", "distractors")
 SEEDS = (0, 1, 2, 3)
@@ -173,8 +172,7 @@ def search(train: dict, passes: int) -> tuple[dict, list]:
         changed = False
         for field, cands in CANDIDATES.items():
             per_group = {g: group_auc(c, values, {field: cands}) for g, c in train.items()}
-            n = {g: len(c) for g, c in train.items()}
-            objective = sum(n[g] * v for g, v in per_group.items()) / sum(n.values())
+            objective = np.mean(list(per_group.values()), axis=0)
             sm = smoothed(objective)
             cur = values[field]
             j_cur = int(np.argmin([abs(c - cur) if math.isfinite(c) else 0 for c in cands]))
@@ -245,8 +243,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="one pass, writes nothing")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    train = groups(TRAIN_REAL)
-    reported = groups(REPORTED)
+    train = groups(TRAIN)
     valid = groups(VALID_REAL)
     values, path = search(train, 1 if args.quick else MAX_PASSES)
     search_s = time.perf_counter() - t0
@@ -257,7 +254,7 @@ def main(argv=None) -> int:
         "calibrated, context 0": (values, 0, False),
         f"calibrated, context {CONTEXT} (the new default)": (values, CONTEXT, False),
     }
-    train_rows = evaluate({**train, **reported}, settings)
+    train_rows = evaluate(train, settings)
     valid_rows = evaluate(valid, settings)
     report = {
         "command": "python benchmarks/calibrate_defaults.py" + (" --quick" if args.quick else ""),
@@ -269,7 +266,6 @@ def main(argv=None) -> int:
             "load": list(os.getloadavg()),
         },
         "train": list(train),
-        "reported_not_optimised": list(reported),
         "validation": list(valid),
         "start": START,
         "candidates": CANDIDATES,
@@ -288,9 +284,9 @@ def main(argv=None) -> int:
         "Single-target protocol, mean success AUC per group, capacity 16. The split is fixed "
         "before tuning; validation sequences never enter the search (module docstring).",
         "",
-        "## Training set (the objective: the 24 targets of the two sequences) and synthetic",
+        "## Training groups (the objective: their mean)",
         "",
-        *table(train_rows, [*train, *reported]),
+        *table(train_rows, list(train)),
         "",
         "## Validation (never tuned on)",
         "",

@@ -65,6 +65,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.models import Model, constant_velocity, get_model
 from mhekf_jax.core.params import ASSOC_MODES, Params
 from mhekf_jax.core.types import Track
@@ -913,7 +914,7 @@ def track(
     init_box: Sequence[float] | None = None,
     model: Model | str | None = None,
     n_scan: int = 0,
-    context: int = 0,
+    context: int = DEFAULT_CONTEXT,
     context_iters: int = 10,
 ) -> Track:
     """Run the MHEKF over a sequence in plain NumPy float64 (the oracle of SPEC.md).
@@ -935,7 +936,8 @@ def track(
         init_box: optional (cx, cy, w, h) target box given at frame 0 (SPEC §7).
         model: a `Model`, a model name, or None for the constant-velocity model of SPEC §2.
         n_scan: N-scan pruning depth N (0 = off); see the module docstring.
-        context: K, the number of context-object slots (0 = off: SPEC §3 exactly).
+        context: K, the number of context-object slots (default that of `mhekf_jax.track`;
+            0 = off: SPEC §3 exactly).
         context_iters: N ≥ 1, the belief-propagation iterations per frame (used when K > 0).
 
     Returns:
@@ -1020,7 +1022,8 @@ def track(
                 lam0 = {det.slot: float(lam[u, 0]) for u, det in enumerate(used)}
             # The target (context step 5: λ_i0 added to the children updated with detection
             # i and to the birth child of detection i).
-            if np.all(slots.log_weight == -np.inf):
+            target_born = bool(np.all(slots.log_weight == -np.inf))
+            if target_born:
                 # Birth (SPEC §3 "Birth"): Z_t = 0; no used detection -> no track.
                 children, log_z = _birth(used, lin, n_scan, lam0), 0.0
             else:
@@ -1034,7 +1037,8 @@ def track(
             if context:
                 # Context step 6: hard update, existence, deletion; step 7: births.
                 ctx = _context_update(objects, used, log_p, log_p_miss, M, p, n)
-                ctx = _context_births(ctx, used, log_q, lin, p)
+                if not target_born:  # no context births while the target itself is born
+                    ctx = _context_births(ctx, used, log_q, lin, p)
         if context:
             out.update(_context_outputs(ctx, lin))  # context step 8, after the births
         frames.append(out)

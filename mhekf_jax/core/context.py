@@ -57,8 +57,10 @@ def _lse(x, axis):
 def loo_lse(x, axis):
     """Leave-one-out logsumexp: entry i is the logsumexp of every other entry along ``axis``.
 
-    Exclusive prefix and suffix sums of exp(x − max) (no subtraction, so no cancellation);
-    −∞ where every other entry is −∞ (or underflows below the largest by ≈ 87 in float32).
+    With m₁ the largest entry, e = exp(x − m₁) and S = Σ e: entry i ≠ argmax is
+    m₁ + log(S − e_i), where S − e_i ≥ 1 holds the largest term, so nothing cancels; the
+    argmax itself (its first index) gets the logsumexp of the others, shifted by the second
+    largest. O(n) per row, no sort, no cumulative sum. −∞ where every other entry is −∞.
 
     Example:
         >>> import numpy as np
@@ -66,16 +68,23 @@ def loo_lse(x, axis):
         [5.0, 4.0, 3.0]
     """
     x = jnp.moveaxis(x, axis, -1)
-    m = jax.lax.stop_gradient(jnp.max(x, axis=-1, keepdims=True))
-    m = jnp.where(jnp.isfinite(m), m, 0.0)
-    e = jnp.exp(x - m)
-    zero = jnp.zeros_like(e[..., :1])
-    pre = jnp.concatenate([zero, jnp.cumsum(e, -1)[..., :-1]], -1)
-    suf = jnp.concatenate([jnp.cumsum(e[..., ::-1], -1)[..., ::-1][..., 1:], zero], -1)
-    s = pre + suf
-    pos = s > 0
-    out = jnp.where(pos, jnp.log(jnp.where(pos, s, 1.0)) + m, NEG_INF)
+    n = x.shape[-1]
+    first = jnp.arange(n) == jnp.argmax(x, -1)[..., None]
+    others = jnp.where(first, NEG_INF, x)
+    m1 = _finite_or_zero(jax.lax.stop_gradient(jnp.max(x, -1, keepdims=True)))
+    m2 = _finite_or_zero(jax.lax.stop_gradient(jnp.max(others, -1, keepdims=True)))
+    e1 = jnp.exp(x - m1)
+    rest = jnp.sum(e1, -1, keepdims=True) - e1  # ≥ 1 off the argmax: the max term stays in
+    s2 = jnp.sum(jnp.exp(others - m2), -1, keepdims=True)
+    val = jnp.where(first, s2, rest)
+    shift = jnp.where(first, m2, m1)
+    pos = val > 0
+    out = jnp.where(pos, jnp.log(jnp.where(pos, val, 1.0)) + shift, NEG_INF)
     return jnp.moveaxis(out, -1, axis)
+
+
+def _finite_or_zero(m):
+    return jnp.where(jnp.isfinite(m), m, 0.0)
 
 
 def propagate(a, b, iters: int):
@@ -106,7 +115,9 @@ def propagate(a, b, iters: int):
     def body(_, carry):
         return messages(carry[1])
 
-    nu, lam = jax.lax.fori_loop(0, iters, body, (jnp.full_like(a, NEG_INF), lam0))
+    # unrolled: the iterations are a few small fused kernels each, and the loop's own
+    # per-iteration cost on the CPU is larger than theirs
+    nu, lam = jax.lax.fori_loop(0, iters, body, (jnp.full_like(a, NEG_INF), lam0), unroll=True)
     x = a + lam
     total = jnp.logaddexp(b, _lse(x, 1))[:, None]
     log_p = jnp.concatenate([x - total, b_col - total], 1)
@@ -138,13 +149,15 @@ def predict(ctx: ContextState, model, params):
     return ContextState(mean, cov, log_r)
 
 
-def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params):
+def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params, births=True):
     """Steps 6 and 7: each object's hard update, existence, deletion, then births.
 
     Args:
         ctx_bar: predicted objects; innov: their innovation (leading axis K).
         y: [M, 4] detection boxes (zeros where unused); used: [M].
         log_p: [K, M + 1] context marginals (missed last); log_q: [M].
+        births: traced bool, False on a frame where the target itself is born (it has no
+            active slot, so it claims no detection and every one would look unexplained).
     """
     num_k = ctx_bar.log_exist.shape[0]
     num_m = y.shape[0]
@@ -178,7 +191,7 @@ def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params):
         order = jnp.argsort(-key, stable=True)
         n_cand = jnp.sum(cand)
         rank = jnp.cumsum(free) - 1
-        born = free & (rank < n_cand)
+        born = free & (rank < n_cand) & births
         y_born = y[order[jnp.clip(rank, 0, num_m - 1)]]
         born_mean, born_cov = model.birth(y_born, params)
         mean = jnp.where(born[:, None], born_mean, mean)

@@ -363,7 +363,10 @@ def _context_frame(state, used, y, scores, log_lik, d2, log_clutter, app, params
     a = jnp.concatenate([a_tgt[None, :], a_ctx], 0)
     b = jnp.concatenate([jnp.zeros((1,), b_ctx.dtype), b_ctx])
     lam, log_p, log_q = ctx_lib.propagate(a, b, config.context_iters)
-    new_ctx = ctx_lib.update(ctx_bar, c_innov, y, used, log_p[1:], log_q, model, params)
+    target_active = jnp.any(jnp.isfinite(state.log_weight))
+    new_ctx = ctx_lib.update(
+        ctx_bar, c_innov, y, used, log_p[1:], log_q, model, params, births=target_active
+    )
     return lam[0], new_ctx
 
 

@@ -23,17 +23,20 @@ import numpy as np
 
 
 class Params(NamedTuple):
-    """The traced parameters of SPEC §5 (units: pixels and frames).
+    """The traced parameters of SPEC §5 and the box-relative and context fields of issue 14.
+
+    Units: pixels, and the time unit of ``dt`` (frames in `spec_default`, seconds in
+    `default`); the ``*_rel`` fields are fractions of the box size (docs/DESIGN.md).
 
     Attributes:
-        dt: time step between frames (frames).
-        accel_std_pos: white-noise acceleration std of cx, cy (px / frame²).
-        accel_std_size: white-noise acceleration std of w, h (px / frame²).
+        dt: time step between frames (the time unit: frames, or seconds = 1 / fps).
+        accel_std_pos: white-noise acceleration std of cx, cy (px / time unit²).
+        accel_std_size: white-noise acceleration std of w, h (px / time unit²).
         meas_std_pos: measurement noise std of cx, cy (px).
         meas_std_size: measurement noise std of w, h (px).
-        init_vel_std: prior std of the velocities at birth (px / frame).
+        init_vel_std: prior std of the velocities at birth (px / time unit).
         score_threshold: detections with score below this are unused.
-        clutter_density: κ, density of false detections per px⁴ (default 1/(W·H)²).
+        clutter_density: κ, density of false detections per px⁴ (SPEC default 1/(W·H)²).
         gate: Mahalanobis² gate of updated children (inf = no gating).
         max_hypotheses: top-k size after pruning, clipped to [1, capacity] (inf = capacity).
         prune_threshold: children of normalised weight below this are dropped (best is kept).
@@ -101,9 +104,9 @@ class Params(NamedTuple):
         the command are in ``benchmarks/results/calibrate_defaults.md``), stored in
         ``mhekf_jax/core/default_params.json``. Noise is relative to the box size and time is
         in seconds: ``dt = 1 / fps`` (``fps`` default 30; `mhekf_jax.track` passes
-        ``Detections.fps`` when it makes the defaults itself). The image size only bounds
-        nothing here; it is kept so the absolute fallbacks scale like `spec_default`.
-        dtype defaults to JAX's default float (float32 unless x64 is on).
+        ``Detections.fps`` when it makes the defaults itself). The calibrated fields replace
+        those of `spec_default` (image_size only matters for fields the calibration leaves
+        at their SPEC value). dtype defaults to JAX's default float (float32 unless x64 is on).
 
         Example:
             >>> p = Params.default((640, 480), fps=25.0)
@@ -321,6 +324,8 @@ class FilterConfig:
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
                 raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
             object.__setattr__(self, name, int(v))
+        if self.context > 0 and self.context_iters < 1:
+            raise ValueError("context_iters must be >= 1 with context objects")
         from mhekf_jax.core.models import get_model
 
         object.__setattr__(self, "model", get_model(self.model))
