@@ -220,7 +220,7 @@ def history_params(res) -> mk.Params:
 
 def fit_section(campus, stadt, steps: int, lrs, ref: dict) -> dict:
     """Each objective over a small learning-rate grid; the pick is the lowest training loss."""
-    base = mk.Params.default((640, 480))
+    base = mk.Params.spec_default((640, 480))
     evidence_fields = tuple(f for f in FIT_FIELDS if f != "clutter_density")
     runs = {
         "evidence on Campus": dict(cases=campus, gt=False, fields=evidence_fields),
@@ -437,7 +437,7 @@ def findings(res: dict) -> list[str]:
     sref = res["sweep_reference"]
     ref = sref["robust"]["auc"]
     n_sweep = (sref.get("num_settings") or 0) * (sref.get("num_sequences") or 5)
-    default = mk.Params.default((640, 480))
+    default = mk.Params.spec_default((640, 480))
     for name, f in res["fits"].items():
         moved = [
             f"{k} x{f['params'][k] / float(getattr(default, k)):.3g}"
@@ -492,9 +492,9 @@ def main(argv=None) -> None:
     campus, campus_ids = tud_cases("TUD-Campus")
     stadt, stadt_ids = tud_cases("TUD-Stadtmitte")
     res["tud_ids"] = {"TUD-Campus": campus_ids, "TUD-Stadtmitte": stadt_ids}
-    tuned = mk.Params.default((640, 480)).replace(**ref["robust"]["setting"])
+    tuned = mk.Params.spec_default((640, 480)).replace(**ref["robust"]["setting"])
     res["tud"] = {}
-    for pname, p in (("default", mk.Params.default((640, 480))), ("Campus-tuned", tuned)):
+    for pname, p in (("default", mk.Params.default((640, 480), fps=25.0)), ("Campus-tuned", tuned)):
         for seq, cases in (("TUD-Campus", campus), ("TUD-Stadtmitte", stadt)):
             t0 = time.perf_counter()
             res["tud"][f"{seq}, {pname}"] = run_variants(cases, p)

@@ -257,7 +257,7 @@ def neighbourhood_mean(values: np.ndarray, shape: tuple[int, ...]) -> np.ndarray
 
 
 def tune_on_campus(campus: list[SweepCase], grid: dict) -> dict:
-    base = mk.Params.default((640, 480))
+    base = mk.Params.spec_default((640, 480))
     log(
         f"tuning sweep: {int(np.prod([len(v) for v in grid.values()]))} settings x "
         f"{len(campus)} Campus targets, load {load_avg()}"
@@ -290,7 +290,7 @@ def tune_on_campus(campus: list[SweepCase], grid: dict) -> dict:
 def transfer_diagnostic(campus_res, stadt: list[SweepCase], grid: dict) -> dict:
     """Stadtmitte over the tuning grid: does Campus AUC predict it? (Looks at the test set.)"""
     res = sweep(
-        stadt, None, grid, capacity=CAPACITY, assoc="pda", base=mk.Params.default((640, 480))
+        stadt, None, grid, capacity=CAPACITY, assoc="pda", base=mk.Params.spec_default((640, 480))
     )
     both = np.minimum(campus_res.auc, res.auc)
     j = int(np.argmax(both))
@@ -426,8 +426,8 @@ def main(argv=None) -> int:
     campus, campus_ids = tud_cases("TUD-Campus")
     stadt, stadt_ids = tud_cases("TUD-Stadtmitte")
     tuning = tune_on_campus(campus, grid)
-    tuned = mk.Params.default((640, 480)).replace(**tuning["robust"]["setting"])
-    argmax_params = mk.Params.default((640, 480)).replace(**tuning["argmax"]["setting"])
+    tuned = mk.Params.spec_default((640, 480)).replace(**tuning["robust"]["setting"])
+    argmax_params = mk.Params.spec_default((640, 480)).replace(**tuning["argmax"]["setting"])
     log("scoring TUD")
     tud = {
         "TUD-Campus": score_cases(campus, TRACKERS, tuned),

@@ -109,8 +109,9 @@ plt.show()
 # %% [markdown]
 # ## Track and compare
 #
-# The MHEKF with its default parameters (`Params.default(image_size)`, noise scaled to the
-# image diagonal) and 16 hypothesis slots, started from the first ground-truth box as in
+# The MHEKF with its default parameters (`Params.default(image_size, fps)`: noise relative to
+# the box size, in seconds, calibrated by `benchmarks/calibrate_defaults.py`), 16 context
+# objects for the other people and 16 hypothesis slots, started from the first ground-truth box as in
 # OTB's protocol. The baselines take the same detections and the same start: `raw` (the
 # top-scoring box), `nearest` (greedy best IoU with the last estimate), `kf` (the same
 # filter with one hypothesis), `sort` (SORT restricted to the target), the MHEKF in the
@@ -118,7 +119,7 @@ plt.show()
 # ground truth, the ceiling of any tracker that reports detector boxes.
 
 # %%
-params = mk.Params.default(dets.image_size)
+params = mk.Params.default(dets.image_size, fps=dets.fps)
 out = mk.track(dets, params, capacity=16, init_box=gt[0])
 runs = {"MHEKF (pda)": out}
 for name in ("raw", "nearest", "kf", "sort", "mhekf-paper"):

@@ -69,7 +69,7 @@ for name, cases, ids in (("TUD-Campus", campus, campus_ids),
 
 # %%
 case = campus[1]
-batch = mk.Params.default((640, 480)).stack(8).replace(
+batch = mk.Params.spec_default((640, 480)).stack(8).replace(
     meas_std_pos=np.geomspace(1.0, 32.0, 8))
 boxes = jax.vmap(lambda p: mk.track(case.dets, p, capacity=CAPACITY, init_box=case.init_box,
                                     outputs=("map_box",)).map_box)(batch)
@@ -89,6 +89,10 @@ print(boxes.shape, "(settings, frames, box)")
 # `timing` separates compile and run time.
 
 # %%
+# The grid spans the SPEC's absolute-pixel fields, so it replaces them in the SPEC defaults
+# (`Params.spec_default`: pixels and frames, no box-relative noise); `track`'s other
+# default, `context=16` other instances beside the target, stays on.
+spec = mk.Params.spec_default((640, 480))
 grid = {
     "meas_std_pos": [2.0, 3.0, 4.0, 6.0, 8.0, 12.0],
     "accel_std_pos": [0.05, 0.1, 0.2, 0.4, 0.8, 1.6],
@@ -97,7 +101,7 @@ grid = {
 }
 if SMOKE:  # the test suite's quick run: every other value of each axis
     grid = {k: v[::2] for k, v in grid.items()}
-res_campus = sweep(campus, grid=grid, capacity=CAPACITY)
+res_campus = sweep(campus, grid=grid, capacity=CAPACITY, base=spec)
 tm = res_campus.timing
 print(f"{tm['num_settings']} settings x {tm['num_sequences']} targets x {tm['num_frames']} "
       f"frames: compile {tm['compile_s']:.1f} s, run {tm['run_s']:.1f} s "
@@ -114,7 +118,7 @@ print("best on Campus:", best["setting"], f"AUC {best['auc']:.3f}")
 # transferred, the bright regions would agree.
 
 # %%
-res_stadt = sweep(stadt, grid=grid, capacity=CAPACITY)
+res_stadt = sweep(stadt, grid=grid, capacity=CAPACITY, base=spec)
 print(f"Stadtmitte: {res_stadt.timing['num_settings']} settings x 9 targets x 179 frames in "
       f"{res_stadt.timing['total_s']:.1f} s (compile {res_stadt.timing['compile_s']:.1f} s)")
 
@@ -146,7 +150,7 @@ plt.show()
 # %%
 b = best["setting"]
 fine = {k: list(np.geomspace(v / 2, v * 2, len(grid[k]))) for k, v in b.items()}
-res_fine = sweep(campus, grid=fine, capacity=CAPACITY)
+res_fine = sweep(campus, grid=fine, capacity=CAPACITY, base=spec)
 print("finer grid:", res_fine.timing["num_settings"], "settings, compiled executable reused:",
       res_fine.timing["cached_executable"], f"({res_fine.timing['total_s']:.2f} s in all)")
 fine_best = res_fine.best()
@@ -175,12 +179,13 @@ plt.show()
 # ## Tune on Campus, check on Stadtmitte
 #
 # Every point is one setting of the grid: its AUC on Campus against its AUC on Stadtmitte.
-# The setting chosen on Campus (red) is reported on Stadtmitte untouched; the default
-# parameters (`Params.default`, black) and the setting that would have been best on
+# The setting chosen on Campus (red) is reported on Stadtmitte untouched; the calibrated
+# defaults (`Params.default`: box-relative noise in seconds, from
+# `benchmarks/calibrate_defaults.py`, black) and the setting that would have been best on
 # Stadtmitte itself (a diagnostic: choosing it uses the test sequence) are marked.
 
 # %%
-default = mk.Params.default((640, 480)).stack(1)
+default = mk.Params.default((640, 480), fps=25.0).stack(1)
 d_campus = sweep(campus, grid=default, capacity=CAPACITY).auc[0]
 d_stadt = sweep(stadt, grid=default, capacity=CAPACITY).auc[0]
 i_c, i_s = res_campus.best()["index"], res_stadt.best()["index"]

@@ -170,7 +170,9 @@ def targets(seq, min_frames=40):
 
 
 campus, stadt = targets("TUD-Campus"), targets("TUD-Stadtmitte")
-default = mk.Params.default((640, 480))
+# Tuning in the SPEC's own parametrisation (absolute pixels and frames, no relative noise):
+# the calibrated `Params.default` came from such a search, by `benchmarks/calibrate_defaults.py`.
+default = mk.Params.spec_default((640, 480))
 
 grid = {
     "meas_std_pos": [2.0, 3.0, 4.0, 6.0, 8.0, 12.0],
@@ -180,7 +182,7 @@ grid = {
 }
 if SMOKE:
     grid = {k: v[::2] for k, v in grid.items()}
-grid_res = sweep(campus, grid=grid, capacity=16)
+grid_res = sweep(campus, grid=grid, capacity=16, base=default)
 print(f"grid sweep: {len(grid_res)} settings x {len(campus)} targets in "
       f"{grid_res.timing['total_s']:.1f} s; best Campus AUC {grid_res.best()['auc']:.3f}")
 

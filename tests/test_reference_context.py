@@ -388,7 +388,7 @@ def test_relative_noise_matches_per_coordinate_kalman(case, init):
     v = spec_values(**REL_CASES[case])
     init_box = boxes[0] + np.array([3.0, -2.0, 4.0, -5.0]) if init else None
     want_box, want_var = textbook_per_coordinate(boxes, v, init_box)
-    got = reference.track(dets, v, capacity=1, init_box=init_box)
+    got = reference.track(dets, v, capacity=1, init_box=init_box, context=0)
     np.testing.assert_allclose(got.map_box, want_box, rtol=1e-10, atol=1e-9)
     np.testing.assert_allclose(np.diagonal(got.map_cov, axis1=1, axis2=2), want_var, rtol=1e-10)
     off = got.map_cov - np.einsum("tj,jk->tjk", want_var, np.eye(4))
@@ -482,7 +482,7 @@ def test_context_object_existence_by_hand():
     assert np.all(exist[t:] == 0)
 
     # The gate isolates the two: the target's outputs are those of context=0.
-    plain = reference.track(dets, v, capacity=4, init_box=A)
+    plain = reference.track(dets, v, capacity=4, init_box=A, context=0)
     for name in TARGET_FIELDS:
         np.testing.assert_array_equal(getattr(out, name), getattr(plain, name), err_msg=name)
 
@@ -495,7 +495,7 @@ def test_context_lowers_the_target_weight_of_a_lookalike_detection():
     frames = [[(A, 0.9)]] + [[(A, 0.9), (B_near, 0.9)]] * 3
     dets = frames_dets(frames)
     with_ctx = reference.track(dets, v, capacity=8, init_box=A, context=1, assoc="pda")
-    plain = reference.track(dets, v, capacity=8, init_box=A, assoc="pda")
+    plain = reference.track(dets, v, capacity=8, init_box=A, assoc="pda", context=0)
     np.testing.assert_allclose(context_box(with_ctx)[1, 0], B_near)  # born at frame 1
     # frame 1 is identical (no context object yet) ...
     for name in TARGET_FIELDS:
@@ -509,20 +509,32 @@ def test_context_lowers_the_target_weight_of_a_lookalike_detection():
 
 
 def test_context_birth_order_and_free_slots():
-    # No target slot and no context object at frame 0: every used detection has q = 1
-    # (a tie), so births go in detection-slot order into slots 0, 1, ...; an unused
-    # (below threshold) detection is no candidate; extra candidates wait for a free slot.
-    v = spec_values(**CTX)
+    # The target (init far away, gate 1) claims no detection, so every used detection has
+    # q = 1 exactly (log q = −0, a tie): births go in detection-slot order into slots 0, 1,
+    # ...; an unused (below threshold) detection is no candidate; extra candidates wait for a
+    # free slot.
+    v = spec_values(gate=1.0, **CTX)
+    far = np.array([620.0, 20.0, 10.0, 10.0])
     boxes = [A, B, np.array([500.0, 420.0, 30.0, 60.0]), np.array([80.0, 60.0, 50.0, 90.0])]
-    frames = [[(boxes[0], 0.1), (boxes[1], 0.9), (boxes[2], 0.8), (boxes[3], 0.7)]]
+    frames = [[], [(boxes[0], 0.1), (boxes[1], 0.9), (boxes[2], 0.8), (boxes[3], 0.7)]]
     dets = frames_dets(frames, M=4)
-    out = reference.track(dets, v, capacity=4, context=2)
-    np.testing.assert_array_equal(context_box(out)[0], [boxes[1], boxes[2]])
-    np.testing.assert_array_equal(context_exist(out)[0], [0.5, 0.5])
-    out = reference.track(dets, v, capacity=4, context=5)
-    np.testing.assert_array_equal(context_box(out)[0, :3], boxes[1:])
-    assert np.all(np.isnan(context_box(out)[0, 3:]))
-    np.testing.assert_array_equal(context_exist(out)[0], [0.5, 0.5, 0.5, 0, 0])
+    out = reference.track(dets, v, capacity=4, context=2, init_box=far)
+    np.testing.assert_array_equal(context_box(out)[1], [boxes[1], boxes[2]])
+    np.testing.assert_array_equal(context_exist(out)[1], [0.5, 0.5])
+    out = reference.track(dets, v, capacity=4, context=5, init_box=far)
+    np.testing.assert_array_equal(context_box(out)[1, :3], boxes[1:])
+    assert np.all(np.isnan(context_box(out)[1, 3:]))
+    np.testing.assert_array_equal(context_exist(out)[1], [0.5, 0.5, 0.5, 0, 0])
+
+
+def test_no_context_births_while_the_target_is_born():
+    # Without init_box the target is born on frame 0 from every detection; none of them
+    # becomes a context object that frame (it would be a copy of the target), they do later.
+    v = spec_values(**CTX)
+    frames = [[(A, 0.9), (B, 0.8)]] * 3
+    out = reference.track(frames_dets(frames), v, capacity=4, context=2)
+    assert np.all(context_exist(out)[0] == 0)
+    assert np.any(context_exist(out)[1] > 0)
 
 
 def test_context_births_ranked_by_q():
@@ -554,17 +566,14 @@ def test_context_births_rank_in_log_space():
 
 
 def test_reset_keeps_context_objects():
-    # max_misses = 0 empties the target's slots after every tracking frame; the context
-    # objects carry on: born at A and B at frame 0 (no target slot yet, so q = 1 for both),
-    # then updated every frame, their existence close to 1.
-    v = spec_values(max_misses=0.0, **CTX)
-    frames = [[(A, 0.9), (B, 0.8)]] * 6
-    out = reference.track(frames_dets(frames), v, capacity=4, context=2)
-    assert np.all(out.parent == -1)  # the target is reborn every frame
-    np.testing.assert_array_equal(context_exist(out)[0], [0.5, 0.5])
-    assert np.all(context_exist(out)[1:] > 0.9)
-    np.testing.assert_allclose(context_box(out)[:, 0], np.broadcast_to(A, (6, 4)), rtol=1e-12)
-    np.testing.assert_allclose(context_box(out)[:, 1], np.broadcast_to(B, (6, 4)), rtol=1e-12)
+    # max_misses = 2 empties the target's slots once A has vanished for two frames; the
+    # context object at B, born at frame 1, carries on through the reset.
+    v = spec_values(max_misses=2.0, gate=16.0, **CTX)
+    frames = [[(A, 0.9), (B, 0.8)]] * 3 + [[(B, 0.8)]] * 2 + [[(A, 0.9), (B, 0.8)]] * 3
+    out = reference.track(frames_dets(frames), v, capacity=4, init_box=A, context=2)
+    assert out.parent[4][0] >= 0 and out.parent[5][0] == -1  # reset after frame 4, reborn
+    assert context_exist(out)[1, 0] == 0.5 and np.all(context_exist(out)[2:, 0] > 0.9)
+    np.testing.assert_allclose(context_box(out)[1:, 0], np.broadcast_to(B, (7, 4)), rtol=1e-12)
 
 
 def test_context_without_births_is_the_plain_filter_bit_for_bit():
@@ -574,7 +583,7 @@ def test_context_without_births_is_the_plain_filter_bit_for_bit():
     for seed, assoc, init in [(0, "pda", False), (1, "paper", True), (2, "pda", True)]:
         dets, gt = random_dets(seed, num_frames=15, num_det=5)
         kw = dict(capacity=8, assoc=assoc, init_box=gt[0] if init else None)
-        plain = reference.track(dets, v, **kw)
+        plain = reference.track(dets, v, context=0, **kw)
         ctx = reference.track(dets, v, context=3, **kw)
         for name in TARGET_FIELDS:
             np.testing.assert_array_equal(getattr(ctx, name), getattr(plain, name), err_msg=name)
@@ -583,7 +592,7 @@ def test_context_without_births_is_the_plain_filter_bit_for_bit():
 
 def test_context_zero_outputs():
     dets, _ = random_dets(4, num_frames=6, num_det=3)
-    out = reference.track(dets, spec_values(), capacity=4)
+    out = reference.track(dets, spec_values(), capacity=4, context=0)
     assert type(out) is Track
     assert context_box(out) is None and context_exist(out) is None
     out = reference.track(dets, spec_values(), capacity=4, context=2)

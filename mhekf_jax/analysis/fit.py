@@ -32,7 +32,7 @@ filter per sequence; `FitResult` records how many there were.
 Example:
     >>> import mhekf_jax as mk
     >>> dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=30)
-    >>> p0 = mk.Params.default(dets.image_size).replace(meas_std_pos=30.0)
+    >>> p0 = mk.Params.spec_default(dets.image_size).replace(meas_std_pos=30.0)
     >>> res = fit(dets, p0, steps=5, learning_rate=0.1, capacity=8, init_box=gt[0])
     >>> bool(res.loss[-1] < res.loss[0]), res.num_evaluations
     (True, 6)
@@ -57,6 +57,8 @@ from mhekf_jax.eval.metrics import iou
 
 __all__ = [
     "DEFAULT_FIELDS",
+    "RELATIVE_FIELDS",
+    "default_fields",
     "AdamState",
     "FitResult",
     "adam_init",
@@ -66,6 +68,18 @@ __all__ = [
 ]
 
 DEFAULT_FIELDS = ("accel_std_pos", "accel_std_size", "meas_std_pos", "meas_std_size")
+# With box-relative noise (`Params.default`) the noise lives in these instead:
+RELATIVE_FIELDS = ("accel_rel_pos", "accel_rel_size", "meas_rel_pos", "meas_rel_size")
+
+
+def default_fields(params: Params) -> tuple[str, ...]:
+    """The noise fields `fit` tunes by default: the relative ones when they are all positive
+    in ``params`` (the calibrated `Params.default`), else the absolute ones (SPEC §5)."""
+    if all(float(getattr(params, k)) > 0 for k in RELATIVE_FIELDS):
+        return RELATIVE_FIELDS
+    return DEFAULT_FIELDS
+
+
 _EPS = 0.01
 _OUTPUTS = ("map_box", "mixture_box", "tracking", "log_evidence")
 
@@ -273,7 +287,7 @@ def fit(
     assoc: str = "pda",
     init_box=None,
     gt=None,
-    fields: Sequence[str] = DEFAULT_FIELDS,
+    fields: Sequence[str] | None = None,
     model=None,
     n_scan: int = 0,
     evidence_weight: float | None = None,
@@ -285,14 +299,16 @@ def fit(
 
     Args:
         dets: one `Detections` or a list of them (fitted jointly, equal weight per frame).
-        params: the start (default `Params.default(image_size)`); must be unbatched.
+        params: the start (default ``Params.default(image_size, fps)`` of the first
+            sequence); must be unbatched.
         steps: Adam steps (each one loss-and-gradient evaluation).
         learning_rate: Adam step size in log space (0.05 ≈ 5 % per step at most).
         capacity, assoc, model, n_scan: the filter's static configuration.
         init_box: the init box (cx, cy, w, h), or one per sequence, or None.
         gt: ground truth [T, 4] (NaN where absent), or one per sequence; adds the tracking
             loss (see the module docstring).
-        fields: the `Params` fields to tune; each must start finite and positive.
+        fields: the `Params` fields to tune; each must start finite and positive (default
+            `default_fields`: the four relative noise stds, or the four absolute ones).
         evidence_weight: w_ev; default 1 without ``gt`` and 0 with it (pure tracking loss).
         gt_weight: w_gt.
         box: "mixture" (default) or "map": which box the tracking loss scores.
@@ -321,10 +337,10 @@ def fit(
         raise ValueError(f"all sequences must share one image size, got {sorted(sizes)}")
     image_size = tuple(seqs[0].image_size)
     if params is None:
-        params = Params.default(image_size)
+        params = Params.default(image_size, fps=seqs[0].fps)
     if not isinstance(params, Params) or params.batch_shape != ():
         raise ValueError("params must be one unbatched mhekf_jax.Params")
-    fields = tuple(fields)
+    fields = default_fields(params) if fields is None else tuple(fields)
     for k in fields:
         if k not in Params._fields:
             raise ValueError(f"unknown Params field {k!r}; known: {list(Params._fields)}")
@@ -367,9 +383,10 @@ def fit(
         jnp.asarray(gt_arr, dtype),
     )
     w_ev = (1.0 if gts is None else 0.0) if evidence_weight is None else float(evidence_weight)
-    if w_ev != 0 and "clutter_density" in fields:
+    if w_ev != 0 and ("clutter_density" in fields or "clutter_rel" in fields):
         raise ValueError(
-            "clutter_density cannot be fitted by the evidence: κ is the normaliser of the "
+            "clutter_density (and clutter_rel) cannot be fitted by the evidence: κ is the "
+            "normaliser of the "
             "clutter distribution (1/V of the box space), and the evidence is unbounded in it; "
             "fit it with gt= and evidence_weight=0"
         )

@@ -226,6 +226,7 @@ def stack_detections(
         "n_scan",
         "params_axis",
         "has_init",
+        "context",
     ),
 )
 def _track_many(

@@ -268,7 +268,8 @@ def _check_case(k: int, case: SweepCase):
 
 
 def _padded(cases: list[SweepCase]):
-    """Stack sequences padded to common T and M: boxes, scores, valid, gt, counted, init."""
+    """Stack sequences padded to common T and M: boxes, scores, valid, gt, counted, init,
+    and the embeddings [S, T, M, D] when the sequences carry them (all or none must)."""
     checked = [_check_case(k, c) for k, c in enumerate(cases)]
     has_init = {b is not None for _, b in checked}
     if len(has_init) > 1:
@@ -282,8 +283,19 @@ def _padded(cases: list[SweepCase]):
     gt = np.full((s, t_max, 4), np.nan)
     counted = np.zeros((s, t_max), bool)
     init = np.zeros((s, 4))
+    with_emb = {c.dets.embeddings is not None for c in cases}
+    if len(with_emb) > 1:
+        raise ValueError("either every sequence has embeddings or none has")
+    emb = None
+    if with_emb.pop():
+        dims = {c.dets.embeddings.shape[-1] for c in cases}
+        if len(dims) > 1:
+            raise ValueError(f"the sequences' embeddings differ in length: {sorted(dims)}")
+        emb = np.zeros((s, t_max, m_max, dims.pop()))
     for k, (c, (g, b)) in enumerate(zip(cases, checked, strict=True)):
         t, m = c.dets.num_frames, c.dets.max_detections
+        if emb is not None:
+            emb[k, :t, :m] = c.dets.embeddings
         boxes[k, :t, :m] = c.dets.boxes
         scores[k, :t, :m] = c.dets.scores
         valid[k, :t, :m] = c.dets.valid
@@ -291,7 +303,8 @@ def _padded(cases: list[SweepCase]):
         counted[k, :t] = True
         if b is not None:
             init[k] = b
-    return (boxes, scores, valid, gt, counted, init), has_init.pop()
+    arrays = (boxes, scores, valid, gt, counted, init) + (() if emb is None else (emb,))
+    return arrays, has_init.pop()
 
 
 def _batched_params(grid, base: Params | None, image_size, fps=None) -> tuple[Params, list[dict]]:
@@ -319,15 +332,28 @@ def _batched_params(grid, base: Params | None, image_size, fps=None) -> tuple[Pa
 
 
 def _chunk_metrics(
-    params, boxes, scores, valid, gt, counted, init, *, capacity, assoc, model, has_init, context
+    params,
+    boxes,
+    scores,
+    valid,
+    gt,
+    counted,
+    init,
+    emb=None,
+    *,
+    capacity,
+    assoc,
+    model,
+    has_init,
+    context,
 ):
     """Metrics [C, S] of C settings on S padded sequences (one device's share of a chunk)."""
     from mhekf_jax.core.filter import track
 
     image_size = (1, 1)  # unused: params are always given
 
-    def one(p, b, s, v, g, c, ib):
-        d = Detections(b, s, v, image_size)
+    def one(p, b, s, v, g, c, ib, e=None):
+        d = Detections(b, s, v, image_size, embeddings=e)
         out = track(
             d,
             p,
@@ -339,10 +365,9 @@ def _chunk_metrics(
         )
         return metrics.compute(out.map_box, g, valid=c, tracking=out.tracking)
 
-    over_seqs = jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0))
-    return jax.vmap(over_seqs, in_axes=(0, None, None, None, None, None, None))(
-        params, boxes, scores, valid, gt, counted, init
-    )
+    args = (boxes, scores, valid, gt, counted, init) + (() if emb is None else (emb,))
+    over_seqs = jax.vmap(one, in_axes=(None,) + (0,) * len(args))
+    return jax.vmap(over_seqs, in_axes=(0,) + (None,) * len(args))(params, *args)
 
 
 def _shard_map(fun, mesh, in_specs, out_specs):
@@ -358,7 +383,7 @@ def _shard_map(fun, mesh, in_specs, out_specs):
     )  # pragma: no cover
 
 
-def _chunk_function(static, devices):
+def _chunk_function(static, devices, num_data: int = 6):
     """One jitted computation: each device runs `_chunk_metrics` on its share of settings.
 
     ``shard_map`` rather than a sharded ``jit``: the settings are independent, so every device
@@ -368,7 +393,7 @@ def _chunk_function(static, devices):
     """
     mesh = Mesh(np.array(devices), ("settings",))
     body = functools.partial(_chunk_metrics, **static)
-    specs = (P("settings"),) + (P(),) * 6
+    specs = (P("settings"),) + (P(),) * num_data
     return jax.jit(_shard_map(body, mesh, specs, P("settings")))
 
 
@@ -400,7 +425,7 @@ def _compiled(params, data, static, devices):
     if hit is not None:
         _EXECUTABLES.move_to_end(key)
         return hit, True
-    lowered = _chunk_function(static, devices).lower(params, *data)
+    lowered = _chunk_function(static, devices, len(data)).lower(params, *data)
     exe = None
     if all(d.platform == "cpu" for d in devices):
         try:
@@ -492,7 +517,7 @@ def sweep(
     pad = n_chunks * chunk - n  # repeat the last setting: same shapes, same executable
     host_params = {k: np.concatenate([v, np.repeat(v[-1:], pad)]) for k, v in host_params.items()}
     fdt = np.dtype(dtype)
-    boxes, scores, valid, gt_arr, counted, init = arrays
+    boxes, scores, valid, gt_arr, counted, init = arrays[:6]
     data = [
         _global_array(boxes.astype(fdt), replicated),
         _global_array(scores.astype(fdt), replicated),
@@ -501,6 +526,8 @@ def sweep(
         _global_array(counted, replicated),
         _global_array(init.astype(fdt), replicated),
     ]
+    if len(arrays) > 6:  # appearance embeddings
+        data.append(_global_array(arrays[6].astype(fdt), replicated))
     static = dict(
         capacity=int(capacity), assoc=assoc, model=model, has_init=has_init, context=int(context)
     )

@@ -270,7 +270,8 @@ def sort(
     other tracks unmatched for more than ``max_age`` frames are deleted (SORT's defaults: 0.3, 1).
     The target's track is never deleted: unmatched, it reports its prediction (coasting),
     so it can be re-associated later. The filter is the SPEC's constant-velocity model with
-    ``params``' noise.
+    ``params``' noise, its box-relative parts evaluated once at the init box (SORT's
+    matrices are constants); ``params=None`` means `Params.spec_default` (pixels, frames).
 
     Example:
         >>> import mhekf_jax as mk
@@ -282,8 +283,12 @@ def sort(
 
     from mhekf_jax.core.models import linear_matrices
 
+    if params is None and isinstance(dets, Detections):
+        params = Params.spec_default(dets.image_size)
     params, boxes, scores, used, init_box = _setup(dets, params, init_box)
-    mats = {k: np.asarray(v, np.float64) for k, v in linear_matrices(params).items()}
+    # box-relative noise (Params.default) is frozen at the init box's size: SORT's matrices
+    # are constants
+    mats = {k: np.asarray(v, np.float64) for k, v in linear_matrices(params, init_box).items()}
     t_len = boxes.shape[0]
     out = np.full((t_len, 4), np.nan)
     det_index = np.full(t_len, -1, np.int64)

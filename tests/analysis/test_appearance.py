@@ -14,6 +14,7 @@ import mhekf_jax as mk
 from mhekf_jax import reference
 from mhekf_jax.analysis import appearance
 from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.models import constant_velocity
 from mhekf_jax.io import load_detections, save_detections
 
@@ -117,6 +118,8 @@ def test_zero_weight_is_bit_identical_to_no_embeddings(model, init):
 
 
 def compare(dets, params, **kw):
+    # the same filter on both sides: `track`'s default context objects unless told otherwise
+    kw.setdefault("context", DEFAULT_CONTEXT)
     got = mk.track(dets, params, **kw)
     want = reference.track(dets, params, **kw)
     for name in ("tracking", "n_active", "parent", "det_index"):
@@ -169,7 +172,9 @@ def test_appearance_matches_reference_n_scan_and_empty_frames(x64):
 
 def test_appearance_picks_the_look_alike_with_the_right_colour(x64):
     # The target sits still; from frame 1 two detections flank it at equal distance, one
-    # with the target's embedding, one with another: the weight decides the MAP.
+    # with the target's embedding, one with another: the weight decides the MAP. Without
+    # context objects (context=0), so that the two are an exact tie without appearance
+    # (a context object born on the lower slot's detection would break it).
     t_len = 6
     boxes = np.zeros((t_len, 2, 4))
     boxes[:, 0] = [100, 100, 20, 40]
@@ -186,11 +191,12 @@ def test_appearance_picks_the_look_alike_with_the_right_colour(x64):
         boxes, np.full((t_len, 2), 0.9), valid, image_size=IMAGE, embeddings=emb
     )
     p = mk.Params.default(IMAGE)
-    off = mk.track(d, p, capacity=8)
-    on = mk.track(d, p.replace(appearance_weight=10.0), capacity=8)
+    off = mk.track(d, p, capacity=8, context=0)
+    on = mk.track(d, p.replace(appearance_weight=10.0), capacity=8, context=0)
     assert int(np.asarray(off.det_index)[-1, 0]) == 0  # a tie: the lower slot wins
     assert int(np.asarray(on.det_index)[-1, 0]) == 1
     assert np.asarray(on.map_box)[-1, 0] > 100 > np.asarray(off.map_box)[-1, 0]
+    compare(d, p.replace(appearance_weight=10.0), capacity=8, context=0)
     compare(d, p.replace(appearance_weight=10.0), capacity=8)
 
 
@@ -216,3 +222,132 @@ def test_params_from_dict_fills_appearance_fields():
         values.pop(k)
     p = mk.Params.from_dict(values)
     assert float(p.appearance_weight) == 0.0 and float(p.template_rate) == pytest.approx(0.1)
+
+
+# -- the init box's own embedding (issue 14 part 4) ------------------------------------------
+
+RED, BLUE, GREY = (0, 0, 255), (255, 0, 0), (128, 128, 128)  # BGR
+
+
+def paint(image: np.ndarray, box, colour) -> None:
+    cx, cy, w, h = box
+    image[int(cy - h / 2) : int(cy + h / 2), int(cx - w / 2) : int(cx + w / 2)] = colour
+
+
+def test_init_embedding_is_the_detection_histogram_of_the_same_box(tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    rng = np.random.default_rng(4)
+    frame = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    boxes = [[20.3, 20.7, 10.5, 12.0], [60, 40, 16, 20], [32, 24, 64, 48]]  # last: whole image
+    d = Detections.from_frames([(boxes, [0.9, 0.5, 0.4])], image_size=(64, 48))
+    for space in appearance.COLOR_SPACES:
+        for bins in (2, 8):
+            e = appearance.color_histograms([frame], d, bins=bins, space=space)
+            for i, box in enumerate(boxes):
+                got = appearance.init_embedding(frame, box, bins=bins, space=space)
+                assert got.shape == (bins**3,) and got.dtype == np.float64
+                np.testing.assert_array_equal(got, e[0, i])
+                assert np.linalg.norm(got) == pytest.approx(1.0, abs=1e-12)
+    path = tmp_path / "f.png"  # an image path works as for color_histograms
+    cv2.imwrite(str(path), frame)
+    np.testing.assert_array_equal(
+        appearance.init_embedding(path, boxes[0]), appearance.init_embedding(frame, boxes[0])
+    )
+
+
+def test_init_embedding_outside_the_image_is_zero_and_bad_input_raises():
+    pytest.importorskip("cv2")
+    frame = np.full((48, 64, 3), 200, np.uint8)
+    for box in ([500, 500, 10, 10], [-20, 10, 10, 10], [10, 10, 0, 0]):
+        e = appearance.init_embedding(frame, box, bins=4)
+        assert e.shape == (64,) and (e == 0).all()
+    for box in ([1, 2, 3], [np.nan, 1, 2, 3], [10, 10, -1, 4]):
+        with pytest.raises(ValueError, match="box"):
+            appearance.init_embedding(frame, box)
+    with pytest.raises(ValueError, match="space"):
+        appearance.init_embedding(frame, [10, 10, 5, 5], space="rgb")
+    with pytest.raises(ValueError, match="bins"):
+        appearance.init_embedding(frame, [10, 10, 5, 5], bins=0)
+    with pytest.raises(ValueError, match="image"):
+        appearance.init_embedding(np.zeros((4, 4, 2), np.uint8), [1, 1, 2, 2])
+
+
+def look_alike_sequence():
+    """A red target at x = 100 in frame 0; from frame 1 a blue look-alike at x = 90 (closer)
+    and the red target at x = 112. Returns (detections with colour histograms, frames,
+    init box)."""
+    size, t_len, init_box = (200, 120), 6, [100.0, 60.0, 20.0, 40.0]
+    frames, per_frame = [], []
+    for t in range(t_len):
+        img = np.full((size[1], size[0], 3), GREY, np.uint8)
+        if t == 0:
+            boxes, colours = [init_box], [RED]
+        else:
+            boxes, colours = [[90.0, 60.0, 20.0, 40.0], [112.0, 60.0, 20.0, 40.0]], [BLUE, RED]
+        for b, c in zip(boxes, colours, strict=True):
+            paint(img, b, c)
+        frames.append(img)
+        per_frame.append((boxes, [0.9] * len(boxes)))
+    d = Detections.from_frames(per_frame, image_size=size, fps=25.0)
+    return appearance.attach_color_histograms(d, frames, bins=4), frames, init_box
+
+
+@pytest.mark.parametrize("defaults", ["spec", "calibrated"])
+def test_init_embedding_keeps_the_target_where_a_zero_template_follows_the_look_alike(defaults):
+    pytest.importorskip("cv2")
+    d, frames, box = look_alike_sequence()
+    e0 = appearance.init_embedding(frames[0], box, bins=4)
+    np.testing.assert_allclose(d.embeddings[1] @ e0, [0.0, 1.0], atol=1e-12)  # blue, red
+    if defaults == "spec":  # fixed values (SPEC §5), whatever the calibration says
+        p = mk.Params.spec_default(d.image_size)
+    else:
+        p = mk.Params.default(d.image_size, fps=25.0)
+    p = p.replace(appearance_weight=8.0)
+    kw = dict(capacity=8, init_box=box)
+    zero = mk.track(d, p, **kw)  # frame 1 gets no appearance term: the nearer blue one wins
+    assert (np.asarray(zero.det_index)[1:, 0] == 0).all()
+    assert (np.asarray(zero.map_box)[1:, 0] < 100).all()
+    none = mk.track(d, p, **kw, init_embedding=None)
+    for a, b in zip(zero, none, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    own = mk.track(d, p, **kw, init_embedding=e0)  # the target's own colour from frame 1 on
+    assert (np.asarray(own.det_index)[1:, 0] == 1).all()
+    assert (np.asarray(own.map_box)[1:, 0] > 100).all()
+    # a zero init embedding (box off the image) is the same as none
+    off = mk.track(d, p, **kw, init_embedding=np.zeros_like(e0))
+    for a, b in zip(zero, off, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # without the appearance term the init embedding changes nothing
+    p0 = p.replace(appearance_weight=0.0)
+    for a, b in zip(mk.track(d, p0, **kw), mk.track(d, p0, **kw, init_embedding=e0), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_init_embedding_only_sets_slot_0s_initial_template():
+    # track(init_embedding=e) is the scan from the zero-template initial state with slot 0's
+    # template replaced by ê, and nothing else changed.
+    dets, gt = random_dets(7, num_frames=12, num_det=4)
+    d = with_random_embeddings(dets, 7, dim=5)
+    e = np.random.default_rng(7).uniform(0, 1, 5)
+    p = mk.Params.spec_default(IMAGE).replace(
+        appearance_weight=3.0, template_rate=0.3, prune_threshold=1e-5
+    )
+    config = mk.make_config(8, "pda", None, 0, "auto", 16)
+    got = mk.track(d, p, capacity=8, init_box=gt[0], init_embedding=e)
+    s0 = mk.init(p, config, jnp.asarray(gt[0], jnp.float32), 5)
+    assert (np.asarray(s0.template) == 0).all()
+    s0 = s0._replace(template=s0.template.at[0].set(jnp.asarray(e / np.linalg.norm(e))))
+    f32 = [jnp.asarray(a[1:], jnp.float32) for a in (d.boxes, d.scores, d.embeddings)]
+    frames = mk.Frame(f32[0], f32[1], jnp.asarray(d.valid[1:]), f32[2])
+    _, want = mk.run(s0, frames, p, config)
+    for name in ("map_box", "weights", "det_index", "parent", "log_evidence"):
+        np.testing.assert_allclose(
+            np.asarray(getattr(got, name))[1:],
+            np.asarray(getattr(want, name)),
+            rtol=1e-5,
+            atol=1e-6,
+            equal_nan=True,
+            err_msg=name,
+        )
+    plain = mk.track(d, p, capacity=8, init_box=gt[0])
+    assert not np.allclose(np.asarray(plain.log_evidence), np.asarray(got.log_evidence))

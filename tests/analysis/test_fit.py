@@ -13,7 +13,7 @@ from mhekf_jax.analysis.fit import adam_init, adam_update, fit, tracking_loss
 @pytest.fixture(scope="module")
 def scenario():
     dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=30)
-    start = mk.Params.default(dets.image_size).replace(meas_std_pos=30.0, accel_std_pos=0.3)
+    start = mk.Params.spec_default(dets.image_size).replace(meas_std_pos=30.0, accel_std_pos=0.3)
     return dets, gt, start
 
 
@@ -59,7 +59,7 @@ def test_fit_rejects_bad_fields_and_params(scenario):
         fit(dets, start, steps=1, fields=["gate"])  # inf: no log
     with pytest.raises(ValueError, match="unbatched"):
         fit(dets, start.stack(2), steps=1)
-    with pytest.raises(ValueError, match="clutter_density cannot be fitted by the evidence"):
+    with pytest.raises(ValueError, match="clutter_density .and clutter_rel. cannot be fitted by the evidence"):
         fit(dets, start, steps=1, fields=["clutter_density"])
     with pytest.raises(ValueError, match="schedule"):
         fit(dets, start, steps=1, schedule="linear")

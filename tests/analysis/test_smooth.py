@@ -56,7 +56,7 @@ def numpy_backtrace(parent, tracking):
 @pytest.mark.parametrize("capacity", [1, 4])
 def test_smoothed_single_detection_track_equals_numpy_rts(x64, capacity):
     dets, boxes = clean_sequence(num_frames=30)
-    p = mk.Params.default(IMAGE).replace(max_hypotheses=1.0)
+    p = mk.Params.spec_default(IMAGE).replace(max_hypotheses=1.0)
     out = mk.track(dets, p, capacity=capacity)
     res = smooth(out, dets, p)
     xs, ps = numpy_rts(boxes, p)
@@ -69,7 +69,7 @@ def test_smoothed_single_detection_track_equals_numpy_rts(x64, capacity):
 
 def test_backtrace_follows_parents_from_the_final_map_slot():
     dets, _ = random_dets(2, num_frames=30, num_det=6)
-    out = mk.track(dets, mk.Params.default(IMAGE).replace(max_misses=3.0), capacity=8)
+    out = mk.track(dets, mk.Params.spec_default(IMAGE).replace(max_misses=3.0), capacity=8)
     par, det, tr = (np.asarray(a) for a in (out.parent, out.det_index, out.tracking))
     bt = backtrace(out.parent, out.det_index, out.tracking)
     want = numpy_backtrace(par, tr)
@@ -82,7 +82,7 @@ def test_backtrace_follows_parents_from_the_final_map_slot():
 
 def test_backtrace_reproduces_map_history_when_map_never_switches(x64):
     dets, gt = mk.synthetic.make_scenario("clutter", seed=3, num_frames=40)
-    p = mk.Params.default(dets.image_size)
+    p = mk.Params.spec_default(dets.image_size)
     out = mk.track(dets, p, capacity=16, init_box=gt[0])
     assert np.all(np.asarray(out.parent)[1:, 0] == 0)  # the MAP hypothesis never switches
     res = smooth(out, dets, p, init_box=gt[0])
@@ -97,7 +97,7 @@ def test_backtrace_reproduces_map_history_when_map_never_switches(x64):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_fixed_lag_zero_is_filtered_and_long_lag_is_full_smoother(x64, seed):
     dets, _ = random_dets(seed, num_frames=25, num_det=5)
-    p = mk.Params.default(IMAGE).replace(max_misses=4.0)
+    p = mk.Params.spec_default(IMAGE).replace(max_misses=4.0)
     out = mk.track(dets, p, capacity=8)
     full = smooth(out, dets, p)
     lag0 = smooth(out, dets, p, lag=0)
@@ -116,7 +116,7 @@ def test_fixed_lag_zero_is_filtered_and_long_lag_is_full_smoother(x64, seed):
 
 def test_fixed_lag_output_uses_data_up_to_t_plus_lag_only(x64):
     dets, _ = random_dets(4, num_frames=30, num_det=5)
-    p, lag, k = mk.Params.default(IMAGE), 3, 18
+    p, lag, k = mk.Params.spec_default(IMAGE), 3, 18
     whole = smooth(mk.track(dets, p, capacity=8), dets, p, lag=lag)
     head_dets = dets.slice_frames(0, k)
     head = smooth(mk.track(head_dets, p, capacity=8), head_dets, p, lag=lag)
@@ -129,7 +129,7 @@ def test_resets_and_gaps_split_the_trajectory_into_independent_segments(x64):
     valid = dets.valid.copy()
     valid[12:17] = False  # misses at 12, 13 -> reset after 13; no track 14..16; birth at 17
     dets = mk.Detections.from_arrays(dets.boxes, dets.scores, valid, image_size=IMAGE)
-    p = mk.Params.default(IMAGE).replace(max_misses=2.0)
+    p = mk.Params.spec_default(IMAGE).replace(max_misses=2.0)
     res = smooth(mk.track(dets, p, capacity=8), dets, p)
     tr = np.asarray(res.tracking)
     np.testing.assert_array_equal(np.flatnonzero(~tr), [14, 15, 16])

@@ -292,3 +292,23 @@ def test_cpu_compiler_option_changes_no_result(scenes, monkeypatch, options):
         np.testing.assert_allclose(
             getattr(with_option, m), getattr(other, m), rtol=1e-5, atol=1e-6, err_msg=m
         )
+
+
+def test_sweep_carries_appearance_embeddings(scenes, x64):
+    # a grid over appearance_weight must change what the filter sees (it once dropped them)
+    d, g = scenes[0]
+    rng = np.random.default_rng(3)
+    emb = rng.normal(size=(d.num_frames, d.max_detections, 6))
+    de = d.with_embeddings(emb)
+    grid = {"appearance_weight": [0.0, 3.0]}
+    res = sweep(de, g, grid, capacity=4, init_box=g[0])
+    base = mk.Params.default(d.image_size, fps=d.fps)
+    for i, s in enumerate(res.settings):
+        out = mk.track(de, base.replace(**s), capacity=4, init_box=g[0])
+        want = metrics.evaluate(out, g)
+        for m in METRICS:
+            np.testing.assert_allclose(res.metric(m)[i], want[m], atol=1e-9, err_msg=m)
+    plain = sweep(d, g, grid, capacity=4, init_box=g[0])
+    np.testing.assert_allclose(res.metric("mean_iou")[0], plain.metric("mean_iou")[0], atol=1e-9)
+    with pytest.raises(ValueError, match="embeddings"):
+        sweep([(de, g, g[0]), (d, g, g[0])], None, grid, capacity=4)

@@ -90,7 +90,7 @@ class BlocksTest(chex.TestCase):
     @chex.variants(with_jit=True, without_jit=True)
     def test_predict(self):
         mean2, bl2 = self.variant(blocks.predict)(
-            jnp.asarray(self.mean), jnp.asarray(self.bl), DT, jnp.asarray(ACC)
+            jnp.asarray(self.mean), jnp.asarray(self.bl), DT, jnp.asarray(ACC**2)
         )
         f, q = _np_f(DT), _np_q(DT, ACC)
         chex.assert_shape([mean2, bl2], [(3, 8), (3, 4, 3)])

@@ -15,7 +15,7 @@ ASSOC = ["pda", "paper"]
 
 
 def default_params(**changes):
-    return mk.Params.default(IMAGE).replace(**changes)
+    return mk.Params.spec_default(IMAGE).replace(**changes)
 
 
 # -- §6.1 -----------------------------------------------------------------------------------

@@ -225,12 +225,15 @@ class GaussianTest(chex.TestCase):
         chex.assert_trees_all_close(box_cov, self.cov[:4, :4], rtol=1e-12)
 
     def test_model_noise_matrices_match_spec(self):
-        p = mk.Params.default((640, 480)).replace(
+        p = mk.Params.spec_default((640, 480)).replace(
             dt=DT, accel_std_pos=2.0, accel_std_size=1.0, meas_std_pos=2.0, meas_std_size=3.0
         )
         cv = models.constant_velocity(separable=False)
         chex.assert_trees_all_close(cv.process_noise(jnp.zeros(8), p), self.q, rtol=1e-12)
-        chex.assert_trees_all_close(cv.meas_noise(p), self.r, rtol=1e-12)
+        chex.assert_trees_all_close(cv.meas_noise(jnp.zeros(4), p), self.r, rtol=1e-12)
+        # R is evaluated at the predicted box; with every relative field 0 it is constant
+        box = jnp.array([10.0, 20.0, 30.0, 60.0])
+        chex.assert_trees_all_close(cv.meas_noise(box, p), self.r, rtol=0)
 
 
 def test_symmetrize_is_exact():

@@ -317,7 +317,7 @@ FRAME = (
 
 
 def _params(**kw):
-    return mhekf_jax.Params.default((640, 480)).replace(
+    return mhekf_jax.Params.spec_default((640, 480)).replace(
         dt=1.0,
         accel_std_pos=1.0,
         accel_std_size=1.0,

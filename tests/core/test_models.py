@@ -21,7 +21,7 @@ def test_constant_velocity_jacobians_are_spec_matrices():
 
 
 def test_constant_velocity_process_noise_is_white_noise_acceleration():
-    p = mk.Params.default().replace(dt=2.0, accel_std_pos=3.0, accel_std_size=1.0)
+    p = mk.Params.spec_default().replace(dt=2.0, accel_std_pos=3.0, accel_std_size=1.0)
     q = np.asarray(models.constant_velocity().process_noise(jnp.zeros(8), p))
     np.testing.assert_allclose(q[0, 0], 9 * 16 / 4)
     np.testing.assert_allclose(q[0, 4], 9 * 8 / 2)

@@ -13,20 +13,27 @@ import mhekf_jax as mk
 def test_params_leaves_are_all_float_arrays():
     p = mk.Params.default((640, 480))
     leaves = jax.tree.leaves(p)
-    assert len(leaves) == len(mk.Params._fields) == 14
+    assert len(leaves) == len(mk.Params._fields) == 25
     assert all(isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating) for x in leaves)
 
 
-def test_default_clutter_density_is_uniform_box_over_image():
-    p = mk.Params.default((640, 480))
+def test_spec_default_clutter_density_is_uniform_box_over_image():
+    p = mk.Params.spec_default((640, 480))
     np.testing.assert_allclose(float(p.clutter_density), 1 / (640 * 480) ** 2, rtol=1e-6)
     assert float(p.score_threshold) == pytest.approx(0.3)
     assert np.isinf(float(p.gate)) and np.isinf(float(p.max_misses))
 
 
-def test_default_scales_with_image_diagonal():
-    a, b = mk.Params.default((640, 480)), mk.Params.default((1280, 960))
+def test_spec_default_scales_with_image_diagonal():
+    a, b = mk.Params.spec_default((640, 480)), mk.Params.spec_default((1280, 960))
     assert float(b.meas_std_pos) == pytest.approx(2 * float(a.meas_std_pos))
+
+
+def test_calibrated_default_is_scale_free():
+    # box-relative noise and clutter: the same numbers at every image size
+    a, b = mk.Params.default((640, 480)), mk.Params.default((1920, 1080))
+    for f in ("meas_rel_pos", "accel_rel_pos", "clutter_rel", "meas_std_pos", "detect_prob"):
+        assert float(a.__getattribute__(f)) == float(b.__getattribute__(f)), f
 
 
 def test_replace_casts_and_rejects_unknown_fields():
@@ -46,7 +53,7 @@ def test_stack_and_grid_give_leading_axis():
     g, settings = mk.grid_params(p, {"meas_std_pos": [1, 2, 3], "max_hypotheses": [4, 8]})
     assert g.max_hypotheses.shape == (6,) and len(settings) == 6
     assert settings[-1] == {"meas_std_pos": 3, "max_hypotheses": 8}
-    np.testing.assert_allclose(np.asarray(g.dt), 1.0)
+    np.testing.assert_allclose(np.asarray(g.dt), 1 / 30)
 
 
 def test_grid_rejects_unknown_field():
