@@ -15,9 +15,12 @@ Search: coordinate ascent from a fixed start over a fixed list of candidate valu
 values of the others, `context=16`, capacity 16. The objective is the mean over the three
 training groups of their mean success AUC: each group counts once, so no single sequence's
 motion (PETS09 at 7 fps is far smoother per second than Campus or the synthetic worlds)
-decides the noise for all. (Two earlier runs are kept in ``benchmarks/results/``: the first
-used this objective with 6 candidates per field; the second pooled the 24 real targets and
-left the synthetic worlds out, which let PETS09 pull the acceleration noise down 16x.)
+decides the noise for all. (Earlier runs: the first used this objective with 6 candidates
+per field, the second pooled the 24 real targets and left the synthetic worlds out, which let
+PETS09 pull the acceleration noise down 16x; both are kept in ``benchmarks/results/``
+(``calibrate_defaults_first_run.json``, ``_second_run.json``). A third, this script with 10
+belief-propagation iterations and an older leave-one-out sum, gave validation AUC 0.387 /
+0.351 / 0.460; the code then changed to 3 iterations, and this file is the rerun.)
 A field moves to the value whose objective, weighted 2 and averaged with its neighbours in
 the list (weight 1 each), is best (a broad optimum rather than a spike), and only when that
 beats the current value's by more than `MIN_GAIN`; passes repeat until a pass changes nothing

@@ -391,16 +391,6 @@ def bucket(n: int) -> int:
     return max(64, 1 << math.ceil(math.log2(max(n, 1))))
 
 
-def padded(d, t_len: int, m: int):
-    """``d`` with empty frames appended and padding slots added (no effect on the first T)."""
-    t, k = d.num_frames, d.max_detections
-    boxes = np.zeros((t_len, m, 4))
-    scores = np.zeros((t_len, m))
-    valid = np.zeros((t_len, m), bool)
-    boxes[:t, :k], scores[:t, :k], valid[:t, :k] = d.boxes, d.scores, d.valid
-    return d.replace(boxes=boxes, scores=scores, valid=valid)
-
-
 class MhekfRunner:
     """`mhekf_jax.track(dets, Params.default, capacity=16, assoc="pda", init_box=...)`.
 
@@ -422,7 +412,7 @@ class MhekfRunner:
 
         d = case.dets
         shape = (bucket(d.num_frames), self.max_m.get(info["name"], d.max_detections))
-        dp = padded(d, *shape)
+        dp = protocol.padded(d, *shape)
         params = mhekf_params(info)
 
         def call():

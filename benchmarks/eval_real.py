@@ -45,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
+from protocol import padded  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
 from mhekf_jax import metrics  # noqa: E402
@@ -109,20 +110,6 @@ def load_avg() -> list[float]:
 
 
 # -- running trackers --------------------------------------------------------------------------
-
-
-def padded(d: mk.Detections, t_len: int, m: int) -> mk.Detections:
-    """``d`` with empty frames appended and padding slots added (SPEC §1: no effect).
-
-    The filter is causal, so the first T outputs are unchanged; one shape per group of
-    sequences means one compilation instead of one per target.
-    """
-    t, k = d.num_frames, d.max_detections
-    boxes = np.zeros((t_len, m, 4))
-    scores = np.zeros((t_len, m))
-    valid = np.zeros((t_len, m), bool)
-    boxes[:t, :k], scores[:t, :k], valid[:t, :k] = d.boxes, d.scores, d.valid
-    return d.replace(boxes=boxes, scores=scores, valid=valid)
 
 
 def run_tracker(name: str, case: SweepCase, tuned: mk.Params | None, shape):

@@ -47,6 +47,7 @@ __all__ = [
     "cases",
     "detections",
     "gt_path",
+    "padded",
     "score",
     "seqinfo",
     "target_ids",
@@ -120,6 +121,20 @@ def cases(name: str) -> list[SweepCase]:
         )
         for i in target_ids(name)
     ]
+
+
+def padded(d, t_len: int, m: int):
+    """``d`` with empty frames appended and padding slots added (SPEC §1: no effect).
+
+    The filter is causal, so the first T outputs are unchanged; one shape per group of
+    sequences means one compilation instead of one per target.
+    """
+    t, k = d.num_frames, d.max_detections
+    boxes = np.zeros((t_len, m, 4))
+    scores = np.zeros((t_len, m))
+    valid = np.zeros((t_len, m), bool)
+    boxes[:t, :k], scores[:t, :k], valid[:t, :k] = d.boxes, d.scores, d.valid
+    return d.replace(boxes=boxes, scores=scores, valid=valid)
 
 
 def score(boxes, tracking, gt) -> dict[str, float]:

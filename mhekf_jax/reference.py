@@ -915,7 +915,7 @@ def track(
     model: Model | str | None = None,
     n_scan: int = 0,
     context: int = DEFAULT_CONTEXT,
-    context_iters: int = 10,
+    context_iters: int = 3,
 ) -> Track:
     """Run the MHEKF over a sequence in plain NumPy float64 (the oracle of SPEC.md).
 

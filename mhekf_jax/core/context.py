@@ -57,30 +57,23 @@ def _lse(x, axis):
 def loo_lse(x, axis):
     """Leave-one-out logsumexp: entry i is the logsumexp of every other entry along ``axis``.
 
-    With m₁ the largest entry, e = exp(x − m₁) and S = Σ e: entry i ≠ argmax is
-    m₁ + log(S − e_i), where S − e_i ≥ 1 holds the largest term, so nothing cancels; the
-    argmax itself (its first index) gets the logsumexp of the others, shifted by the second
-    largest. O(n) per row, no sort, no cumulative sum. −∞ where every other entry is −∞.
+    m + log(S − e_i) with m the largest entry, e = exp(x − m) and S = Σ e: one max, one sum.
+    The subtraction is exact except at the largest entry itself, where S − 1 loses the others'
+    share below the float resolution at 1 (≈ 1e−7 in float32): the result is then −∞ or
+    slightly off, where the true value is below m − 16. In the messages of `propagate` it is
+    always added to b_j ≥ log(1 − P_D) or to 0, next to which such a term is invisible.
+    −∞ where every other entry is −∞.
 
     Example:
         >>> import numpy as np
         >>> np.round(np.exp(loo_lse(jnp.log(jnp.array([1.0, 2.0, 3.0])), 0)), 5).tolist()
         [5.0, 4.0, 3.0]
     """
-    x = jnp.moveaxis(x, axis, -1)
-    n = x.shape[-1]
-    first = jnp.arange(n) == jnp.argmax(x, -1)[..., None]
-    others = jnp.where(first, NEG_INF, x)
-    m1 = _finite_or_zero(jax.lax.stop_gradient(jnp.max(x, -1, keepdims=True)))
-    m2 = _finite_or_zero(jax.lax.stop_gradient(jnp.max(others, -1, keepdims=True)))
-    e1 = jnp.exp(x - m1)
-    rest = jnp.sum(e1, -1, keepdims=True) - e1  # ≥ 1 off the argmax: the max term stays in
-    s2 = jnp.sum(jnp.exp(others - m2), -1, keepdims=True)
-    val = jnp.where(first, s2, rest)
-    shift = jnp.where(first, m2, m1)
-    pos = val > 0
-    out = jnp.where(pos, jnp.log(jnp.where(pos, val, 1.0)) + shift, NEG_INF)
-    return jnp.moveaxis(out, -1, axis)
+    m = _finite_or_zero(jax.lax.stop_gradient(jnp.max(x, axis, keepdims=True)))
+    e = jnp.exp(x - m)
+    rest = jnp.sum(e, axis, keepdims=True) - e
+    pos = rest > 0
+    return jnp.where(pos, jnp.log(jnp.where(pos, rest, 1.0)) + m, NEG_INF)
 
 
 def _finite_or_zero(m):
@@ -115,9 +108,7 @@ def propagate(a, b, iters: int):
     def body(_, carry):
         return messages(carry[1])
 
-    # unrolled: the iterations are a few small fused kernels each, and the loop's own
-    # per-iteration cost on the CPU is larger than theirs
-    nu, lam = jax.lax.fori_loop(0, iters, body, (jnp.full_like(a, NEG_INF), lam0), unroll=True)
+    nu, lam = jax.lax.fori_loop(0, iters, body, (jnp.full_like(a, NEG_INF), lam0))
     x = a + lam
     total = jnp.logaddexp(b, _lse(x, 1))[:, None]
     log_p = jnp.concatenate([x - total, b_col - total], 1)

@@ -293,7 +293,9 @@ class FilterConfig:
         context: K, the number of context objects (other instances of the query class that
             compete with the target for the detections; docs/DESIGN.md, "Other instances").
             0 (this dataclass's default) is the filter of SPEC §3 exactly.
-        context_iters: iterations of the belief propagation among them (default 10).
+        context_iters: iterations of the belief propagation among them (default 3: on the
+            training sequences of ``benchmarks/calibrate_defaults.py`` 3 gave the AUC of 10
+            within 0.001 at a third of the cost; 1 lost 0.12 on PETS09).
 
     Example:
         >>> FilterConfig(16, topk="xla").topk
@@ -306,7 +308,7 @@ class FilterConfig:
     n_scan: int = 0
     topk: str = "auto"
     context: int = 0
-    context_iters: int = 10
+    context_iters: int = 3
 
     def __post_init__(self):
         if not isinstance(self.capacity, int | np.integer) or self.capacity < 1:

@@ -59,7 +59,7 @@ def test_fit_rejects_bad_fields_and_params(scenario):
         fit(dets, start, steps=1, fields=["gate"])  # inf: no log
     with pytest.raises(ValueError, match="unbatched"):
         fit(dets, start.stack(2), steps=1)
-    with pytest.raises(ValueError, match="clutter_density .and clutter_rel. cannot be fitted by the evidence"):
+    with pytest.raises(ValueError, match=r"clutter_density \(and clutter_rel\) cannot be fitted"):
         fit(dets, start, steps=1, fields=["clutter_density"])
     with pytest.raises(ValueError, match="schedule"):
         fit(dets, start, steps=1, schedule="linear")
