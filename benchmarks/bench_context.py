@@ -100,7 +100,7 @@ def main():
     ]
     for c in cells:
         row = [
-            f"{hz.fmt_us(c['steady'][k]['median'])} ({c['ratio'][k]['median']:.2f}x; "
+            f"{hz.fmt_us(c['steady'][k]['median_us'])} ({c['ratio'][k]['median']:.2f}x; "
             f"first {c['first_call_s'][k]:.1f} s)"
             for k in spec["contexts"]
         ]
