@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+
 import jax
 import numpy as np
 import pytest
@@ -9,6 +11,24 @@ import pytest
 from mhekf_jax.core.detections import Detections
 
 IMAGE = (640, 480)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop JAX's compiled programs after every test module.
+
+    Each compiled XLA:CPU executable holds a few memory mappings of machine code; a test worker
+    that keeps every program of the whole suite alive reaches the kernel's default limit of
+    65,530 mappings per process (``vm.max_map_count``), and the next compile then crashes
+    inside XLA (seen as a segfault in ``backend_compile_and_load``). Programs are only shared
+    within a module, so releasing them between modules costs little.
+    """
+    yield
+    jax.clear_caches()
+    from mhekf_jax.analysis import sweep
+
+    sweep._EXECUTABLES.clear()
+    gc.collect()
 
 
 @pytest.fixture
