@@ -292,17 +292,14 @@ def look_alike_sequence():
     return appearance.attach_color_histograms(d, frames, bins=4), frames, init_box
 
 
-@pytest.mark.parametrize("defaults", ["spec", "calibrated"])
-def test_init_embedding_keeps_the_target_where_a_zero_template_follows_the_look_alike(defaults):
+def test_init_embedding_keeps_the_target_where_a_zero_template_follows_the_look_alike():
     pytest.importorskip("cv2")
     d, frames, box = look_alike_sequence()
     e0 = appearance.init_embedding(frames[0], box, bins=4)
     np.testing.assert_allclose(d.embeddings[1] @ e0, [0.0, 1.0], atol=1e-12)  # blue, red
-    if defaults == "spec":  # fixed values (SPEC §5), whatever the calibration says
-        p = mk.Params.spec_default(d.image_size)
-    else:
-        p = mk.Params.default(d.image_size, fps=25.0)
-    p = p.replace(appearance_weight=8.0)
+    # fixed values (SPEC §5), so the premise (the nearer look-alike wins without appearance)
+    # does not move with the calibration
+    p = mk.Params.spec_default(d.image_size).replace(appearance_weight=8.0)
     kw = dict(capacity=8, init_box=box)
     zero = mk.track(d, p, **kw)  # frame 1 gets no appearance term: the nearer blue one wins
     assert (np.asarray(zero.det_index)[1:, 0] == 0).all()
