@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from mhekf_jax.core.hypotheses import logsumexp
+
 NEG_INF = -jnp.inf
 _P_MAX = 1 - 1e-6  # P_D and r are clipped below 1, so log(1 − r P_D) stays finite
 
@@ -42,16 +44,6 @@ def empty(model, num: int, dtype) -> ContextState:
     """K empty slots: placeholder mean 0, covariance I, log r = −∞."""
     mean, cov = model.empty(num, dtype)
     return ContextState(mean, cov, jnp.full((num,), NEG_INF, dtype))
-
-
-def _lse(x, axis):
-    """logsumexp along ``axis``; −∞ (not NaN, with finite gradients) when every entry is −∞."""
-    m = jax.lax.stop_gradient(jnp.max(x, axis=axis, keepdims=True))
-    m = jnp.where(jnp.isfinite(m), m, 0.0)
-    s = jnp.sum(jnp.exp(x - m), axis=axis, keepdims=True)
-    pos = s > 0
-    out = jnp.where(pos, jnp.log(jnp.where(pos, s, 1.0)) + m, NEG_INF)
-    return jnp.squeeze(out, axis)
 
 
 def loo_lse(x, axis):
@@ -110,9 +102,9 @@ def propagate(a, b, iters: int):
 
     nu, lam = jax.lax.fori_loop(0, iters, body, (jnp.full_like(a, NEG_INF), lam0))
     x = a + lam
-    total = jnp.logaddexp(b, _lse(x, 1))[:, None]
+    total = jnp.logaddexp(b, logsumexp(x, 1))[:, None]
     log_p = jnp.concatenate([x - total, b_col - total], 1)
-    log_q = -jnp.logaddexp(0.0, _lse(nu, 0))
+    log_q = -jnp.logaddexp(0.0, logsumexp(nu, 0))
     return lam, log_p, log_q
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from mhekf_jax.core.topk import top_k
@@ -53,15 +54,12 @@ def child_log_weights(
     """
     num_h, num_m = log_lik.shape
     log_g, log_1mg = score_terms(scores)
-    lik_ratio = log_lik - log_clutter  # L_ki
-    if appearance is not None:
-        lik_ratio = lik_ratio + appearance
-    ok = used[None, :] & ~(d2 > gate)
     parent = log_w[:, None]
     if assoc == "pda":
-        upd = jnp.where(ok, parent + (log_g - log_1mg)[None, :] + lik_ratio, NEG_INF)
+        upd = _pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance)
         c = jnp.concatenate([upd, parent], axis=1)
     else:
+        lik_ratio, ok = _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance)
         true = jnp.where(ok, parent + log_g[None, :] + lik_ratio, NEG_INF)
         false = jnp.where(used[None, :], parent + log_1mg[None, :], NEG_INF)
         pairs = jnp.stack([true, false], axis=-1).reshape(num_h, 2 * num_m)
@@ -70,22 +68,39 @@ def child_log_weights(
     return c.reshape(-1)
 
 
+def _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance):
+    """L_ki (+ the appearance term) [H, M] and which (parent, detection) pairs may update."""
+    lik_ratio = log_lik - log_clutter  # L_ki
+    if appearance is not None:
+        lik_ratio = lik_ratio + appearance
+    return lik_ratio, used[None, :] & ~(d2 > gate)
+
+
+def _pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance):
+    """[H, M] log-weights of the ``"pda"`` updated children: ℓ_k + o_i + L_ki (−inf if gated)."""
+    log_g, log_1mg = score_terms(scores)
+    lik_ratio, ok = _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance)
+    return jnp.where(ok, log_w[:, None] + (log_g - log_1mg)[None, :] + lik_ratio, NEG_INF)
+
+
 def detection_log_weights(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance=None):
     """[M] a_0i: logsumexp over parents of the ``"pda"`` updated children of detection i.
 
     The target's association weight in the context-object competition (docs/DESIGN.md,
     "Other instances" step 3); −inf for unused detections and when no parent is active.
     """
-    log_g, log_1mg = score_terms(scores)
-    lik_ratio = log_lik - log_clutter
-    if appearance is not None:
-        lik_ratio = lik_ratio + appearance
-    ok = used[None, :] & ~(d2 > gate)
-    upd = jnp.where(ok, log_w[:, None] + (log_g - log_1mg)[None, :] + lik_ratio, NEG_INF)
-    m = jnp.max(upd, axis=0, initial=NEG_INF)
-    m_safe = jnp.where(jnp.isfinite(m), m, 0.0)
-    s = jnp.sum(jnp.exp(upd - m_safe), axis=0)
-    return jnp.where(s > 0, jnp.log(jnp.where(s > 0, s, 1.0)) + m_safe, NEG_INF)
+    upd = _pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance)
+    return logsumexp(upd, axis=0)
+
+
+def logsumexp(x, axis):
+    """logsumexp along ``axis``; −∞ (not NaN, with finite gradients) where every entry is −∞."""
+    m = jax.lax.stop_gradient(jnp.max(x, axis=axis, keepdims=True))
+    m = jnp.where(jnp.isfinite(m), m, 0.0)
+    s = jnp.sum(jnp.exp(x - m), axis=axis, keepdims=True)
+    pos = s > 0
+    out = jnp.where(pos, jnp.log(jnp.where(pos, s, 1.0)) + m, NEG_INF)
+    return jnp.squeeze(out, axis)
 
 
 def unit(x, axis=-1):
