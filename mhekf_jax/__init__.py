@@ -24,6 +24,7 @@ from mhekf_jax import io, reference
 from mhekf_jax.analysis import appearance, multi
 from mhekf_jax.analysis.fit import fit
 from mhekf_jax.analysis.multi import stack_detections, track_many
+from mhekf_jax.analysis.objects import Objects, track_objects
 from mhekf_jax.analysis.smooth import smooth
 from mhekf_jax.analysis.sweep import sweep
 from mhekf_jax.core import models
@@ -60,6 +61,7 @@ __all__ = [
     "FilterConfig",
     "FilterState",
     "Frame",
+    "Objects",
     "Params",
     "Track",
     "appearance",
@@ -92,6 +94,7 @@ __all__ = [
     "synthetic",
     "topk_backend",
     "track",
+    "track_objects",
     "track_many",
     "trackio",
     "video",

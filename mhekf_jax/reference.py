@@ -617,10 +617,16 @@ class _Context(NamedTuple):
     mean: np.ndarray  # [K, n]
     cov: np.ndarray  # [K, n, n]
     exist: np.ndarray  # [K] existence probability r_j (0: empty slot)
+    age: np.ndarray  # [K] frames since the slot's object was born (0: born now; -1: empty)
 
 
 def _empty_context(num: int, n: int) -> _Context:
-    return _Context(np.zeros((num, n)), np.tile(np.eye(n), (num, 1, 1)), np.zeros(num))
+    return _Context(
+        np.zeros((num, n)),
+        np.tile(np.eye(n), (num, 1, 1)),
+        np.zeros(num),
+        np.full(num, -1, dtype=np.int64),
+    )
 
 
 class _PredictedObject(NamedTuple):
@@ -768,6 +774,7 @@ def _association_marginals(a: np.ndarray, b: np.ndarray, lam: np.ndarray, nu: np
 
 
 def _context_update(
+    prev: _Context,
     objects: list,
     used: list[_Used],
     log_p: np.ndarray,
@@ -782,9 +789,10 @@ def _context_update(
     slots (−∞ for unused and padding ones) and the missed state last, first index among ties.
     Detection i: μ̄ + K(y_i − ŷ) and the Joseph-form covariance; missed: μ̄, Σ̄. Existence
     (JIPDA): r_j = (1 − p_j∅) + p_j∅ · r̄_j (1 − P_D) / (1 − r̄_j P_D); r_j < context_death
-    deletes the object (empty slot).
+    deletes the object (empty slot). A surviving object is one frame older.
 
     Args:
+        prev: the context objects before the frame (their ages).
         objects: `_context_predict`'s list (None for empty slots); row j + 1 of log_p.
         num_slots: M, detection slots per frame.
     """
@@ -808,6 +816,7 @@ def _context_update(
         if r < p["context_death"]:
             continue  # deleted: the slot is empty
         ctx.mean[j], ctx.cov[j], ctx.exist[j] = mean, cov, r
+        ctx.age[j] = prev.age[j] + 1
     return ctx
 
 
@@ -832,17 +841,19 @@ def _context_births(ctx: _Context, used: list[_Used], log_q: np.ndarray, lin, p)
     for j, (_, det) in zip(free, candidates, strict=False):
         ctx.mean[j], ctx.cov[j] = lin.birth(det.y)
         ctx.exist[j] = p["context_birth"]
+        ctx.age[j] = 0  # a new object, even in a slot emptied this frame
     return ctx
 
 
 def _context_outputs(ctx: _Context, lin) -> dict:
-    """Step 8: context_box [K, 4] (h(μ_j), NaN for empty slots), context_exist [K]."""
+    """Step 8: context_box [K, 4] (h(μ_j), NaN for empty slots), context_exist [K],
+    context_age [K] (-1 for empty slots)."""
     num = len(ctx.exist)
     boxes = np.full((num, 4), np.nan)
     for j in range(num):
         if ctx.exist[j] > 0.0:
             boxes[j] = lin.measure(ctx.mean[j])[0]
-    return dict(context_box=boxes, context_exist=ctx.exist.copy())
+    return dict(context_box=boxes, context_exist=ctx.exist.copy(), context_age=ctx.age.copy())
 
 
 # =============================================================================================
@@ -916,6 +927,7 @@ def track(
     n_scan: int = 0,
     context: int = DEFAULT_CONTEXT,
     context_iters: int = 3,
+    target: bool = True,
 ) -> Track:
     """Run the MHEKF over a sequence in plain NumPy float64 (the oracle of SPEC.md).
 
@@ -939,6 +951,10 @@ def track(
         context: K, the number of context-object slots (default that of `mhekf_jax.track`;
             0 = off: SPEC §3 exactly).
         context_iters: N ≥ 1, the belief-propagation iterations per frame (used when K > 0).
+        target: False for multi-object tracking without a target (docs/DESIGN.md "Every
+            instance"; needs K ≥ 1 and no ``init_box``): no target is ever born, its slots
+            stay empty (its row of the association graph has no edge), and context objects
+            may be born on every frame.
 
     Returns:
         A `Track` of NumPy arrays with leading axis T (float64, bool, int64). With K > 0 it
@@ -967,6 +983,8 @@ def track(
     if isinstance(context, bool) or not isinstance(context, int | np.integer) or context < 0:
         raise ValueError(f"context must be a non-negative integer, got {context!r}")
     context = int(context)
+    if not target and (context < 1 or init_box is not None):
+        raise ValueError("target=False needs context >= 1 and no init_box")
     if (
         isinstance(context_iters, bool)
         or not isinstance(context_iters, int | np.integer)
@@ -1022,8 +1040,10 @@ def track(
                 lam0 = {det.slot: float(lam[u, 0]) for u, det in enumerate(used)}
             # The target (context step 5: λ_i0 added to the children updated with detection
             # i and to the birth child of detection i).
-            target_born = bool(np.all(slots.log_weight == -np.inf))
-            if target_born:
+            target_born = bool(np.all(slots.log_weight == -np.inf)) and target
+            if not target:
+                children, log_z = [], 0.0  # no target: the slots stay empty
+            elif target_born:
                 # Birth (SPEC §3 "Birth"): Z_t = 0; no used detection -> no track.
                 children, log_z = _birth(used, lin, n_scan, lam0), 0.0
             else:
@@ -1036,7 +1056,7 @@ def track(
             out = _frame_outputs(slots, parent, det_index, log_z, lin)
             if context:
                 # Context step 6: hard update, existence, deletion; step 7: births.
-                ctx = _context_update(objects, used, log_p, log_p_miss, M, p, n)
+                ctx = _context_update(ctx, objects, used, log_p, log_p_miss, M, p, n)
                 if not target_born:  # no context births while the target itself is born
                     ctx = _context_births(ctx, used, log_q, lin, p)
         if context:
@@ -1083,6 +1103,7 @@ def _stack(frames: list[dict], capacity: int, context: int = 0) -> Track:
         shapes.update(
             context_box=((context, 4), np.float64),
             context_exist=((context,), np.float64),
+            context_age=((context,), np.int64),
         )
     fields = {}
     for name, (shape, dtype) in shapes.items():

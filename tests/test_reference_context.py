@@ -576,6 +576,24 @@ def test_reset_keeps_context_objects():
     np.testing.assert_allclose(context_box(out)[1:, 0], np.broadcast_to(B, (7, 4)), rtol=1e-12)
 
 
+def test_context_age_restarts_for_a_new_object_in_a_reused_slot():
+    # One context slot. B (born at frame 1, r = 0.5, then r ≈ 1 while detected) vanishes after
+    # frame 3; missed, r_j = r̄ (1 − P_D) / (1 − r̄ P_D) with r̄ = 0.95 r gives r ≈ 0.655,
+    # 0.141, then 0.015 < 0.05 at frame 6, where it is deleted. C, far from A and B, appears
+    # at frame 6 (same frame: deleted, then C is born into the freed slot) or at frame 8.
+    v = spec_values(gate=16.0, **CTX)
+    C = np.array([100.0, 420.0, 40.0, 80.0])
+    head = [[(A, 0.9)]] + [[(A, 0.9), (B, 0.8)]] * 3 + [[(A, 0.9)]] * 2
+    same = head + [[(A, 0.9), (C, 0.8)]] * 2
+    out = reference.track(frames_dets(same), v, capacity=4, init_box=A, context=1)
+    np.testing.assert_array_equal(out.context_age[:, 0], [-1, 0, 1, 2, 3, 4, 0, 1])
+    np.testing.assert_allclose(out.context_box[6, 0], C)
+    later = head + [[(A, 0.9)]] * 2 + [[(A, 0.9), (C, 0.8)]]
+    out = reference.track(frames_dets(later), v, capacity=4, init_box=A, context=1)
+    np.testing.assert_array_equal(out.context_age[:, 0], [-1, 0, 1, 2, 3, 4, -1, -1, 0])
+    assert out.context_exist[6, 0] == 0 and out.context_exist[8, 0] == 0.5
+
+
 def test_context_without_births_is_the_plain_filter_bit_for_bit():
     # context_birth_threshold > 1: no context object is ever born, every λ_i0 is
     # −log(1 + 0) = −0, and the target's outputs are those of context=0 exactly.
@@ -676,7 +694,10 @@ def compare(dets, params, *, tol=1e-8, **kw):
     """mk.track against reference.track, every output (context ones when present)."""
     got = mk.track(dets, params, **kw)
     want = reference.track(dets, params, **kw)
-    for name in ("tracking", "n_active", "parent", "det_index"):
+    exact = ["tracking", "n_active", "parent", "det_index"]
+    if kw.get("context", 0):
+        exact.append("context_age")
+    for name in exact:
         np.testing.assert_array_equal(
             np.asarray(getattr(got, name)), getattr(want, name), err_msg=name
         )
@@ -777,6 +798,16 @@ def test_jax_context_with_relative_noise_and_seconds(x64):
     dets, gt = crossing_dets(7, num_frames=25)
     p = rel_params(dt=1 / 30, accel_rel_pos=3.0, accel_rel_size=1.0, **CTX)
     compare(dets, p, capacity=8, init_box=gt[0, 0], context=3)
+
+
+@needs_jax_context
+def test_jax_context_age_matches_reference_in_a_reused_slot(x64):
+    v = jax_params(gate=16.0, **CTX)
+    C = np.array([100.0, 420.0, 40.0, 80.0])
+    frames = [[(A, 0.9)]] + [[(A, 0.9), (B, 0.8)]] * 3 + [[(A, 0.9)]] * 2
+    frames += [[(A, 0.9), (C, 0.8)]] * 2
+    got, _ = compare(frames_dets(frames), v, capacity=4, init_box=A, context=1)
+    np.testing.assert_array_equal(np.asarray(got.context_age[:, 0]), [-1, 0, 1, 2, 3, 4, 0, 1])
 
 
 @needs_jax_context

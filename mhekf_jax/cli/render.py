@@ -3,6 +3,10 @@
 ::
 
     mhekf render VIDEO DETS TRACK -o OUT.mp4 [--side-by-side] [--gt GT] [--trajectory PNG]
+    mhekf render VIDEO DETS TRACKS --all -o OUT.mp4
+
+With ``--all`` TRACKS is the output of ``mhekf track --all`` (MOT results .txt or the
+objects .json): every object is drawn with its id in a colour that is stable across frames.
 """
 
 from __future__ import annotations
@@ -53,6 +57,11 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
     p.add_argument("track", metavar="TRACK", help="track file (.json, .txt, .csv)")
     p.add_argument("-o", "--output", required=True, metavar="OUT.mp4", help="video to write")
     p.add_argument("--side-by-side", action="store_true", help="raw | filtered panels")
+    p.add_argument(
+        "--all",
+        action="store_true",
+        help="TRACK holds every instance (mhekf track --all): draw every id, stable colours",
+    )
     p.add_argument("--gt", default=None, help="ground truth to draw (thin dashed white)")
     p.add_argument("--id", type=int, default=None, help="MOT ground-truth id")
     p.add_argument(
@@ -80,6 +89,8 @@ def run(args) -> int:
     if args.trajectory is not None:
         check_output(args.trajectory, (".png",), "--trajectory")
     video = read_video(args.video, args.fps)
+    if args.all:
+        return _render_all(args, video)
     # text formats may lack the frame size and rate: the video's then; npz files carry theirs
     meta = (
         {}
@@ -139,4 +150,41 @@ def run(args) -> int:
     if args.trajectory is not None:
         plot_trajectory(dets, rec, args.trajectory, gt=gt)
         print(f"{args.trajectory}: trajectory plot")
+    return 0
+
+
+def _render_all(args, video) -> int:
+    """``--all``: every object of a ``mhekf track --all`` file, ids in stable colours."""
+    from mhekf_jax.io.objects import load_objects
+    from mhekf_jax.viz.render import auto_scale, render_objects_video
+
+    if args.side_by_side or args.trajectory is not None or args.gt is not None:
+        raise CLIError(
+            "--all draws every object; --side-by-side, --gt and --trajectory are for one track"
+        )
+    meta = (
+        {}
+        if Path(args.dets).suffix.lower() == ".npz"
+        else {"image_size": video.size, "fps": video.fps}
+    )
+    dets = read_dets(args.dets, **meta)
+    try:
+        rec = load_objects(args.track, num_frames=dets.num_frames)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    prog = Progress("mhekf render", what="rendering", quiet=args.quiet)
+    total = min(video.num_frames, rec.num_frames)
+    scale = auto_scale(video.size) if args.scale is None else args.scale
+    n = render_objects_video(
+        video,
+        rec,
+        args.output,
+        dets=dets,
+        fps=video.fps,
+        trail=args.trail,
+        num_frames=total,
+        scale=scale,
+        progress=prog,
+    )
+    print(f"{args.output}: {n} frames, {len(rec.ids)} ids")
     return 0

@@ -6,6 +6,11 @@ multi-query file).
     mhekf track DETS -o TRACK [--capacity N] [--context K] [--assoc pda|paper]
                 [--set name=value ...]
                 [--init-box x,y,w,h | --init-from-gt GT] [--model cv|log_size]
+    mhekf track DETS --all -o tracks.txt [--objects K] [--confirm R]
+
+With ``--all`` every instance is tracked (`mhekf_jax.track_objects`): ``tracks.txt`` gets the
+MOTChallenge results ``frame,id,x,y,w,h,score,-1,-1,-1`` of the confirmed objects and
+``tracks.json`` (same stem) every object with its existence.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from mhekf_jax.cli.common import (
     positive_int,
     read_dets,
     read_gt,
+    score,
     size_wxh,
 )
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
@@ -53,7 +59,8 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         epilog=example(
             "mhekf track dets.npz -o track.json\n"
             "mhekf track dets.npz -o track.csv --capacity 32 --assoc paper "
-            "--set gate=16 --init-box 205,151,17,50"
+            "--set gate=16 --init-box 205,151,17,50\n"
+            "mhekf track ../shared/data/mot15-tud/TUD-Campus/det/det.txt --all -o tracks.txt"
         ),
     )
     p.add_argument("dets", metavar="DETS", help="detections file (.npz, MOT .txt, COCO .json)")
@@ -108,6 +115,26 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         help="frame size, for MOT det.txt files without seqinfo.ini",
     )
     p.add_argument("--fps", type=positive_float, default=None, help="frame rate (MOT files)")
+    multi = p.add_argument_group("every instance (--all)")
+    multi.add_argument(
+        "--all",
+        action="store_true",
+        help="track every instance: -o X.txt (MOT results) and X.json, or -o X.json and X.txt",
+    )
+    multi.add_argument(
+        "--objects",
+        type=positive_int,
+        default=None,
+        metavar="K",
+        help="object columns with --all (default 32; with --init-box the target is one)",
+    )
+    multi.add_argument(
+        "--confirm",
+        type=score,
+        default=None,
+        metavar="R",
+        help="existence at which an object is reported (default 0.5)",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -119,10 +146,16 @@ def run(args) -> int:
     import mhekf_jax as mk
     from mhekf_jax.io.tracks import save_track
 
+    if not args.all and (args.objects is not None or args.confirm is not None):
+        raise CLIError("--objects and --confirm need --all")
+    if args.all:
+        check_output(args.output, (".txt", ".json"), "-o")
     check_output(args.output, TRACK_SUFFIXES, "-o")
     changes = parse_set(args.set)
     image_size = args.image_size
     if _is_multi_query(args.dets):
+        if args.all:
+            raise CLIError("--all takes a single-query detections file")
         return _track_multi_query(args, changes)
     dets = read_dets(args.dets, image_size=image_size, fps=args.fps)
     init_box = args.init_box
@@ -134,6 +167,8 @@ def run(args) -> int:
             )
         init_box = np.asarray(gt[0]).tolist()
     params = mk.Params.default(dets.image_size, fps=dets.fps).replace(**changes)
+    if args.all:
+        return _track_all(args, dets, params, init_box)
     prog = Progress("mhekf track", quiet=args.quiet)
     prog.note(
         f"{dets.num_frames} frames, up to {dets.max_detections} detections each; "
@@ -168,6 +203,58 @@ def run(args) -> int:
         f"{args.output}: {dets.num_frames} frames, tracking in {int(tracking.sum())}, "
         f"mean live hypotheses {float(np.mean(np.asarray(out.n_active))):.1f}, "
         f"log evidence {float(np.sum(np.asarray(out.log_evidence))):.1f}"
+    )
+    return 0
+
+
+def _track_all(args, dets, params, init_box) -> int:
+    """``--all``: every instance, MOT results + JSON (written atomically, MOT last)."""
+    import numpy as np
+
+    import mhekf_jax as mk
+    from mhekf_jax.analysis.objects import DEFAULT_CONFIRM, DEFAULT_OBJECTS
+    from mhekf_jax.io.objects import save_objects
+
+    k = DEFAULT_OBJECTS if args.objects is None else args.objects
+    confirm = DEFAULT_CONFIRM if args.confirm is None else args.confirm
+    if init_box is not None and k < 2:
+        raise CLIError("--objects must be >= 2 with an init box (the target and one more)")
+    out = Path(args.output)
+    mot_path = out.with_suffix(".txt")
+    json_path = out.with_suffix(".json")
+    Progress("mhekf track", quiet=args.quiet).note(
+        f"{dets.num_frames} frames, up to {dets.max_detections} detections each; "
+        f"every instance: {k} objects, confirm at {confirm:g}, model {args.model}"
+    )
+    objs = mk.track_objects(
+        dets,
+        params,
+        objects=k,
+        capacity=args.capacity,
+        init_box=init_box,
+        confirm=confirm,
+        assoc=args.assoc,
+        model=MODELS[args.model],
+    )
+    meta = {
+        "image_size": list(dets.image_size),
+        "fps": dets.fps,
+        "query": dets.query,
+        "detector": dets.detector,
+        "objects": k,
+        "capacity": args.capacity if init_box is not None else None,
+        "confirm": confirm,
+        "model": MODELS[args.model],
+        "params": params.to_dict(),
+        "init_box": init_box,
+        "detections": os.path.abspath(args.dets),
+    }
+    save_objects(objs, json_path, metadata=meta)
+    save_objects(objs, mot_path)
+    ids = np.asarray(objs.id)[np.asarray(objs.confirmed)]
+    print(
+        f"{mot_path}, {json_path}: {dets.num_frames} frames, {len(np.unique(ids))} confirmed "
+        f"objects, {len(ids)} boxes"
     )
     return 0
 

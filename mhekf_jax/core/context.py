@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from mhekf_jax.core.hypotheses import logsumexp
 
@@ -33,17 +33,22 @@ _P_MAX = 1 - 1e-6  # P_D and r are clipped below 1, so log(1 − r P_D) stays fi
 
 
 class ContextState(NamedTuple):
-    """K context objects: mean [K, n], cov in the model layout, log existence [K] (−inf: empty)."""
+    """K context objects: mean [K, n], cov in the model layout, log existence [K] (−inf: empty)
+    and age [K], the frames since the object in the slot was born (0 on its birth frame, −1 for
+    an empty slot), so that a slot reused after a deletion is seen to hold a new object."""
 
     mean: Float[Array, "K n"]
     cov: Float[Array, "K n n"] | Float[Array, "K 4 3"]
     log_exist: Float[Array, " K"]
+    age: Int[Array, " K"]
 
 
 def empty(model, num: int, dtype) -> ContextState:
-    """K empty slots: placeholder mean 0, covariance I, log r = −∞."""
+    """K empty slots: placeholder mean 0, covariance I, log r = −∞, age −1."""
     mean, cov = model.empty(num, dtype)
-    return ContextState(mean, cov, jnp.full((num,), NEG_INF, dtype))
+    return ContextState(
+        mean, cov, jnp.full((num,), NEG_INF, dtype), jnp.full((num,), -1, jnp.int32)
+    )
 
 
 def loo_lse(x, axis):
@@ -129,7 +134,7 @@ def predict(ctx: ContextState, model, params):
     log_r = jnp.where(
         jnp.isfinite(ctx.log_exist), ctx.log_exist + jnp.log(params.context_survival), NEG_INF
     )
-    return ContextState(mean, cov, log_r)
+    return ContextState(mean, cov, log_r, ctx.age)
 
 
 def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params, births=True):
@@ -165,6 +170,7 @@ def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params, b
     r = (1 - p_miss) + p_miss * r_bar * (1 - p_d) / (1 - r_bar * p_d)
     keep = alive & (r >= params.context_death)
     log_r = jnp.where(keep, jnp.log(jnp.where(keep, r, 1.0)), NEG_INF)
+    age = jnp.where(keep, ctx_bar.age + 1, -1)
 
     # 7. births: the n-th best unexplained detection fills the n-th free slot
     if num_m > 0:
@@ -180,18 +186,21 @@ def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params, b
         mean = jnp.where(born[:, None], born_mean, mean)
         cov = jnp.where(_expand(born, cov), born_cov, cov)
         log_r = jnp.where(born, jnp.log(params.context_birth).astype(dtype), log_r)
+        age = jnp.where(born, 0, age)
         keep = keep | born
     mean = jnp.where(keep[:, None], mean, empty_mean)
     cov = jnp.where(_expand(keep, cov), cov, empty_cov)
-    return ContextState(mean, cov, log_r)
+    return ContextState(mean, cov, log_r, age.astype(jnp.int32))
 
 
 def outputs(ctx: ContextState, model):
-    """Step 8: boxes h(μ_j) [K, 4] (NaN for empty slots) and existence r_j [K] (0 if empty)."""
+    """Step 8: boxes h(μ_j) [K, 4] (NaN for empty slots), existence r_j [K] (0 if empty) and
+    age [K] (−1 if empty)."""
     boxes, _ = model.observe(ctx.mean, ctx.cov)
     alive = jnp.isfinite(ctx.log_exist)
     nan = jnp.asarray(jnp.nan, boxes.dtype)
-    return jnp.where(alive[:, None], boxes, nan), jnp.where(alive, jnp.exp(ctx.log_exist), 0.0)
+    exist = jnp.where(alive, jnp.exp(ctx.log_exist), 0.0)
+    return jnp.where(alive[:, None], boxes, nan), exist, jnp.where(alive, ctx.age, -1)
 
 
 def _expand(mask, like):

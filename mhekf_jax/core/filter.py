@@ -44,6 +44,7 @@ def make_config(
     n_scan: int = 0,
     topk: str = "auto",
     context: int = 0,
+    target: bool = True,
 ) -> FilterConfig:
     """The static configuration (hashable, so jit caches on it)."""
     return FilterConfig(
@@ -53,6 +54,7 @@ def make_config(
         n_scan=n_scan,
         topk=topk,
         context=context,
+        target=target,
     )
 
 
@@ -120,9 +122,9 @@ def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_ev
     dev = boxes - mix
     mix_cov = jnp.sum(w[:, None, None] * (box_covs + dev[:, :, None] * dev[:, None, :]), axis=0)
     nan = jnp.asarray(jnp.nan, boxes.dtype)
-    ctx_box = ctx_exist = None
+    ctx_box = ctx_exist = ctx_age = None
     if state.context is not None:
-        ctx_box, ctx_exist = ctx_lib.outputs(state.context, config.model)
+        ctx_box, ctx_exist, ctx_age = ctx_lib.outputs(state.context, config.model)
     return Track(
         map_box=jnp.where(tracking, boxes[0], nan),
         map_cov=jnp.where(tracking, box_covs[0], nan),
@@ -136,6 +138,7 @@ def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_ev
         log_evidence=jnp.where(tracking, log_evidence, 0.0).astype(boxes.dtype),
         context_box=ctx_box,
         context_exist=ctx_exist,
+        context_age=ctx_age,
     )
 
 
@@ -309,6 +312,8 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     model = config.model
     dtype = state.mean.dtype
     used, y, scores = _frame_inputs(frame, params, dtype)
+    if not config.target:  # objects only (docs/DESIGN.md "Every instance")
+        return _objects_only_step(state, used, y, scores, params, config)
 
     # 1. predict, 2. innovate once per parent, 3. score every (parent, detection) pair
     mean_bar, cov_bar = model.predict(state.mean, state.cov, params)
@@ -349,25 +354,47 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
 def _context_frame(state, used, y, scores, log_lik, d2, log_clutter, app, params, config):
     """Steps 1–4, 6 and 7 of docs/DESIGN.md "Other instances": the target's message λ_i0 [M]
     and the updated context objects."""
-    model = config.model
-    ctx_bar = ctx_lib.predict(state.context, model, params)
-    c_innov = model.innovate(ctx_bar.mean, ctx_bar.cov, params)
-    c_lik, c_d2 = model.log_likelihood(c_innov, y)
-    log_g, log_1mg = hypotheses.score_terms(scores)
-    a_ctx, b_ctx = ctx_lib.association_weights(
-        ctx_bar, c_lik, c_d2, used, log_g - log_1mg, log_clutter, params
-    )
     a_tgt = hypotheses.detection_log_weights(
         state.log_weight, log_lik, d2, used, scores, params.gate, log_clutter, app
     )
-    a = jnp.concatenate([a_tgt[None, :], a_ctx], 0)
-    b = jnp.concatenate([jnp.zeros((1,), b_ctx.dtype), b_ctx])
-    lam, log_p, log_q = ctx_lib.propagate(a, b, config.context_iters)
     target_active = jnp.any(jnp.isfinite(state.log_weight))
-    new_ctx = ctx_lib.update(
-        ctx_bar, c_innov, y, used, log_p[1:], log_q, model, params, births=target_active
+    return _context_objects(
+        state.context, used, y, scores, log_clutter, params, config, a_tgt, target_active
     )
-    return lam[0], new_ctx
+
+
+def _context_objects(ctx, used, y, scores, log_clutter, params, config, a_tgt, births):
+    """Predict, associate (beside the target's row ``a_tgt`` [M], if any), update and give
+    birth to the context objects. Returns ``(λ_i0 [M] or None, new ContextState)``."""
+    model = config.model
+    ctx_bar = ctx_lib.predict(ctx, model, params)
+    c_innov = model.innovate(ctx_bar.mean, ctx_bar.cov, params)
+    c_lik, c_d2 = model.log_likelihood(c_innov, y)
+    log_g, log_1mg = hypotheses.score_terms(scores)
+    a, b = ctx_lib.association_weights(
+        ctx_bar, c_lik, c_d2, used, log_g - log_1mg, log_clutter, params
+    )
+    if a_tgt is not None:  # the target is object 0; b_0 = 0 (SPEC's own missed child)
+        a = jnp.concatenate([a_tgt[None, :], a], 0)
+        b = jnp.concatenate([jnp.zeros((1,), b.dtype), b])
+    lam, log_p, log_q = ctx_lib.propagate(a, b, config.context_iters)
+    first = 0 if a_tgt is None else 1
+    new_ctx = ctx_lib.update(
+        ctx_bar, c_innov, y, used, log_p[first:], log_q, model, params, births=births
+    )
+    return (None if a_tgt is None else lam[0]), new_ctx
+
+
+def _objects_only_step(state, used, y, scores, params, config):
+    """A frame without a target (``config.target`` False): the context objects alone share
+    the detections, births on every frame; the hypotheses stay empty (tracking False)."""
+    log_clutter = _log_clutter(y, used, params)
+    _, ctx = _context_objects(
+        state.context, used, y, scores, log_clutter, params, config, None, jnp.asarray(True)
+    )
+    new = state._replace(context=ctx)
+    minus = jnp.full((config.capacity,), -1, jnp.int32)
+    return new, _outputs(new, config, minus, minus, jnp.zeros((), state.mean.dtype))
 
 
 def _expand(mask, like):

@@ -296,6 +296,10 @@ class FilterConfig:
         context_iters: iterations of the belief propagation among them (default 3: on the
             training sequences of ``benchmarks/calibrate_defaults.py`` 3 gave the AUC of 10
             within 0.001 at a third of the cost; 1 lost 0.12 on PETS09).
+        target: whether there is a target (default True). False (multi-object tracking
+            without a queried object, `mhekf_jax.track_objects`): the hypotheses stay empty,
+            no target is ever born, and every detection is shared among the K context objects
+            alone, which may then be born on every frame (docs/DESIGN.md, "Every instance").
 
     Example:
         >>> FilterConfig(16, topk="xla").topk
@@ -309,6 +313,7 @@ class FilterConfig:
     topk: str = "auto"
     context: int = 0
     context_iters: int = 3
+    target: bool = True
 
     def __post_init__(self):
         if not isinstance(self.capacity, int | np.integer) or self.capacity < 1:
@@ -328,6 +333,11 @@ class FilterConfig:
             object.__setattr__(self, name, int(v))
         if self.context > 0 and self.context_iters < 1:
             raise ValueError("context_iters must be >= 1 with context objects")
+        if not isinstance(self.target, bool | np.bool_):
+            raise ValueError(f"target must be a bool, got {self.target!r}")
+        object.__setattr__(self, "target", bool(self.target))
+        if not self.target and self.context < 1:
+            raise ValueError("a filter without a target needs context objects (context >= 1)")
         from mhekf_jax.core.models import get_model
 
         object.__setattr__(self, "model", get_model(self.model))

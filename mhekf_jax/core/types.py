@@ -65,6 +65,9 @@ class Track(NamedTuple):
         context_box: [T, K, 4] boxes of the K context objects (the other instances; NaN for
             empty slots), None without context objects (docs/DESIGN.md, "Other instances").
         context_exist: [T, K] their existence probabilities (0 for empty slots), or None.
+        context_age: [T, K] frames since the object in slot j was born (0 on its birth frame,
+            −1 for empty slots), or None: a slot reused after a deletion restarts at 0, so
+            ``age == 0`` marks every new object (`mhekf_jax.track_objects` numbers them).
     """
 
     map_box: Float[Array, "T 4"]
@@ -79,3 +82,4 @@ class Track(NamedTuple):
     log_evidence: Float[Array, " T"]
     context_box: Float[Array, "T K 4"] | None = None
     context_exist: Float[Array, "T K"] | None = None
+    context_age: Int[Array, "T K"] | None = None

@@ -17,9 +17,11 @@ from mhekf_jax.io.detections import (
     save_detections,
     transform_scores,
 )
+from mhekf_jax.io.objects import ObjectRecord, load_objects, mot_rows, save_objects
 
 __all__ = [
     "EXTENSIONS",
+    "ObjectRecord",
     "FORMATS",
     "SCORE_TRANSFORMS",
     "atomic_open",
@@ -27,7 +29,10 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "load_detections",
+    "load_objects",
+    "mot_rows",
     "read_seqinfo",
     "save_detections",
+    "save_objects",
     "transform_scores",
 ]

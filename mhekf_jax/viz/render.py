@@ -47,8 +47,11 @@ __all__ = [
     "COLORS",
     "auto_scale",
     "hypothesis_weights",
+    "id_color",
     "plot_trajectory",
     "render_frame",
+    "render_objects_frame",
+    "render_objects_video",
     "render_video",
     "top_detection_boxes",
 ]
@@ -518,6 +521,112 @@ def render_video(
                 trail=trail,
                 raw_top=raw_top,
             )
+            if writer is None:
+                writer = VideoWriter(out_path, fps=fps, size=(img.shape[1], img.shape[0]))
+                writer.__enter__()
+            writer.write(img)
+            count += 1
+            if progress is not None:
+                progress(count, total)
+    except BaseException as e:
+        if writer is not None:
+            writer.__exit__(type(e), e, e.__traceback__)
+        raise
+    if writer is None:
+        raise ValueError(f"no frames to render into {out_path}")
+    writer.__exit__(None, None, None)
+    return count
+
+
+def id_color(ident: int) -> tuple[int, int, int]:
+    """A stable, bright RGB colour for object id ``ident`` (golden-ratio steps in hue, so
+    consecutive ids differ strongly; the same id gets the same colour in every frame and file).
+
+    Example:
+        >>> id_color(1) == id_color(1), id_color(1) != id_color(2)
+        (True, True)
+    """
+    import colorsys
+
+    h = (0.13 + 0.618033988749895 * int(ident)) % 1.0
+    r, g, b = colorsys.hsv_to_rgb(h, 0.85, 1.0)
+    return int(r * 255), int(g * 255), int(b * 255)
+
+
+def render_objects_frame(frame: np.ndarray, t: int, objects, *, dets=None, trail: int = TRAIL):
+    """Draw frame t of a multi-object record: every object's box in its id's colour
+    (`id_color`) with its id and score, a fading trail of its centre, and (if ``dets``) the
+    raw detections thin. ``objects`` is a `mhekf_jax.io.objects.ObjectRecord`.
+
+    Example:
+        >>> from mhekf_jax.io.objects import ObjectRecord
+        >>> rec = ObjectRecord([[(1, np.array([20., 20, 10, 10]), 0.9)]], {})
+        >>> render_objects_frame(np.zeros((48, 64, 3), np.uint8), 0, rec).shape
+        (48, 64, 3)
+    """
+    img = np.ascontiguousarray(frame, dtype=np.uint8).copy()
+    if dets is not None and t < dets.num_frames:
+        boxes, scores, _ = _frame_dets(dets, t)
+        _draw_detections(img, boxes, scores, labels=False, alpha=0.6)
+    cv2 = _cv2()
+    frames = objects.frames
+    current = frames[t] if t < len(frames) else []
+    for ident, box, _score in current:
+        color = id_color(ident)
+        past = []
+        for u in range(max(0, t - trail + 1), t + 1):
+            match = [b for i, b, _ in frames[u] if i == ident]
+            past.append(match[0][:2] if match else np.full(2, np.nan))
+        if len(past) > 1:
+            _trail(img, np.asarray(past), color, 2)
+        c = _corners(box)
+        if c is None:
+            continue
+        c = _clip_box(img, c)
+        cv2.rectangle(img, c[:2], c[2:], color, 2, cv2.LINE_AA)
+        _label(img, f"{ident}", (c[0], c[1]), color)
+    _header(img, f"frame {t}  objects {len(current)}")
+    return img
+
+
+def render_objects_video(
+    frames: Iterable[np.ndarray],
+    objects,
+    out_path: str | os.PathLike,
+    *,
+    dets=None,
+    fps: float = 30.0,
+    trail: int = TRAIL,
+    num_frames: int | None = None,
+    scale: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> int:
+    """Stream ``frames`` into an mp4 of every object (`render_objects_frame`), atomically.
+    Returns the number of frames written."""
+    from mhekf_jax.io.objects import ObjectRecord
+    from mhekf_jax.viz.video import VideoWriter
+
+    s = 1.0 if scale is None else float(scale)
+    if not (np.isfinite(s) and s > 0):
+        raise ValueError(f"scale must be a positive number, got {scale!r}")
+    if s != 1:
+        objects = ObjectRecord(
+            [[(i, b * s, sc) for i, b, sc in f] for f in objects.frames], objects.metadata
+        )
+        if dets is not None:
+            w, h = dets.image_size
+            size = (int(round(w * s)), int(round(h * s)))
+            dets = dets.replace(boxes=np.asarray(dets.boxes) * s, image_size=size)
+    total = num_frames if num_frames is not None else objects.num_frames
+    count = 0
+    writer = None
+    try:
+        for frame in frames:
+            if num_frames is not None and count >= num_frames:
+                break
+            if s != 1:
+                frame = _resize(frame, s)
+            img = render_objects_frame(frame, count, objects, dets=dets, trail=trail)
             if writer is None:
                 writer = VideoWriter(out_path, fps=fps, size=(img.shape[1], img.shape[0]))
                 writer.__enter__()
