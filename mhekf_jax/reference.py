@@ -618,6 +618,7 @@ class _Context(NamedTuple):
     cov: np.ndarray  # [K, n, n]
     exist: np.ndarray  # [K] existence probability r_j (0: empty slot)
     age: np.ndarray  # [K] frames since the slot's object was born (0: born now; -1: empty)
+    det: np.ndarray  # [K] detection slot taken this frame (update or birth; -1: missed/empty)
 
 
 def _empty_context(num: int, n: int) -> _Context:
@@ -625,6 +626,7 @@ def _empty_context(num: int, n: int) -> _Context:
         np.zeros((num, n)),
         np.tile(np.eye(n), (num, 1, 1)),
         np.zeros(num),
+        np.full(num, -1, dtype=np.int64),
         np.full(num, -1, dtype=np.int64),
     )
 
@@ -817,6 +819,7 @@ def _context_update(
             continue  # deleted: the slot is empty
         ctx.mean[j], ctx.cov[j], ctx.exist[j] = mean, cov, r
         ctx.age[j] = prev.age[j] + 1
+        ctx.det[j] = c if c < num_slots else -1
     return ctx
 
 
@@ -842,6 +845,7 @@ def _context_births(ctx: _Context, used: list[_Used], log_q: np.ndarray, lin, p)
         ctx.mean[j], ctx.cov[j] = lin.birth(det.y)
         ctx.exist[j] = p["context_birth"]
         ctx.age[j] = 0  # a new object, even in a slot emptied this frame
+        ctx.det[j] = det.slot
     return ctx
 
 
@@ -853,7 +857,12 @@ def _context_outputs(ctx: _Context, lin) -> dict:
     for j in range(num):
         if ctx.exist[j] > 0.0:
             boxes[j] = lin.measure(ctx.mean[j])[0]
-    return dict(context_box=boxes, context_exist=ctx.exist.copy(), context_age=ctx.age.copy())
+    return dict(
+        context_box=boxes,
+        context_exist=ctx.exist.copy(),
+        context_age=ctx.age.copy(),
+        context_det=ctx.det.copy(),
+    )
 
 
 # =============================================================================================
@@ -1104,6 +1113,7 @@ def _stack(frames: list[dict], capacity: int, context: int = 0) -> Track:
             context_box=((context, 4), np.float64),
             context_exist=((context,), np.float64),
             context_age=((context,), np.int64),
+            context_det=((context,), np.int64),
         )
     fields = {}
     for name, (shape, dtype) in shapes.items():

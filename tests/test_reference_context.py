@@ -588,6 +588,8 @@ def test_context_age_restarts_for_a_new_object_in_a_reused_slot():
     out = reference.track(frames_dets(same), v, capacity=4, init_box=A, context=1)
     np.testing.assert_array_equal(out.context_age[:, 0], [-1, 0, 1, 2, 3, 4, 0, 1])
     np.testing.assert_allclose(out.context_box[6, 0], C)
+    # the detection slot taken: B's (1) while seen, none (-1) while missed, C's (1) at birth
+    np.testing.assert_array_equal(out.context_det[:, 0], [-1, 1, 1, 1, -1, -1, 1, 1])
     later = head + [[(A, 0.9)]] * 2 + [[(A, 0.9), (C, 0.8)]]
     out = reference.track(frames_dets(later), v, capacity=4, init_box=A, context=1)
     np.testing.assert_array_equal(out.context_age[:, 0], [-1, 0, 1, 2, 3, 4, -1, -1, 0])
@@ -696,7 +698,7 @@ def compare(dets, params, *, tol=1e-8, **kw):
     want = reference.track(dets, params, **kw)
     exact = ["tracking", "n_active", "parent", "det_index"]
     if kw.get("context", 0):
-        exact.append("context_age")
+        exact += ["context_age", "context_det"]
     for name in exact:
         np.testing.assert_array_equal(
             np.asarray(getattr(got, name)), getattr(want, name), err_msg=name

@@ -15,8 +15,15 @@ every object's box, id, existence and whether it is confirmed, in fixed arrays [
 Ids are numbered 1, 2, … in order of birth (frame, then column) and never reused within a
 sequence: a column is one object from its birth (``Track.context_age`` 0, or the target's
 (re)birth) to its deletion, and a column reused after a deletion holds a new object with a
-new id. An object is *confirmed* on a frame when its existence is at least ``confirm``;
-`mhekf_jax.io.save_mot` writes the confirmed rows in MOTChallenge format.
+new id. An object is *confirmed* when its existence reaches ``confirm`` on some frame of its life
+(then for its whole life: offline, like the rest of the sequence-at-once API); the MOT file
+(`mhekf_jax.io.save_objects`) reports a confirmed object on the frames where it took a
+detection, the MOTChallenge convention of SORT and ByteTrack (no boxes while it coasts).
+
+`refine` is an optional offline step on that table (host NumPy, after the scan): it links
+tracklets that one object left and re-entered within ``max_gap`` seconds (`link_ids`) and
+fills the gaps by linear interpolation (`interpolate`); ``mhekf track --all`` applies it
+unless ``--online`` is given.
 
 Example:
     >>> import mhekf_jax as mk
@@ -29,6 +36,7 @@ Example:
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -47,12 +55,34 @@ from mhekf_jax.core.filter import (
 )
 from mhekf_jax.core.params import Params
 
-__all__ = ["DEFAULT_CONFIRM", "DEFAULT_OBJECTS", "Objects", "track_objects"]
+__all__ = [
+    "DEFAULT_CONFIRM",
+    "DEFAULT_MAX_DIST",
+    "DEFAULT_MAX_GAP",
+    "DEFAULT_OBJECTS",
+    "Objects",
+    "assign_ids",
+    "confirmed_lives",
+    "interpolate",
+    "link_ids",
+    "refine",
+    "relabel",
+    "track_objects",
+]
 
 DEFAULT_OBJECTS = 32  # object columns K of `track_objects`
 DEFAULT_CONFIRM = 0.5  # existence at which an object is confirmed (reported)
 
-_OUTPUTS = ("map_box", "tracking", "parent", "context_box", "context_exist", "context_age")
+_OUTPUTS = (
+    "map_box",
+    "tracking",
+    "parent",
+    "det_index",
+    "context_box",
+    "context_exist",
+    "context_age",
+    "context_det",
+)
 
 
 class Objects(NamedTuple):
@@ -63,13 +93,18 @@ class Objects(NamedTuple):
         box: [T, K, 4] (cx, cy, w, h) of every object (NaN where a column holds none).
         id: [T, K] stable ids ≥ 1, never reused within the sequence (−1: no object).
         exist: [T, K] existence probability (the target's is 1 while tracked; 0: none).
-        confirmed: [T, K] existence ≥ ``confirm`` (what `mhekf_jax.io.save_mot` writes).
+        confirmed: [T, K] the object's existence reaches ``confirm`` in its life.
+        detected: [T, K] the object took a detection this frame (its update, or its birth;
+            the target: its best hypothesis was updated).
+        det: [T, K] that detection's slot (−1: none).
     """
 
     box: Float[Array, "T K 4"]
     id: Int[Array, "T K"]
     exist: Float[Array, "T K"]
     confirmed: Bool[Array, "T K"]
+    detected: Bool[Array, "T K"]
+    det: Int[Array, "T K"]
 
 
 def assign_ids(born, alive):
@@ -91,7 +126,7 @@ def assign_ids(born, alive):
 
 
 def _assemble(out, confirm, has_target: bool) -> Objects:
-    box, exist, age = out.context_box, out.context_exist, out.context_age
+    box, exist, age, det = out.context_box, out.context_exist, out.context_age, out.context_det
     born = age == 0
     alive = exist > 0
     if has_target:
@@ -102,8 +137,34 @@ def _assemble(out, confirm, has_target: bool) -> Objects:
         exist = jnp.concatenate([tracking.astype(exist.dtype)[:, None], exist], 1)
         born = jnp.concatenate([t_born[:, None], born], 1)
         alive = jnp.concatenate([tracking[:, None], alive], 1)
+        det = jnp.concatenate([jnp.where(tracking, out.det_index[:, 0], -1)[:, None], det], 1)
     ids = assign_ids(born, alive)
-    return Objects(box=box, id=ids, exist=exist, confirmed=alive & (exist >= confirm))
+    return Objects(
+        box=box,
+        id=ids,
+        exist=exist,
+        confirmed=confirmed_lives(ids, exist >= confirm),
+        detected=det >= 0,
+        det=det,
+    )
+
+
+def confirmed_lives(ids, reached):
+    """[T, K] bool: the object (id ≥ 1) reaches ``reached`` on some frame of its life.
+
+    An object is confirmed for its whole life, its first frames included, once its existence
+    reaches the threshold (an offline rule: the frames before that are known only later).
+
+    Example:
+        >>> ids = jnp.array([[1, -1], [1, 2], [3, 2]])
+        >>> reached = jnp.array([[0, 0], [1, 0], [0, 0]], bool)
+        >>> confirmed_lives(ids, reached).tolist()
+        [[True, False], [True, False], [False, False]]
+    """
+    n = ids.size + 1  # ids are at most T * K
+    flat = jnp.clip(ids.reshape(-1), 0, n - 1)
+    hit = jnp.zeros((n,), bool).at[flat].max(reached.reshape(-1) & (ids.reshape(-1) > 0))
+    return (ids > 0) & hit[jnp.clip(ids, 0, n - 1)]
 
 
 @functools.partial(jax.jit, static_argnames=("config", "has_init"))
@@ -233,3 +294,148 @@ def _track_objects_many(
         jnp.asarray(stacked.boxes), jnp.asarray(stacked.scores), jnp.asarray(stacked.valid),
         jnp.asarray(boxes0, dtype),
     )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# offline refinement of the MOT table: link tracklets across gaps, fill the gaps
+
+
+DEFAULT_MAX_GAP = 2.0  # seconds a linked gap may last (benchmarks/eval_mot.py, train only)
+DEFAULT_MAX_DIST = 0.5  # link cost bound, in box heights
+VELOCITY_FRAMES = 5  # reported frames at each tracklet end that estimate its velocity
+
+
+def link_ids(
+    rows,
+    fps: float,
+    *,
+    max_gap: float = DEFAULT_MAX_GAP,
+    max_dist: float = DEFAULT_MAX_DIST,
+    velocity_frames: int = VELOCITY_FRAMES,
+) -> dict[int, int]:
+    """Link tracklets that one object left and re-entered: old id -> new id (offline).
+
+    A tracklet is one id's rows of a MOT table (`mhekf_jax.io.mot_rows`). Tracklet B may
+    continue tracklet A when B starts 1 to ``max_gap`` · fps frames after A ends and their
+    heights differ by less than a factor 1/0.7. The cost is the mean of two centre distances
+    in units of their mean height: A's last centre moved on by A's end velocity to B's start,
+    against B's first centre, and B's first centre moved back by B's start velocity to A's
+    end, against A's last centre (velocities: least squares over ``velocity_frames`` rows at
+    each end, per second). Pairs with cost < ``max_dist`` are taken greedily, cheapest first
+    (then lower ids), each tracklet continuing at most one and continued by at most one;
+    every chain takes the id of its first tracklet.
+
+    Example:
+        >>> rows = np.array([[1, 1, 0, 0, 10, 20, 1], [2, 1, 2, 0, 10, 20, 1],
+        ...                  [6, 7, 10, 0, 10, 20, 1], [7, 7, 12, 0, 10, 20, 1]], float)
+        >>> link_ids(rows, fps=1.0, max_gap=5.0)
+        {1: 1, 7: 1}
+    """
+    rows = np.asarray(rows, np.float64)
+    if rows.size == 0:
+        return {}
+    ids = np.unique(rows[:, 1]).astype(int)
+    n = len(ids)
+    start, end = np.zeros(n), np.zeros(n)
+    c0, c1, v0, v1 = (np.zeros((n, 2)) for _ in range(4))
+    h0, h1 = np.zeros(n), np.zeros(n)
+    for j, i in enumerate(ids):
+        r = rows[rows[:, 1] == i]
+        r = r[np.argsort(r[:, 0], kind="stable")]
+        t = r[:, 0] / fps
+        c = r[:, 2:4] + r[:, 4:6] / 2
+        start[j], end[j] = r[0, 0], r[-1, 0]
+        c0[j], c1[j], h0[j], h1[j] = c[0], c[-1], r[0, 5], r[-1, 5]
+        v0[j] = _velocity(t[:velocity_frames], c[:velocity_frames])
+        v1[j] = _velocity(t[-velocity_frames:], c[-velocity_frames:])
+    gap = start[None, :] - end[:, None]  # [A, B] frames from A's end to B's start
+    dt = gap / fps
+    h = np.maximum(0.5 * (h1[:, None] + h0[None, :]), 1e-9)
+    ratio = h0[None, :] / np.maximum(h1[:, None], 1e-9)
+    fwd = np.linalg.norm(c1[:, None] + v1[:, None] * dt[..., None] - c0[None, :], axis=-1)
+    bwd = np.linalg.norm(c0[None, :] - v0[None, :] * dt[..., None] - c1[:, None], axis=-1)
+    cost = 0.5 * (fwd + bwd) / h
+    ok = (gap >= 1) & (gap <= max_gap * fps) & (ratio > 0.7) & (ratio < 1 / 0.7)
+    ok &= cost < max_dist
+    a_idx, b_idx = np.nonzero(ok)
+    order = np.lexsort((ids[b_idx], ids[a_idx], cost[a_idx, b_idx]))
+    succ: dict[int, int] = {}
+    pred: dict[int, int] = {}
+    for k in order:
+        a, b = int(ids[a_idx[k]]), int(ids[b_idx[k]])
+        if a not in succ and b not in pred:
+            succ[a], pred[b] = b, a
+    out = {}
+    for i in ids.tolist():
+        head = i
+        while head in pred:
+            head = pred[head]
+        out[i] = head
+    return out
+
+
+def _velocity(t: np.ndarray, c: np.ndarray) -> np.ndarray:
+    if len(t) < 2 or np.ptp(t) == 0:
+        return np.zeros(2)
+    a = np.stack([t - t.mean(), np.ones_like(t)], 1)
+    return np.linalg.lstsq(a, c, rcond=None)[0][0]
+
+
+def interpolate(rows, max_frames: int) -> np.ndarray:
+    """Fill each id's gaps of 2 to ``max_frames`` frames with linearly interpolated boxes
+    (score: the mean of the two ends'), sorted by frame then id (offline).
+
+    Example:
+        >>> rows = np.array([[1, 1, 0, 0, 10, 20, 1, -1, -1, -1],
+        ...                  [4, 1, 3, 0, 10, 20, 0.5, -1, -1, -1]])
+        >>> interpolate(rows, 5)[:, :3].tolist()
+        [[1.0, 1.0, 0.0], [2.0, 1.0, 1.0], [3.0, 1.0, 2.0], [4.0, 1.0, 3.0]]
+    """
+    rows = np.asarray(rows, np.float64)
+    if rows.size == 0:
+        return rows.reshape(0, 10)
+    out = [rows]
+    for i in np.unique(rows[:, 1]):
+        r = rows[rows[:, 1] == i]
+        r = r[np.argsort(r[:, 0], kind="stable")]
+        for a, b in zip(r[:-1], r[1:], strict=True):
+            g = int(b[0] - a[0])
+            if 1 < g <= max_frames:
+                w = (np.arange(1, g) / g)[:, None]
+                fill = np.repeat(a[None], g - 1, axis=0)
+                fill[:, 0] = a[0] + np.arange(1, g)
+                fill[:, 2:6] = (1 - w) * a[2:6] + w * b[2:6]
+                fill[:, 6] = 0.5 * (a[6] + b[6])
+                out.append(fill)
+    table = np.concatenate(out)
+    return table[np.lexsort((table[:, 1], table[:, 0]))]
+
+
+def refine(
+    rows,
+    fps: float,
+    *,
+    max_gap: float = DEFAULT_MAX_GAP,
+    max_dist: float = DEFAULT_MAX_DIST,
+    fill: bool = True,
+) -> tuple[np.ndarray, dict[int, int]]:
+    """Offline refinement of a MOT table: `link_ids`, then (``fill``) `interpolate` gaps of
+    up to ``max_gap`` seconds. Returns ``(rows, old id -> new id)``; apply the map to other
+    outputs of the same run with `relabel`."""
+    rows = np.asarray(rows, np.float64)
+    mapping = link_ids(rows, fps, max_gap=max_gap, max_dist=max_dist)
+    out = rows.copy()
+    if len(out):
+        out[:, 1] = [mapping[int(i)] for i in out[:, 1]]
+        if fill:
+            out = interpolate(out, int(math.floor(max_gap * fps)))
+    return out, mapping
+
+
+def relabel(objs: Objects, mapping: dict[int, int]) -> Objects:
+    """`Objects` with every id replaced by ``mapping[id]`` (ids not in it unchanged)."""
+    ids = np.asarray(objs.id)
+    new = ids.copy()
+    for old, to in mapping.items():
+        new[ids == old] = to
+    return objs._replace(id=new)

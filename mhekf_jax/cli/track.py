@@ -10,7 +10,10 @@ multi-query file).
 
 With ``--all`` every instance is tracked (`mhekf_jax.track_objects`): ``tracks.txt`` gets the
 MOTChallenge results ``frame,id,x,y,w,h,score,-1,-1,-1`` of the confirmed objects and
-``tracks.json`` (same stem) every object with its existence.
+``tracks.json`` (same stem) every object with its existence. Unless ``--online``, the table
+is refined offline (`mhekf_jax.analysis.objects.refine`: tracklets of one object linked
+across gaps of up to ``--max-gap`` seconds, the gaps filled by interpolation; the JSON gets
+the linked ids).
 """
 
 from __future__ import annotations
@@ -129,6 +132,18 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         help="object columns with --all (default 32; with --init-box the target is one)",
     )
     multi.add_argument(
+        "--online",
+        action="store_true",
+        help="write the filter's own table: no offline linking and gap filling",
+    )
+    multi.add_argument(
+        "--max-gap",
+        type=positive_float,
+        default=None,
+        metavar="S",
+        help="longest gap (seconds) the offline step links and fills (default 2)",
+    )
+    multi.add_argument(
         "--confirm",
         type=score,
         default=None,
@@ -146,8 +161,11 @@ def run(args) -> int:
     import mhekf_jax as mk
     from mhekf_jax.io.tracks import save_track
 
-    if not args.all and (args.objects is not None or args.confirm is not None):
-        raise CLIError("--objects and --confirm need --all")
+    multi_only = (args.objects, args.confirm, args.max_gap, args.online or None)
+    if not args.all and any(v is not None for v in multi_only):
+        raise CLIError("--objects, --confirm, --online and --max-gap need --all")
+    if args.online and args.max_gap is not None:
+        raise CLIError("--max-gap is for the offline step; --online has none")
     if args.all:
         check_output(args.output, (".txt", ".json"), "-o")
     check_output(args.output, TRACK_SUFFIXES, "-o")
@@ -212,11 +230,12 @@ def _track_all(args, dets, params, init_box) -> int:
     import numpy as np
 
     import mhekf_jax as mk
-    from mhekf_jax.analysis.objects import DEFAULT_CONFIRM, DEFAULT_OBJECTS
-    from mhekf_jax.io.objects import save_objects
+    from mhekf_jax.analysis import objects as objlib
+    from mhekf_jax.io.objects import mot_rows, save_mot_rows, save_objects
 
-    k = DEFAULT_OBJECTS if args.objects is None else args.objects
-    confirm = DEFAULT_CONFIRM if args.confirm is None else args.confirm
+    k = objlib.DEFAULT_OBJECTS if args.objects is None else args.objects
+    confirm = objlib.DEFAULT_CONFIRM if args.confirm is None else args.confirm
+    max_gap = objlib.DEFAULT_MAX_GAP if args.max_gap is None else args.max_gap
     if init_box is not None and k < 2:
         raise CLIError("--objects must be >= 2 with an init box (the target and one more)")
     out = Path(args.output)
@@ -236,12 +255,20 @@ def _track_all(args, dets, params, init_box) -> int:
         assoc=args.assoc,
         model=MODELS[args.model],
     )
+    objs = jax_to_numpy(objs)
+    rows = mot_rows(objs)
+    if not args.online:
+        if not dets.fps:
+            raise CLIError("the offline step needs the frame rate: give --fps (or --online)")
+        rows, mapping = objlib.refine(rows, float(dets.fps), max_gap=max_gap)
+        objs = objlib.relabel(objs, mapping)
     meta = {
         "image_size": list(dets.image_size),
         "fps": dets.fps,
         "query": dets.query,
         "detector": dets.detector,
         "objects": k,
+        "offline": None if args.online else {"link_and_fill_max_gap_s": max_gap},
         "capacity": args.capacity if init_box is not None else None,
         "confirm": confirm,
         "model": MODELS[args.model],
@@ -250,13 +277,19 @@ def _track_all(args, dets, params, init_box) -> int:
         "detections": os.path.abspath(args.dets),
     }
     save_objects(objs, json_path, metadata=meta)
-    save_objects(objs, mot_path)
-    ids = np.asarray(objs.id)[np.asarray(objs.confirmed)]
+    save_mot_rows(rows, mot_path)
     print(
-        f"{mot_path}, {json_path}: {dets.num_frames} frames, {len(np.unique(ids))} confirmed "
-        f"objects, {len(ids)} boxes"
+        f"{mot_path}, {json_path}: {dets.num_frames} frames, {len(np.unique(rows[:, 1]))} "
+        f"objects, {len(rows)} boxes" + (" (online)" if args.online else " (linked, gaps filled)")
     )
     return 0
+
+
+def jax_to_numpy(tree):
+    import jax
+    import numpy as np
+
+    return jax.tree.map(np.asarray, tree)
 
 
 def _is_multi_query(path: str) -> bool:

@@ -33,22 +33,24 @@ _P_MAX = 1 - 1e-6  # P_D and r are clipped below 1, so log(1 − r P_D) stays fi
 
 
 class ContextState(NamedTuple):
-    """K context objects: mean [K, n], cov in the model layout, log existence [K] (−inf: empty)
-    and age [K], the frames since the object in the slot was born (0 on its birth frame, −1 for
-    an empty slot), so that a slot reused after a deletion is seen to hold a new object."""
+    """K context objects: mean [K, n], cov in the model layout, log existence [K] (−inf: empty),
+    age [K], the frames since the object in the slot was born (0 on its birth frame, −1 for an
+    empty slot), so that a slot reused after a deletion is seen to hold a new object, and det
+    [K], the detection slot the object took on the latest frame (its update, or the one it was
+    born from; −1: missed, or empty)."""
 
     mean: Float[Array, "K n"]
     cov: Float[Array, "K n n"] | Float[Array, "K 4 3"]
     log_exist: Float[Array, " K"]
     age: Int[Array, " K"]
+    det: Int[Array, " K"]
 
 
 def empty(model, num: int, dtype) -> ContextState:
-    """K empty slots: placeholder mean 0, covariance I, log r = −∞, age −1."""
+    """K empty slots: placeholder mean 0, covariance I, log r = −∞, age −1, det −1."""
     mean, cov = model.empty(num, dtype)
-    return ContextState(
-        mean, cov, jnp.full((num,), NEG_INF, dtype), jnp.full((num,), -1, jnp.int32)
-    )
+    minus = jnp.full((num,), -1, jnp.int32)
+    return ContextState(mean, cov, jnp.full((num,), NEG_INF, dtype), minus, minus)
 
 
 def loo_lse(x, axis):
@@ -134,7 +136,7 @@ def predict(ctx: ContextState, model, params):
     log_r = jnp.where(
         jnp.isfinite(ctx.log_exist), ctx.log_exist + jnp.log(params.context_survival), NEG_INF
     )
-    return ContextState(mean, cov, log_r, ctx.age)
+    return ContextState(mean, cov, log_r, ctx.age, ctx.det)
 
 
 def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params, births=True):
@@ -171,6 +173,7 @@ def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params, b
     keep = alive & (r >= params.context_death)
     log_r = jnp.where(keep, jnp.log(jnp.where(keep, r, 1.0)), NEG_INF)
     age = jnp.where(keep, ctx_bar.age + 1, -1)
+    det = jnp.where(keep & takes, choice, -1)
 
     # 7. births: the n-th best unexplained detection fills the n-th free slot
     if num_m > 0:
@@ -187,20 +190,22 @@ def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params, b
         cov = jnp.where(_expand(born, cov), born_cov, cov)
         log_r = jnp.where(born, jnp.log(params.context_birth).astype(dtype), log_r)
         age = jnp.where(born, 0, age)
+        det = jnp.where(born, order[jnp.clip(rank, 0, num_m - 1)], det)
         keep = keep | born
     mean = jnp.where(keep[:, None], mean, empty_mean)
     cov = jnp.where(_expand(keep, cov), cov, empty_cov)
-    return ContextState(mean, cov, log_r, age.astype(jnp.int32))
+    return ContextState(mean, cov, log_r, age.astype(jnp.int32), det.astype(jnp.int32))
 
 
 def outputs(ctx: ContextState, model):
-    """Step 8: boxes h(μ_j) [K, 4] (NaN for empty slots), existence r_j [K] (0 if empty) and
-    age [K] (−1 if empty)."""
+    """Step 8: boxes h(μ_j) [K, 4] (NaN for empty slots), existence r_j [K] (0 if empty),
+    age [K] and det [K] (−1 if empty)."""
     boxes, _ = model.observe(ctx.mean, ctx.cov)
     alive = jnp.isfinite(ctx.log_exist)
     nan = jnp.asarray(jnp.nan, boxes.dtype)
     exist = jnp.where(alive, jnp.exp(ctx.log_exist), 0.0)
-    return jnp.where(alive[:, None], boxes, nan), exist, jnp.where(alive, ctx.age, -1)
+    age = jnp.where(alive, ctx.age, -1)
+    return jnp.where(alive[:, None], boxes, nan), exist, age, jnp.where(alive, ctx.det, -1)
 
 
 def _expand(mask, like):

@@ -122,9 +122,9 @@ def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_ev
     dev = boxes - mix
     mix_cov = jnp.sum(w[:, None, None] * (box_covs + dev[:, :, None] * dev[:, None, :]), axis=0)
     nan = jnp.asarray(jnp.nan, boxes.dtype)
-    ctx_box = ctx_exist = ctx_age = None
+    ctx_box = ctx_exist = ctx_age = ctx_det = None
     if state.context is not None:
-        ctx_box, ctx_exist, ctx_age = ctx_lib.outputs(state.context, config.model)
+        ctx_box, ctx_exist, ctx_age, ctx_det = ctx_lib.outputs(state.context, config.model)
     return Track(
         map_box=jnp.where(tracking, boxes[0], nan),
         map_cov=jnp.where(tracking, box_covs[0], nan),
@@ -139,6 +139,7 @@ def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_ev
         context_box=ctx_box,
         context_exist=ctx_exist,
         context_age=ctx_age,
+        context_det=ctx_det,
     )
 
 

@@ -68,6 +68,8 @@ class Track(NamedTuple):
         context_age: [T, K] frames since the object in slot j was born (0 on its birth frame,
             −1 for empty slots), or None: a slot reused after a deletion restarts at 0, so
             ``age == 0`` marks every new object (`mhekf_jax.track_objects` numbers them).
+        context_det: [T, K] the detection slot each context object took that frame (its
+            update, or the detection it was born from; −1: missed or empty), or None.
     """
 
     map_box: Float[Array, "T 4"]
@@ -83,3 +85,4 @@ class Track(NamedTuple):
     context_box: Float[Array, "T K 4"] | None = None
     context_exist: Float[Array, "T K"] | None = None
     context_age: Int[Array, "T K"] | None = None
+    context_det: Int[Array, "T K"] | None = None

@@ -6,8 +6,8 @@ Two formats, chosen by ``format=`` or by the file's extension:
 format    extension   content
 ========  ==========  =================================================================
 ``mot``   ``.txt``    MOTChallenge results ``frame,id,x,y,w,h,score,-1,-1,-1`` (1-based
-                      frames), one line per confirmed object and frame; score = existence;
-                      numbers to 4 decimals.
+                      frames), one line per confirmed object on each frame it took a
+                      detection (none while it coasts); score = existence; 4 decimals.
 ``json``  ``.json``   metadata, and per frame every live object: id, box (cx, cy, w, h
                       and x, y, w, h), existence and whether it is confirmed.
 ========  ==========  =================================================================
@@ -17,7 +17,8 @@ The JSON layout is::
     {"format": "mhekf-objects", "version": 1,
      "metadata": {"num_frames": T, "objects": K, ...},
      "frames": [{"frame": 0, "objects": [{"id": 1, "box_cxcywh": [...], "box_xywh": [...],
-                                          "exist": 0.97, "confirmed": true}, ...]}, ...]}
+                                          "exist": 0.97, "confirmed": true,
+                                          "detected": true}, ...]}, ...]}
 
 Writes are atomic (`mhekf_jax.io.atomic_write_text`). `load_objects` reads either format
 back as an `ObjectRecord` of per-frame rows; a MOT file holds only what it was written with
@@ -29,7 +30,8 @@ Example:
     >>> import numpy as np
     >>> from mhekf_jax.analysis.objects import Objects
     >>> objs = Objects(np.array([[[10., 20, 4, 6], [np.nan] * 4]]), np.array([[1, -1]]),
-    ...                np.array([[0.9, 0.0]]), np.array([[True, False]]))
+    ...                np.array([[0.9, 0.0]]), np.array([[True, False]]),
+    ...                np.array([[True, False]]), np.array([[0, -1]]))
     >>> p = save_objects(objs, Path(tempfile.mkdtemp()) / "tracks.txt")
     >>> p.read_text()
     '1,1,8,17,4,6,0.9,-1,-1,-1\\n'
@@ -46,7 +48,14 @@ import numpy as np
 
 from mhekf_jax.io.tracks import _fmt, _jsonable, _nums
 
-__all__ = ["OBJECT_FORMATS", "ObjectRecord", "load_objects", "mot_rows", "save_objects"]
+__all__ = [
+    "OBJECT_FORMATS",
+    "ObjectRecord",
+    "load_objects",
+    "mot_rows",
+    "save_mot_rows",
+    "save_objects",
+]
 
 OBJECT_FORMATS = ("mot", "json")
 
@@ -74,14 +83,15 @@ def _arrays(objs):
     return box, ids, exist, confirmed
 
 
-def mot_rows(objs, *, confirmed_only: bool = True) -> np.ndarray:
+def mot_rows(objs, *, confirmed_only: bool = True, coasting: bool = False) -> np.ndarray:
     """MOTChallenge rows [N, 10] (frame 1-based, id, x, y, w, h, score, -1, -1, -1), sorted
-    by frame then id; only confirmed objects unless ``confirmed_only`` is False.
+    by frame then id: confirmed objects (all, if ``confirmed_only`` is False) on the frames
+    they took a detection (every live frame, if ``coasting``).
 
     Example:
         >>> from mhekf_jax.analysis.objects import Objects
         >>> o = Objects(np.array([[[10., 20, 4, 6]]]), np.array([[3]]), np.array([[0.5]]),
-        ...             np.array([[True]]))
+        ...             np.array([[True]]), np.array([[True]]), np.array([[2]]))
         >>> mot_rows(o).tolist()
         [[1.0, 3.0, 8.0, 17.0, 4.0, 6.0, 0.5, -1.0, -1.0, -1.0]]
     """
@@ -89,6 +99,8 @@ def mot_rows(objs, *, confirmed_only: bool = True) -> np.ndarray:
     keep = (ids > 0) & np.isfinite(box).all(-1)
     if confirmed_only:
         keep &= confirmed
+    if not coasting:
+        keep &= np.asarray(objs.detected, bool)
     t, k = np.nonzero(keep)
     b = box[t, k]
     xywh = np.concatenate([b[:, :2] - b[:, 2:] / 2, b[:, 2:]], axis=1)
@@ -109,13 +121,9 @@ def save_objects(
 
     fmt = _format(path, format)
     if fmt == "mot":
-        lines = [
-            ",".join([str(int(r[0])), str(int(r[1]))] + [_fmt(round(v, 4)) for v in r[2:7]])
-            + ",-1,-1,-1\n"
-            for r in mot_rows(objs)
-        ]
-        return atomic_write_text(path, "".join(lines))
+        return save_mot_rows(mot_rows(objs), path)
     box, ids, exist, confirmed = _arrays(objs)
+    detected = np.asarray(objs.detected, bool)
     xywh = np.concatenate([box[..., :2] - box[..., 2:] / 2, box[..., 2:]], axis=-1)
     frames = []
     for t in range(box.shape[0]):
@@ -127,6 +135,7 @@ def save_objects(
                 "box_xywh": _nums(xywh[t, k]),
                 "exist": float(_fmt_float(exist[t, k])),
                 "confirmed": bool(confirmed[t, k]),
+                "detected": bool(detected[t, k]),
             }
             for k in live
         ]
@@ -135,6 +144,19 @@ def save_objects(
     doc = {"format": "mhekf-objects", "version": 1, "metadata": meta, "frames": frames}
     text = json.dumps(doc, separators=(",", ":"), allow_nan=False) + "\n"
     return atomic_write_text(path, text)
+
+
+def save_mot_rows(rows, path: str | os.PathLike) -> Path:
+    """Write a MOT table [N, ≥7] (e.g. `mot_rows`, or `mhekf_jax.analysis.objects.refine`'s)
+    atomically as ``frame,id,x,y,w,h,score,-1,-1,-1`` lines, 4 decimals."""
+    from mhekf_jax.io import atomic_write_text
+
+    lines = [
+        ",".join([str(int(r[0])), str(int(r[1]))] + [_fmt(round(float(v), 4)) for v in r[2:7]])
+        + ",-1,-1,-1\n"
+        for r in np.asarray(rows, np.float64)
+    ]
+    return atomic_write_text(path, "".join(lines))
 
 
 def _fmt_float(x) -> float:
@@ -165,7 +187,7 @@ def load_objects(
 
     Bad input raises `ValueError` naming the file, the line (MOT) or frame (JSON) and field.
     ``num_frames`` pads (or checks) the length; a MOT file is otherwise as long as its last
-    frame. Only confirmed objects of a JSON file are returned.
+    frame. Only confirmed objects of a JSON file are returned, coasting frames included.
     """
     path = Path(path)
     fmt = _format(path, format)

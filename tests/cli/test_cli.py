@@ -330,6 +330,12 @@ def test_bad_input_is_one_line_naming_the_problem(files, name):
         ),
         (["track", "{d}/gt.txt", "-o", "{d}/t.json"], "cannot load detections"),
         (["eval", "{d}/bad.json", "--gt", "{d}/bad.npz"], "bad ground truth"),
+        (["track", "{d}/dets.npz", "-o", "{d}/t.json", "--objects", "4"], "need --all"),
+        (["track", "{d}/dets.npz", "-o", "{d}/t.csv", "--all"], "must end in .txt, .json"),
+        (
+            ["render", "{d}/video.mp4", "{d}/dets.npz", "{d}/gt.txt", "--all", "-o", "{d}/o.mp4"],
+            "line 1: expected at least 6",
+        ),
     ],
 )
 def test_more_bad_input_exits_2_with_one_line(files, capsys, argv, match):
@@ -337,6 +343,35 @@ def test_more_bad_input_exits_2_with_one_line(files, capsys, argv, match):
     lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 1, err
     assert lines[0].startswith(f"mhekf {argv[0]}: error:") and match in lines[0], lines[0]
+
+
+def test_track_all_writes_mot_and_json_and_render_draws_every_id(files, tmp_path, capsys):
+    rc, out, err = run(
+        ["track", files / "dets.npz", "--all", "-o", tmp_path / "tracks.txt", "--objects", "6"],
+        capsys,
+    )
+    assert rc == 0, err
+    lines = (tmp_path / "tracks.txt").read_text().splitlines()
+    assert lines and all(len(li.split(",")) == 10 and li.endswith(",-1,-1,-1") for li in lines)
+    frames = [int(li.split(",")[0]) for li in lines]
+    assert min(frames) >= 1 and max(frames) <= T and frames == sorted(frames)
+    doc = json.loads((tmp_path / "tracks.json").read_text())
+    assert doc["format"] == "mhekf-objects" and doc["metadata"]["objects"] == 6
+    assert len(doc["frames"]) == T and "linked, gaps filled" in out
+    rc, out, err = run(
+        [
+            "render",
+            files / "video.mp4",
+            files / "dets.npz",
+            tmp_path / "tracks.json",
+            "--all",
+            "-o",
+            tmp_path / "all.mp4",
+        ],
+        capsys,
+    )
+    assert rc == 0, err
+    assert (tmp_path / "all.mp4").stat().st_size > 0 and f"{T} frames" in out
 
 
 def test_no_command_is_a_usage_error(capsys):

@@ -1,0 +1,279 @@
+"""`track_objects`: every instance with stable ids (docs/DESIGN.md, "Every instance").
+
+Held to the NumPy reference (`mhekf_jax.reference.track` with ``target=False``) for the
+objects themselves; ids are checked against an independent numbering written here from the
+reference's ages; the output files round-trip; the CLI writes both files.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mhekf_jax as mk
+from mhekf_jax import reference
+from mhekf_jax.analysis.objects import (
+    assign_ids,
+    confirmed_lives,
+    interpolate,
+    link_ids,
+    refine,
+    relabel,
+)
+from mhekf_jax.io.objects import load_objects, mot_rows, save_objects
+
+IMAGE = (640, 480)
+DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+
+
+def crossing(seed: int, num_frames: int = 24, num_objects: int = 4):
+    """Objects crossing the image with missed detections and a few false positives."""
+    rng = np.random.default_rng(seed)
+    start = rng.uniform([80, 80], [560, 400], (num_objects, 2))
+    vel = rng.normal(0, 6, (num_objects, 2))
+    size = rng.uniform([30, 60], [50, 110], (num_objects, 2))
+    frames = []
+    for t in range(num_frames):
+        rows = []
+        for k in range(num_objects):
+            if rng.uniform() < 0.85:
+                c = start[k] + vel[k] * t + rng.normal(0, 1.5, 2)
+                rows.append(([*c, *size[k]], float(rng.uniform(0.6, 1.0))))
+        if rng.uniform() < 0.3:
+            rows.append(([*rng.uniform([0, 0], IMAGE), 40, 80], float(rng.uniform(0.5, 0.8))))
+        frames.append(([r[0] for r in rows], [r[1] for r in rows]))
+    return mk.Detections.from_frames(frames, image_size=IMAGE, max_detections=6)
+
+
+def numbered(ages: np.ndarray) -> np.ndarray:
+    """Ids from ages [T, K] (−1 empty, 0 born): a plain loop, births in (frame, column) order."""
+    ids = np.full(ages.shape, -1)
+    current = np.full(ages.shape[1], -1)
+    nxt = 1
+    for t in range(ages.shape[0]):
+        for k in range(ages.shape[1]):
+            if ages[t, k] == 0:
+                current[k], nxt = nxt, nxt + 1
+            elif ages[t, k] < 0:
+                current[k] = -1
+            ids[t, k] = current[k]
+    return ids
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_objects_match_the_reference_without_a_target(x64, seed):
+    dets = crossing(seed)
+    p = mk.Params.default(IMAGE, jnp.float64, fps=10.0)
+    got = mk.track_objects(dets, p, objects=5)
+    want = reference.track(dets, p, capacity=1, context=5, target=False)
+    np.testing.assert_allclose(np.asarray(got.box), want.context_box, rtol=1e-8, equal_nan=True)
+    np.testing.assert_allclose(np.asarray(got.exist), want.context_exist, rtol=1e-8, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(got.det), want.context_det)
+    np.testing.assert_array_equal(np.asarray(got.id), numbered(want.context_age))
+    assert not want.tracking.any()  # no target, ever
+    assert (want.context_age == 0).sum() > 5  # births on many frames, frame 0 included
+    assert (want.context_age[0] == 0).any()
+
+
+def test_ids_are_stable_and_never_reused_on_a_real_sequence():
+    dets = mk.load_detections(DATA / "mot15-tud" / "TUD-Campus" / "det" / "det.txt")
+    objs = jax.tree.map(np.asarray, mk.track_objects(dets, objects=16))
+    ids = objs.id
+    live = ids > 0
+    assert live.any(axis=1).all()
+    for i in np.unique(ids[live]):
+        t, k = np.nonzero(ids == i)
+        assert len(np.unique(k)) == 1, f"id {i} moved between columns"
+        assert np.array_equal(t, np.arange(t[0], t[-1] + 1)), f"id {i} has a gap"
+    for t in range(ids.shape[0]):
+        row = ids[t][live[t]]
+        assert len(row) == len(np.unique(row))
+    births = np.flatnonzero(np.diff(np.concatenate([[-1], ids[:, 0]])) != 0)
+    assert len(births) > 1  # column 0 held several objects, each with its own id
+    # confirmed and detected rows are what the MOT file holds
+    rows = mot_rows(objs)
+    assert len(rows) == int((objs.confirmed & objs.detected).sum())
+    assert objs.confirmed[~live].sum() == 0 and objs.detected[~live].sum() == 0
+
+
+def test_the_target_is_column_zero_and_keeps_id_one(x64):
+    dets, gt = mk.synthetic.make_scenario("distractors", seed=2, num_frames=40)
+    p = mk.Params.default(dets.image_size, jnp.float64, fps=dets.fps)
+    objs = mk.track_objects(dets, p, objects=6, capacity=8, init_box=gt[0])
+    single = mk.track(dets, p, capacity=8, init_box=gt[0], context=5)
+    np.testing.assert_allclose(np.asarray(objs.box[:, 0]), np.asarray(single.map_box), rtol=1e-10)
+    np.testing.assert_allclose(
+        np.asarray(objs.box[:, 1:]), np.asarray(single.context_box), rtol=1e-10, equal_nan=True
+    )
+    assert bool(single.tracking.all())
+    np.testing.assert_array_equal(np.asarray(objs.id[:, 0]), 1)
+    np.testing.assert_array_equal(np.asarray(objs.exist[:, 0]), 1.0)
+    assert int(objs.id[:, 1:].max()) > 1  # the others are numbered after it
+
+
+def test_assign_ids_by_hand():
+    # column 0: object from frame 0 to 1, deleted, a new one at frame 3; column 1: born at 1
+    # and reborn at 2 on the same frame its old object was deleted (age 0 again)
+    born = jnp.array([[1, 0], [0, 1], [0, 1], [1, 0]], bool)
+    alive = jnp.array([[1, 0], [1, 1], [0, 1], [1, 1]], bool)
+    np.testing.assert_array_equal(assign_ids(born, alive), [[1, -1], [1, 2], [-1, 3], [4, 3]])
+    assert assign_ids(jnp.zeros((0, 3), bool), jnp.zeros((0, 3), bool)).shape == (0, 3)
+
+
+def test_confirmed_lives_by_hand():
+    ids = jnp.array([[1, 2], [1, 2], [3, 2], [3, -1]])
+    reached = jnp.array([[0, 0], [0, 0], [0, 1], [0, 0]], bool)
+    np.testing.assert_array_equal(confirmed_lives(ids, reached), [[0, 1], [0, 1], [0, 1], [0, 0]])
+
+
+def test_vmap_over_settings_and_queries():
+    dets = crossing(1)
+    p = mk.Params.default(IMAGE, fps=10.0)
+    deaths = [0.05, 1e-4]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *[p.replace(context_death=d) for d in deaths])
+    many = jax.vmap(lambda q: mk.track_objects(dets, q, objects=4))(batch)
+    for i, d in enumerate(deaths):
+        one = mk.track_objects(dets, p.replace(context_death=d), objects=4)
+        np.testing.assert_array_equal(np.asarray(many.id[i]), np.asarray(one.id))
+        np.testing.assert_allclose(
+            np.asarray(many.box[i]), np.asarray(one.box), rtol=1e-5, equal_nan=True
+        )
+    stacked = mk.stack_detections([dets, crossing(2)], queries=["a", "b"])
+    q = mk.track_objects(stacked, p, objects=4)
+    assert q.id.shape == (2, dets.num_frames, 4)
+    np.testing.assert_array_equal(
+        np.asarray(q.id[1]), np.asarray(mk.track_objects(crossing(2), p, objects=4).id)
+    )
+
+
+def test_arguments_are_checked():
+    dets = crossing(0, num_frames=4)
+    with pytest.raises(ValueError, match="objects"):
+        mk.track_objects(dets, objects=0)
+    with pytest.raises(ValueError, match="objects must be >= 2"):
+        mk.track_objects(dets, objects=1, init_box=[100, 100, 40, 80])
+    with pytest.raises(TypeError, match="Detections"):
+        mk.track_objects(np.zeros((4, 2, 4)))
+    with pytest.raises(ValueError, match="context"):
+        mk.make_config(4, context=0, target=False)
+
+
+def test_files_round_trip(tmp_path):
+    dets = crossing(0)
+    objs = jax.tree.map(np.asarray, mk.track_objects(dets, objects=5))
+    rows = mot_rows(objs)
+    assert np.all(np.diff(rows[:, 0]) >= 0) and rows[:, 0].min() >= 1
+    txt = save_objects(objs, tmp_path / "o.txt")
+    back = load_objects(txt, num_frames=dets.num_frames)
+    assert back.num_frames == dets.num_frames
+    got = [(t + 1, i) for t, f in enumerate(back.frames) for i, _, _ in f]
+    assert got == [(int(r[0]), int(r[1])) for r in rows]
+    first = back.frames[int(rows[0, 0]) - 1][0][1]
+    np.testing.assert_allclose(first[2:], rows[0, 4:6], atol=1e-3)
+    js = save_objects(objs, tmp_path / "o.json", metadata={"query": "person"})
+    doc = json.loads(js.read_text())
+    assert doc["format"] == "mhekf-objects" and doc["metadata"]["query"] == "person"
+    live = int((objs.id > 0).sum())
+    assert sum(len(f["objects"]) for f in doc["frames"]) == live
+    assert load_objects(js).ids == sorted(np.unique(objs.id[objs.confirmed]).tolist())
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("1,1,2,3\n", "line 1: expected at least 6"),
+        ("1,1,2,3,4,5\n2,x,2,3,4,5\n", "line 2: fields must be numbers"),
+        ("0,1,2,3,4,5\n", "line 1: frame must be an integer >= 1"),
+        ("1,-1,2,3,4,5\n", "line 1: id must be an integer >= 1"),
+        ("1,1,2,3,-4,5\n", "line 1: width and height"),
+    ],
+)
+def test_bad_mot_files_name_the_line(tmp_path, text, match):
+    f = tmp_path / "bad.txt"
+    f.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        load_objects(f)
+
+
+def test_bad_json_names_the_frame(tmp_path):
+    f = tmp_path / "bad.json"
+    f.write_text('{"format": "mhekf-objects", "frames": [{"objects": []}, {"objects": [{}]}]}')
+    with pytest.raises(ValueError, match="frame 1"):
+        load_objects(f)
+
+
+def test_an_empty_mot_file_has_no_objects(tmp_path):
+    f = tmp_path / "empty.txt"
+    f.write_text("")
+    assert load_objects(f).num_frames == 0
+    assert load_objects(f, num_frames=3).frames == [[], [], []]
+
+
+# ---------------------------------------------------------------------------------------------
+# the offline step: link_ids, interpolate, refine
+
+
+def walk(ident, frames, x0, vx, h=40.0, y=100.0):
+    """MOT rows of one id walking at vx px/frame (fps 10), boxes h/2 x h."""
+    return [[t, ident, x0 + vx * (t - frames[0]), y, h / 2, h, 0.9, -1, -1, -1] for t in frames]
+
+
+def test_link_ids_joins_a_gap_along_the_velocity():
+    # id 1 walks right at 4 px/frame over frames 1-10, vanishes, id 5 appears where 1 would
+    # be at frame 16 (x = 4 * 15 = 60) and goes on; id 9 appears elsewhere at frame 16
+    rows = np.array(
+        walk(1, range(1, 11), 0, 4) + walk(5, range(16, 26), 60, 4) + walk(9, range(16, 26), 300, 4)
+    )
+    assert link_ids(rows, fps=10.0) == {1: 1, 5: 1, 9: 9}
+    # the gap is 6 frames = 0.6 s: too long for max_gap 0.5 s
+    assert link_ids(rows, fps=10.0, max_gap=0.5) == {1: 1, 5: 5, 9: 9}
+    # 20 px off the extrapolation (half a height): the cost is 0.5, not below max_dist 0.5
+    off = rows.copy()
+    off[off[:, 1] == 5, 2] += 20
+    assert link_ids(off, fps=10.0)[5] == 5
+    assert link_ids(off, fps=10.0, max_dist=0.6)[5] == 1
+    # a different height (x 1.5) is another object
+    tall = rows.copy()
+    tall[tall[:, 1] == 5, 5] *= 1.5
+    assert link_ids(tall, fps=10.0)[5] == 5
+
+
+def test_link_ids_is_greedy_and_one_to_one():
+    # 1 ends; 2 (exactly on 1's path) and 3 (4 px off) both start 3 frames later; 2 wins,
+    # 3 stays itself; 2 ends and 4 continues it: the chain 1 -> 2 -> 4 takes id 1
+    rows = np.array(
+        walk(1, range(1, 6), 0, 4)
+        + walk(2, range(8, 12), 28, 4)
+        + walk(3, range(8, 12), 32, 4)
+        + walk(4, range(14, 18), 52, 4)
+    )
+    assert link_ids(rows, fps=10.0) == {1: 1, 2: 1, 3: 3, 4: 1}
+    assert link_ids(np.zeros((0, 10)), fps=10.0) == {}
+
+
+def test_interpolate_fills_gaps_up_to_max_frames():
+    rows = np.array(walk(1, [1, 2, 6], 0, 4) + walk(2, [1, 9], 0, 1))
+    out = interpolate(rows, 4)
+    one = out[out[:, 1] == 1]
+    np.testing.assert_array_equal(one[:, 0], [1, 2, 3, 4, 5, 6])
+    np.testing.assert_allclose(one[:, 2], [0, 4, 8, 12, 16, 20])
+    assert (out[:, 1] == 2).sum() == 2  # its gap of 8 frames is longer than 4
+    assert np.all(np.diff(out[:, 0]) >= 0)
+
+
+def test_refine_links_then_fills_and_relabels_objects():
+    rows = np.array(walk(1, range(1, 11), 0, 4) + walk(5, range(16, 26), 60, 4))
+    out, mapping = refine(rows, fps=10.0)
+    assert mapping == {1: 1, 5: 1}
+    np.testing.assert_array_equal(out[:, 0], np.arange(1, 26))
+    np.testing.assert_allclose(out[:, 2], 4 * np.arange(25))  # the gap on the straight line
+    objs = mk.Objects(
+        np.zeros((2, 2, 4)), np.array([[1, 5], [5, -1]]), np.ones((2, 2)),
+        np.ones((2, 2), bool), np.ones((2, 2), bool), np.zeros((2, 2), int),
+    )  # fmt: skip
+    np.testing.assert_array_equal(relabel(objs, mapping).id, [[1, 1], [1, -1]])
