@@ -25,14 +25,23 @@ norfair                       `norfair.Tracker(distance_function="iou", distance
                               (norfair has no default for these two; 0.9 with IoU is what its
                               own MOTChallenge demo uses; everything else default; norfair
                               takes no frame rate)
-mhekf-jax (ours)              `mhekf_jax.track_objects(dets, params=None, objects=32)`
+mhekf-jax (ours, online)      `mhekf_jax.track_objects(dets, params=None, objects=32)`
                               (``params=None``: ``Params.default(image_size, fps=fps)``)
+mhekf-jax (ours) + offline    the same table, then `mhekf_jax.analysis.objects.refine(rows,
+refine                        fps)` (tracklets linked across gaps of up to 2 s, gaps filled by
+                              linear interpolation: offline, it uses later frames)
+trackers BoT-SORT (no CMC)    BoT-SORT's table through the same `refine`: is a gain the
++ our offline refine          filter's or the offline step's?
 ============================  ===============================================================
+
+The offline step's two settings (2 s, 0.5 box heights) were chosen on TUD-Campus and
+PETS09-S2L1 only (a 4 x 3 grid, HOTA of ours), before any other sequence was scored with it.
 
 The trackers of ``trackers`` and ``supervision`` get `supervision.Detections` (x0, y0, x1, y1,
 confidence, class 0) and report the *detection* box of each detection their confirmed tracks
 matched (id -1 = not reported); motpy and norfair report their Kalman box of every active
-track; ours reports the box of every confirmed object (`mhekf_jax.io.mot_rows`). Each output is
+track; ours reports the box of every confirmed object on the frames it took a detection
+(`mhekf_jax.io.mot_rows`). Each output is
 written as MOTChallenge rows (1-based frames, x, y, w, h) and scored with
 `mhekf_jax.eval.mot.evaluate_mot` (TrackEval, benchmark MOT15 rules: IoU >= 0.5, ground-truth
 rows with conf 0 ignored, no distractor classes): HOTA, DetA, AssA (averaged over TrackEval's
@@ -101,7 +110,16 @@ SYNTH = {"num_frames": 300, "num_dets": 32, "seed": 0, "objects": 32, "capacity"
 NORFAIR = {"distance_function": "iou", "distance_threshold": 0.9}
 METRICS = ("HOTA", "DetA", "AssA", "IDF1", "MOTA", "IDSW", "FP", "FN")
 PERCENT = ("HOTA", "DetA", "AssA", "IDF1", "MOTA")
-OURS = "mhekf-jax (ours)"
+OURS = "mhekf-jax (ours, online)"
+OURS_REFINED = "mhekf-jax (ours) + offline refine"
+REFINE = (
+    "then `mhekf_jax.analysis.objects.refine(rows, fps)`: tracklets linked across gaps of up "
+    "to 2 s, gaps filled by linear interpolation (offline)"
+)
+
+
+def is_ours(name: str) -> bool:
+    return name.startswith("mhekf-jax")
 
 
 def log(msg: str) -> None:
@@ -200,6 +218,7 @@ class Peer:
     make: Callable | None  # None: ours
     how: str
     output: str  # which box it reports
+    refine: bool = False  # then `mhekf_jax.analysis.objects.refine` runs on its table
 
 
 DET_BOX = "the matched detection's box, for tracks it confirmed"
@@ -228,7 +247,14 @@ def peers() -> list[Peer]:
              "its Kalman box (estimate) of every initialized track with a positive hit counter"),
         Peer(OURS, ("mhekf-jax",), ("mhekf_jax",), None,
              f"mhekf_jax.track_objects(dets, params=None, objects={OBJECTS})",
-             "the box of every confirmed object (existence >= 0.5)"),
+             "the box of every confirmed object on the frames it took a detection"),
+        Peer(OURS_REFINED, ("mhekf-jax",), ("mhekf_jax",), None,
+             f"mhekf_jax.track_objects(dets, params=None, objects={OBJECTS}), {REFINE}",
+             "as ours, linked and gap-filled", refine=True),
+        Peer("trackers BoT-SORT (no CMC) + our offline refine", tr,
+             ("trackers:BoTSORTTracker",), trackers_factory("BoTSORTTracker", enable_cmc=False),
+             f"trackers.BoTSORTTracker(frame_rate=fps, enable_cmc=False), {REFINE}",
+             "as BoT-SORT, linked and gap-filled", refine=True),
     ]  # fmt: skip
 
 
@@ -338,6 +364,16 @@ def run_sequence(peer: Peer, name: str, repeats: int) -> dict:
                 rows, res["checks"] = rows_of(out)
                 res["ms_per_frame"] = 1e3 * float(np.median(secs)) / t_len
                 res["timed_runs_s"] = secs
+            if peer.refine:
+                from mhekf_jax.analysis.objects import refine
+
+                t0 = time.perf_counter()
+                rows, _ = refine(rows, float(info["fps"]))
+                extra = 1e3 * (time.perf_counter() - t0) / t_len
+                res["refine_ms_per_frame"] = extra
+                res["ms_per_frame"] += extra
+                if "us_per_frame" in res:
+                    res["us_per_frame"] += 1e3 * extra
             res["rows"] = int(len(rows))
             res["rows_frame1"] = int((rows[:, 0] == 1).sum()) if len(rows) else 0
             res["first_output_frame"] = int(rows[:, 0].min()) if len(rows) else None
@@ -403,7 +439,7 @@ def synthetic(rows: list[Peer], repeats: int) -> dict:
         }
     frames = frames_of(dets)
     for peer in rows:
-        if peer.make is None:
+        if peer.make is None or peer.refine:
             continue
         log(f"synthetic: {peer.name}")
         with warnings.catch_warnings():
@@ -646,21 +682,21 @@ def markdown(rep: dict, seqs: list[str]) -> str:
                     continue
                 te = r["trackeval"]
                 cells = [fmt_metric(k, te[k]) for k in METRICS]
-                label = f"**{name}**" if name == OURS else name
+                label = f"**{name}**" if is_ours(name) else name
                 lines.append(
-                    f"| {label} | " + " | ".join(cells) + f" | {fmt_ms(r, name == OURS)} |"
+                    f"| {label} | " + " | ".join(cells) + f" | {fmt_ms(r, is_ours(name))} |"
                 )
             lines.append("")
-    if len(seqs) > 1:
+    for metric in ("HOTA", "IDF1") if len(seqs) > 1 else ():
         lines += [
-            "## HOTA at a glance",
+            f"## {metric} at a glance",
             "",
             "| tracker | " + " | ".join(seqs) + " |",
             "|---|" + "---:|" * len(seqs),
         ]
         for name, per in res.items():
             cells = [
-                fmt_metric("HOTA", per[s]["trackeval"]["HOTA"]) if "trackeval" in per[s] else "–"
+                fmt_metric(metric, per[s]["trackeval"][metric]) if "trackeval" in per[s] else "–"
                 for s in seqs
             ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
@@ -682,7 +718,10 @@ def markdown(rep: dict, seqs: list[str]) -> str:
             "|---|" + "---:|" * (len(tud) + 1),
         ]
         for name, per in res.items():
-            cells = [fmt_ms(per[s], name == OURS) for s in tud]
+            cells = [fmt_ms(per[s], is_ours(name)) for s in tud]
+            if "refine" in name:  # its offline step's cost is in the real-sequence cells
+                lines.append(f"| {name} | " + " | ".join(cells) + " | – |")
+                continue
             if name == OURS:
                 for label, r in syn.items():
                     if label.startswith("ours"):

@@ -32,6 +32,7 @@ NOTEBOOKS = [
     "03_parameter_sweeps",
     "04_hindsight_and_tuning",
     "05_open_vocabulary_detectors",
+    "06_every_instance",
 ]
 
 
