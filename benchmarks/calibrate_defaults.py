@@ -168,6 +168,17 @@ def smoothed(v: np.ndarray) -> np.ndarray:
     return out
 
 
+def choose(cands, cur, objective) -> tuple[int, int, bool]:
+    """(index of the current value, index of the best smoothed objective, whether to move
+    there: it beats the current value's smoothed objective by more than `MIN_GAIN`)."""
+    sm = smoothed(np.asarray(objective))
+    j_cur = int(np.argmin([abs(c - cur) if math.isfinite(c) else 0 for c in cands]))
+    if not math.isfinite(cur):
+        j_cur = [i for i, c in enumerate(cands) if not math.isfinite(c)][0]
+    j = int(np.argmax(sm))
+    return j_cur, j, bool(sm[j] > sm[j_cur] + MIN_GAIN and cands[j] != cur)
+
+
 def search(train: dict, passes: int) -> tuple[dict, list]:
     values = dict(START)
     path = []
@@ -176,13 +187,8 @@ def search(train: dict, passes: int) -> tuple[dict, list]:
         for field, cands in CANDIDATES.items():
             per_group = {g: group_auc(c, values, {field: cands}) for g, c in train.items()}
             objective = np.mean(list(per_group.values()), axis=0)
-            sm = smoothed(objective)
             cur = values[field]
-            j_cur = int(np.argmin([abs(c - cur) if math.isfinite(c) else 0 for c in cands]))
-            if not math.isfinite(cur):
-                j_cur = [i for i, c in enumerate(cands) if not math.isfinite(c)][0]
-            j = int(np.argmax(sm))
-            move = sm[j] > sm[j_cur] + MIN_GAIN and cands[j] != cur
+            j_cur, j, move = choose(cands, cur, objective)
             if move:
                 values[field] = cands[j]
                 changed = True

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import math
 import os
 import platform
 import sys
@@ -97,14 +96,8 @@ def search(train: dict, start: dict) -> tuple[dict, list]:
             auc = np.mean([cal.group_auc(c, values, {field: cands}) for c in train.values()], 0)
             hota = np.mean([mot_hota(n, values, field, cands) for n in MOT_TRAIN], 0)
             objective = auc + MOT_WEIGHT * hota
-            sm = cal.smoothed(objective)
             cur = values[field]
-            if math.isfinite(cur):
-                j_cur = int(np.argmin([abs(c - cur) if math.isfinite(c) else 0 for c in cands]))
-            else:
-                j_cur = [i for i, c in enumerate(cands) if not math.isfinite(c)][0]
-            j = int(np.argmax(sm))
-            move = sm[j] > sm[j_cur] + cal.MIN_GAIN and cands[j] != cur
+            _, j, move = cal.choose(cands, cur, objective)
             if move:
                 values[field] = cands[j]
                 changed = True

@@ -78,8 +78,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib
-import importlib.metadata
 import json
 import math
 import shlex
@@ -102,6 +100,8 @@ for p in (str(ROOT), str(HERE)):
         sys.path.insert(0, p)
 
 import protocol  # noqa: E402
+from peerlib import availability, git_line, to_xyxy, tracked, version_of  # noqa: E402
+from peerlib import sv_detections as _sv_dets  # noqa: E402
 
 RESULTS = HERE / "results"
 SEQ_ORDER = (*protocol.TUD, *protocol.MORE)
@@ -129,11 +129,6 @@ def log(msg: str) -> None:
 # -- inputs ----------------------------------------------------------------------------------------
 
 
-def to_xyxy(b: np.ndarray) -> np.ndarray:
-    b = np.asarray(b, np.float64).reshape(-1, 4)
-    return np.concatenate([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2], axis=1)
-
-
 def frames_of(dets) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per frame: the valid detections as xyxy [n, 4] float64 and scores [n] (all of them)."""
     boxes = np.asarray(dets.boxes, np.float64)
@@ -146,29 +141,12 @@ def frames_of(dets) -> list[tuple[np.ndarray, np.ndarray]]:
 # A factory takes the sequence info and returns step(xyxy [n, 4], scores [n]) -> [(id, xyxy)].
 
 
-def _sv_dets(xyxy, scores):
-    import supervision as sv
-
-    return sv.Detections(
-        xyxy=np.asarray(xyxy, np.float32).reshape(-1, 4),
-        confidence=np.asarray(scores, np.float32),
-        class_id=np.zeros(len(scores), int),
-    )
-
-
-def _tracked(out) -> list:
-    ids = out.tracker_id
-    if ids is None:
-        return []
-    return [(int(i), b) for i, b in zip(ids.tolist(), out.xyxy, strict=True) if i >= 0]
-
-
 def trackers_factory(cls_name: str, **extra):
     def make(info):
         import trackers
 
         tracker = getattr(trackers, cls_name)(frame_rate=float(info["fps"]), **extra)
-        return lambda xyxy, s: _tracked(tracker.update(_sv_dets(xyxy, s)))
+        return lambda xyxy, s: tracked(tracker.update(_sv_dets(xyxy, s)))
 
     return make
 
@@ -177,7 +155,7 @@ def supervision_factory(info):
     import supervision as sv
 
     tracker = sv.ByteTrack(frame_rate=float(info["fps"]))
-    return lambda xyxy, s: _tracked(tracker.update_with_detections(_sv_dets(xyxy, s)))
+    return lambda xyxy, s: tracked(tracker.update_with_detections(_sv_dets(xyxy, s)))
 
 
 def motpy_factory(info):
@@ -256,29 +234,6 @@ def peers() -> list[Peer]:
              f"trackers.BoTSORTTracker(frame_rate=fps, enable_cmc=False), {REFINE}",
              "as BoT-SORT, linked and gap-filled", refine=True),
     ]  # fmt: skip
-
-
-def version_of(dist: str) -> str | None:
-    try:
-        return importlib.metadata.version(dist)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
-def availability(peer: Peer) -> str | None:
-    """None when the peer can run, else why not (one line)."""
-    for dist in peer.packages:
-        if version_of(dist) is None:
-            return f"package {dist!r} is not installed (see benchmarks/requirements-peers.txt)"
-    for spec in peer.modules:
-        mod, _, attr = spec.partition(":")
-        try:
-            obj = importlib.import_module(mod)
-        except Exception as e:  # noqa: BLE001 - any import failure skips the peer
-            return f"import {mod} failed: {type(e).__name__}: {e}"
-        if attr and not hasattr(obj, attr):
-            return f"{mod} {version_of(peer.packages[0])} has no {attr}"
-    return None
 
 
 # -- running ---------------------------------------------------------------------------------------
@@ -524,7 +479,7 @@ def main(argv=None) -> int:
     results: dict = {}
     skipped: dict = {}
     for peer in rows:
-        why = availability(peer)
+        why = availability(peer.packages, peer.modules)
         if why:
             skipped[peer.name] = why
             log(f"SKIP {peer.name}: {why}")
@@ -615,15 +570,6 @@ def max_disagreement(res: dict) -> tuple[tuple, tuple]:
                 if abs(te[k] - mm[k]) > count[0]:
                     count = (abs(te[k] - mm[k]), name, s, k)
     return frac, count
-
-
-def git_line(g) -> str:
-    if not isinstance(g, dict):
-        return f"git {g}"
-    dirty = g.get("dirty_files") or []
-    return f"git {str(g.get('commit', '?'))[:10]}" + (
-        f" plus {len(dirty)} uncommitted change(s) to tracked files" if g.get("dirty") else ""
-    )
 
 
 def markdown(rep: dict, seqs: list[str]) -> str:

@@ -56,8 +56,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib
-import importlib.metadata
 import inspect
 import json
 import math
@@ -79,6 +77,8 @@ for p in (str(ROOT), str(HERE)):
         sys.path.insert(0, p)
 
 import protocol  # noqa: E402
+from peerlib import availability, git_line, to_xyxy, tracked, version_of  # noqa: E402
+from peerlib import sv_detections as _sv_detections  # noqa: E402
 
 RESULTS = HERE / "results"
 CAPACITY = 16
@@ -131,11 +131,6 @@ def log(msg: str) -> None:
 
 
 # -- box helpers ---------------------------------------------------------------------------------
-
-
-def to_xyxy(b: np.ndarray) -> np.ndarray:
-    b = np.asarray(b, np.float64).reshape(-1, 4)
-    return np.concatenate([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2], axis=1)
 
 
 def to_cxcywh(b: np.ndarray) -> np.ndarray:
@@ -324,25 +319,6 @@ def run_motpy(case, info):
     return follow(case, step, info.get("pick", PROTOCOL_PICK))
 
 
-def _sv_detections(xyxy, scores):
-    import supervision as sv
-
-    return sv.Detections(
-        xyxy=np.asarray(xyxy, np.float32).reshape(-1, 4),
-        confidence=np.asarray(scores, np.float32),
-        class_id=np.zeros(len(scores), int),
-    )
-
-
-def _tracked(out) -> list:
-    ids = out.tracker_id
-    if ids is None:
-        return []
-    return [
-        (int(i), np.asarray(b, np.float64)) for i, b in zip(ids, out.xyxy, strict=True) if i >= 0
-    ]
-
-
 def make_trackers_runner(cls_name: str, **extra):
     def run(case, info):
         import trackers
@@ -350,7 +326,7 @@ def make_trackers_runner(cls_name: str, **extra):
         tracker = getattr(trackers, cls_name)(frame_rate=float(info["fps"]), **extra)
         return follow(
             case,
-            lambda xyxy, s: _tracked(tracker.update(_sv_detections(xyxy, s))),
+            lambda xyxy, s: tracked(tracker.update(_sv_detections(xyxy, s))),
             info.get("pick", PROTOCOL_PICK),
         )
 
@@ -363,7 +339,7 @@ def run_supervision_bytetrack(case, info):
     tracker = sv.ByteTrack(frame_rate=float(info["fps"]))
     return follow(
         case,
-        lambda xyxy, s: _tracked(tracker.update_with_detections(_sv_detections(xyxy, s))),
+        lambda xyxy, s: tracked(tracker.update_with_detections(_sv_detections(xyxy, s))),
         info.get("pick", PROTOCOL_PICK),
     )
 
@@ -529,29 +505,6 @@ def peers(with_mhekf: bool) -> list[Peer]:
     return rows
 
 
-def version_of(dist: str) -> str | None:
-    try:
-        return importlib.metadata.version(dist)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
-def availability(peer: Peer) -> str | None:
-    """None when the peer can run, else why not (one line)."""
-    for dist in peer.packages:
-        if dist != "mhekf-jax" and version_of(dist) is None:
-            return f"package {dist!r} is not installed (see benchmarks/requirements-peers.txt)"
-    for spec in peer.modules:  # "module" or "module:attribute"
-        mod, _, attr = spec.partition(":")
-        try:
-            obj = importlib.import_module(mod)
-        except Exception as e:  # noqa: BLE001 - any import failure skips the peer
-            return f"import {mod} failed: {type(e).__name__}: {e}"
-        if attr and not hasattr(obj, attr):
-            return f"{mod} {version_of(peer.packages[0])} has no {attr}"
-    return None
-
-
 # -- driver ---------------------------------------------------------------------------------------
 
 
@@ -681,7 +634,7 @@ def main(argv=None) -> int:
         rows = [p for p in rows if any(k in p.name.lower() for k in keys)]
     results, skipped = {}, {}
     for peer in rows:
-        why = availability(peer)
+        why = availability(peer.packages, peer.modules)
         if why:
             skipped[peer.name] = why
             log(f"SKIP {peer.name}: {why}")
@@ -786,15 +739,6 @@ def stonesoup_effective() -> dict:
 
 
 # -- report ---------------------------------------------------------------------------------------
-
-
-def git_line(g) -> str:
-    if not isinstance(g, dict):
-        return f"git {g}"
-    dirty = g.get("dirty_files") or []
-    return f"git {str(g.get('commit', '?'))[:10]}" + (
-        f" plus {len(dirty)} uncommitted change(s) in the working tree" if g.get("dirty") else ""
-    )
 
 
 def fmt(v, nd=3) -> str:

@@ -6,8 +6,11 @@
     mhekf detect VIDEO --query TEXT [--detector NAME] -o DETS
     mhekf track  DETS -o TRACK [--capacity N] [--assoc pda|paper] [--set name=value ...]
                  [--init-box x,y,w,h | --init-from-gt GT] [--model cv|log_size]
+    mhekf track  DETS --all -o tracks.txt [--objects K] [--online] [--max-gap S]
     mhekf render VIDEO DETS TRACK -o OUT.mp4 [--side-by-side] [--gt GT] [--trajectory PNG]
+    mhekf render VIDEO DETS TRACKS --all -o OUT.mp4
     mhekf eval   TRACK --gt GT [--id N] [--dets DETS] [--json OUT]
+    mhekf eval   --mot RESULTS --gt GT.txt [--json OUT]
     mhekf sweep  ...  (see ``mhekf sweep --help``)
     mhekf --version   (the version, and which top-k the CPU uses)
 

@@ -493,7 +493,6 @@ def render_video(
         >>> render_video(frames, dets, mk.track(dets, capacity=4), out, side_by_side=True)
         4
     """
-    from mhekf_jax.viz.video import VideoWriter
 
     rec = _track_record(track)
     if scale is not None and scale != 1:
@@ -502,25 +501,29 @@ def render_video(
         dets, rec, gt = _scaled(dets, rec, gt, float(scale))
     raw_top = top_detection_boxes(dets) if dets is not None else np.zeros((0, 4))
     total = num_frames if num_frames is not None else rec.num_frames
-    it = iter(frames)
+
+    def draw(frame, t):
+        return render_frame(
+            frame, t, dets, rec, gt=gt, side_by_side=side_by_side, trail=trail, raw_top=raw_top
+        )
+
+    return _write_video(frames, draw, out_path, fps, num_frames, scale, total, progress)
+
+
+def _write_video(frames, draw, out_path, fps, num_frames, scale, total, progress) -> int:
+    """Resize (``scale``), draw (``draw(frame, t)``) and write each frame to ``out_path``
+    (atomically, `mhekf_jax.viz.video.VideoWriter`); returns how many were written."""
+    from mhekf_jax.viz.video import VideoWriter
+
     count = 0
     writer = None
     try:
-        for frame in it:
+        for frame in frames:
             if num_frames is not None and count >= num_frames:
                 break
             if scale is not None and scale != 1:
                 frame = _resize(frame, scale)
-            img = render_frame(
-                frame,
-                count,
-                dets,
-                rec,
-                gt=gt,
-                side_by_side=side_by_side,
-                trail=trail,
-                raw_top=raw_top,
-            )
+            img = draw(frame, count)
             if writer is None:
                 writer = VideoWriter(out_path, fps=fps, size=(img.shape[1], img.shape[0]))
                 writer.__enter__()
@@ -604,7 +607,6 @@ def render_objects_video(
     """Stream ``frames`` into an mp4 of every object (`render_objects_frame`), atomically.
     Returns the number of frames written."""
     from mhekf_jax.io.objects import ObjectRecord
-    from mhekf_jax.viz.video import VideoWriter
 
     s = 1.0 if scale is None else float(scale)
     if not (np.isfinite(s) and s > 0):
@@ -618,30 +620,11 @@ def render_objects_video(
             size = (int(round(w * s)), int(round(h * s)))
             dets = dets.replace(boxes=np.asarray(dets.boxes) * s, image_size=size)
     total = num_frames if num_frames is not None else objects.num_frames
-    count = 0
-    writer = None
-    try:
-        for frame in frames:
-            if num_frames is not None and count >= num_frames:
-                break
-            if s != 1:
-                frame = _resize(frame, s)
-            img = render_objects_frame(frame, count, objects, dets=dets, trail=trail)
-            if writer is None:
-                writer = VideoWriter(out_path, fps=fps, size=(img.shape[1], img.shape[0]))
-                writer.__enter__()
-            writer.write(img)
-            count += 1
-            if progress is not None:
-                progress(count, total)
-    except BaseException as e:
-        if writer is not None:
-            writer.__exit__(type(e), e, e.__traceback__)
-        raise
-    if writer is None:
-        raise ValueError(f"no frames to render into {out_path}")
-    writer.__exit__(None, None, None)
-    return count
+
+    def draw(frame, t):
+        return render_objects_frame(frame, t, objects, dets=dets, trail=trail)
+
+    return _write_video(frames, draw, out_path, fps, num_frames, s, total, progress)
 
 
 def auto_scale(size: tuple[int, int], min_height: int = 480) -> float:

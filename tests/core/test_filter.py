@@ -200,9 +200,10 @@ def test_frame_without_detection_is_predict_only(x64, assoc):
 @pytest.mark.parametrize("assoc", ASSOC)
 def test_jit_and_no_jit_agree(assoc):
     dets, _ = random_dets(10, num_frames=6, num_det=3)
-    a = mk.track(dets, capacity=4, assoc=assoc)
+    # 4 context objects: their path runs too, at a quarter of the default's un-jitted cost
+    a = mk.track(dets, capacity=4, assoc=assoc, context=4)
     with jax.disable_jit():
-        b = mk.track(dets, capacity=4, assoc=assoc)
+        b = mk.track(dets, capacity=4, assoc=assoc, context=4)
     assert_tracks_equal(a, b, atol=1e-3)
 
 

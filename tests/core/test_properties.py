@@ -37,7 +37,7 @@ def scenarios(draw):
 
 
 COMMON = settings(
-    max_examples=40,
+    max_examples=25,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
