@@ -1,4 +1,10 @@
-"""The jitted filter against the plain NumPy reference (SPEC §6.6), in float64."""
+"""The jitted filter against the plain NumPy reference (SPEC §6.6), in float64.
+
+The capacity x detections x assoc matrices run the SPEC filter (``context=0``): the context
+objects are held to the reference across K, capacity and assoc in
+``tests/test_reference_context.py``, and with K = 16 the reference's plain loops would make
+this matrix the slowest file of the suite for no path it does not already cover.
+"""
 
 from __future__ import annotations
 
@@ -34,7 +40,7 @@ def compare(dets, params, **kw):
 def test_track_matches_reference(x64, assoc, capacity, num_det):
     dets, _ = random_dets(100 + capacity + num_det, num_frames=12, num_det=num_det)
     p = mk.Params.default(IMAGE).replace(prune_threshold=1e-5)
-    compare(dets, p, capacity=capacity, assoc=assoc)
+    compare(dets, p, capacity=capacity, assoc=assoc, context=0)
 
 
 @pytest.mark.parametrize("assoc", ["pda", "paper"])
@@ -78,8 +84,8 @@ def test_general_path_matches_reference(x64, assoc, capacity, num_det):
     dets, gt = random_dets(30 + capacity, num_frames=12, num_det=num_det)
     p = mk.Params.default(IMAGE).replace(prune_threshold=1e-5, max_misses=4.0)
     model = mk.models.constant_velocity(separable=False)
-    compare(dets, p, capacity=capacity, assoc=assoc, model=model)
-    compare(dets, p, capacity=capacity, assoc=assoc, model=model, init_box=gt[0])
+    compare(dets, p, capacity=capacity, assoc=assoc, model=model, context=0)
+    compare(dets, p, capacity=capacity, assoc=assoc, model=model, init_box=gt[0], context=4)
 
 
 @pytest.mark.parametrize("assoc", ["pda", "paper"])
