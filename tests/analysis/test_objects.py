@@ -29,6 +29,8 @@ from mhekf_jax.io.objects import load_objects, mot_rows, save_objects
 
 IMAGE = (640, 480)
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+if not DATA.exists():  # a checkout elsewhere than beside shared/
+    DATA = Path("/work/shared/data")
 
 
 def crossing(seed: int, num_frames: int = 24, num_objects: int = 4):
