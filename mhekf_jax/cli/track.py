@@ -176,6 +176,11 @@ def run(args) -> int:
             raise CLIError("--all takes a single-query detections file")
         return _track_multi_query(args, changes)
     dets = read_dets(args.dets, image_size=image_size, fps=args.fps)
+    if dets.num_frames == 0 or not bool(np.asarray(dets.valid).any()):
+        what = "no frames" if dets.num_frames == 0 else f"{dets.num_frames} frames, no detection"
+        Progress("mhekf track", quiet=args.quiet).note(
+            f"warning: {args.dets} has {what}: the output has no track"
+        )
     init_box = args.init_box
     if args.init_from_gt is not None:
         gt = read_gt(args.init_from_gt, args.id)
@@ -217,9 +222,11 @@ def run(args) -> int:
     }
     save_track(out, args.output, metadata=meta)
     tracking = np.asarray(out.tracking)
+    n_active = np.asarray(out.n_active)
+    live = f"{float(n_active.mean()):.1f}" if n_active.size else "0"
     print(
         f"{args.output}: {dets.num_frames} frames, tracking in {int(tracking.sum())}, "
-        f"mean live hypotheses {float(np.mean(np.asarray(out.n_active))):.1f}, "
+        f"mean live hypotheses {live}, "
         f"log evidence {float(np.sum(np.asarray(out.log_evidence))):.1f}"
     )
     return 0

@@ -374,6 +374,21 @@ def test_track_all_writes_mot_and_json_and_render_draws_every_id(files, tmp_path
     assert (tmp_path / "all.mp4").stat().st_size > 0 and f"{T} frames" in out
 
 
+def test_an_empty_detections_file_is_a_clear_note_and_an_empty_track(tmp_path, capsys):
+    import warnings
+
+    (tmp_path / "empty.txt").write_text("")
+    out_path = tmp_path / "t.json"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no NumPy "mean of empty slice" on the way
+        rc, out, err = run(
+            ["track", tmp_path / "empty.txt", "--image-size", "640x480", "-o", out_path], capsys
+        )
+    assert rc == 0, err
+    assert "has no frames: the output has no track" in err
+    assert "nan" not in out and load_track(out_path).num_frames == 0
+
+
 def test_no_command_is_a_usage_error(capsys):
     rc, _, err = run([], capsys)
     assert rc == 2 and err.startswith("mhekf: error: a command is required")
