@@ -267,6 +267,36 @@ def _track_many(
     )
 
 
+def query_inputs(stacked: MultiDetections, params, init_boxes):
+    """The checked per-query inputs of a vmapped call over ``stacked``'s Q queries.
+
+    Returns ``(params, params_axis, has_init, boxes0)``: ``params`` (default
+    ``Params.default(image_size, fps=)``) unbatched (axis None) or batched over the queries
+    (axis 0), and the [Q, 4] init boxes in the params' dtype (zeros when there are none).
+    """
+    q = stacked.num_queries
+    if params is None:
+        params = Params.default(stacked.image_size, fps=stacked.fps)
+    if not isinstance(params, Params):
+        raise TypeError(f"params must be a mhekf_jax.Params, got {type(params).__name__}")
+    batch = params.batch_shape
+    if batch not in ((), (q,)):
+        raise ValueError(
+            f"params must be unbatched or batched over the {q} queries, got batch shape {batch}"
+        )
+    has_init = init_boxes is not None
+    if has_init:
+        init_boxes = np.asarray(init_boxes, np.float64)
+        if init_boxes.shape != (q, 4) or not np.isfinite(init_boxes).all():
+            raise ValueError(
+                f"init_boxes must be finite [Q, 4] = [{q}, 4], got {list(init_boxes.shape)}"
+            )
+        if (init_boxes[:, 2:] < 0).any():
+            raise ValueError("init_boxes must have w, h >= 0")
+    boxes0 = jnp.asarray(init_boxes if has_init else np.zeros((q, 4)), jnp.result_type(params.dt))
+    return params, None if batch == () else 0, has_init, boxes0
+
+
 def track_many(
     stacked: MultiDetections,
     params: Params | None = None,
@@ -303,27 +333,7 @@ def track_many(
     """
     if not isinstance(stacked, MultiDetections):
         raise TypeError(f"stacked must be a MultiDetections, got {type(stacked).__name__}")
-    q = stacked.num_queries
-    if params is None:
-        params = Params.default(stacked.image_size, fps=stacked.fps)
-    if not isinstance(params, Params):
-        raise TypeError(f"params must be a mhekf_jax.Params, got {type(params).__name__}")
-    batch = params.batch_shape
-    if batch not in ((), (q,)):
-        raise ValueError(
-            f"params must be unbatched or batched over the {q} queries, got batch shape {batch}"
-        )
-    has_init = init_boxes is not None
-    dtype = jnp.result_type(params.dt)
-    if has_init:
-        init_boxes = np.asarray(init_boxes, np.float64)
-        if init_boxes.shape != (q, 4) or not np.isfinite(init_boxes).all():
-            raise ValueError(
-                f"init_boxes must be finite [Q, 4] = [{q}, 4], got {list(init_boxes.shape)}"
-            )
-        if (init_boxes[:, 2:] < 0).any():
-            raise ValueError("init_boxes must have w, h >= 0")
-    boxes0 = jnp.asarray(init_boxes if has_init else np.zeros((q, 4)), dtype)
+    params, params_axis, has_init, boxes0 = query_inputs(stacked, params, init_boxes)
     from mhekf_jax.core.filter import DEFAULT_CONTEXT, _check_outputs
     from mhekf_jax.core.models import get_model
 
@@ -339,7 +349,7 @@ def track_many(
         model=get_model(model),
         outputs=_check_outputs(outputs),
         n_scan=int(n_scan),
-        params_axis=None if batch == () else 0,
+        params_axis=params_axis,
         has_init=has_init,
         context=DEFAULT_CONTEXT if context is None else int(context),
     )

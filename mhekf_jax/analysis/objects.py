@@ -137,7 +137,7 @@ def _assemble(out, confirm, has_target: bool) -> Objects:
         exist = jnp.concatenate([tracking.astype(exist.dtype)[:, None], exist], 1)
         born = jnp.concatenate([t_born[:, None], born], 1)
         alive = jnp.concatenate([tracking[:, None], alive], 1)
-        det = jnp.concatenate([jnp.where(tracking, out.det_index[:, 0], -1)[:, None], det], 1)
+        det = jnp.concatenate([out.det_index[:, :1], det], 1)  # −1 where not tracking
     ids = assign_ids(born, alive)
     return Objects(
         box=box,
@@ -268,31 +268,22 @@ def _objects_config(objects, capacity, has_init, assoc, model, topk):
 def _track_objects_many(
     stacked, params, objects, capacity, init_boxes, confirm, assoc, model, topk
 ):
-    if params is None:
-        params = Params.default(stacked.image_size, fps=stacked.fps)
-    if not isinstance(params, Params):
-        raise TypeError(f"params must be a mhekf_jax.Params, got {type(params).__name__}")
-    q = stacked.num_queries
-    has_init = init_boxes is not None
-    if has_init:
-        init_boxes = np.asarray(init_boxes, np.float64)
-        if init_boxes.shape != (q, 4) or not np.isfinite(init_boxes).all():
-            raise ValueError(f"init_box must be finite [Q, 4] = [{q}, 4] for {q} queries")
-        if objects < 2:
-            raise ValueError("with init_box, objects must be >= 2")
-    boxes0 = init_boxes if has_init else np.zeros((q, 4))
+    from mhekf_jax.analysis.multi import query_inputs
+
+    params, params_axis, has_init, boxes0 = query_inputs(stacked, params, init_boxes)
+    if has_init and objects < 2:
+        raise ValueError("with init_box, objects must be >= 2")
     config = _objects_config(objects, capacity, has_init, assoc, model, topk)
-    dtype = jnp.result_type(params.dt)
+    confirm = jnp.asarray(confirm, boxes0.dtype)
 
-    def one(b, s, v, box0):
+    def one(b, s, v, p, box0):
         return _objects_arrays(
-            b, s, v, params, box0, jnp.asarray(confirm, dtype), None, None,
-            config=config, has_init=has_init,
-        )  # fmt: skip
+            b, s, v, p, box0, confirm, None, None, config=config, has_init=has_init
+        )
 
-    return jax.vmap(one)(
+    return jax.vmap(one, in_axes=(0, 0, 0, params_axis, 0))(
         jnp.asarray(stacked.boxes), jnp.asarray(stacked.scores), jnp.asarray(stacked.valid),
-        jnp.asarray(boxes0, dtype),
+        params, boxes0,
     )  # fmt: skip
 
 
@@ -334,14 +325,13 @@ def link_ids(
     rows = np.asarray(rows, np.float64)
     if rows.size == 0:
         return {}
-    ids = np.unique(rows[:, 1]).astype(int)
+    groups = list(_tracklets(rows))
+    ids = np.array([i for i, _ in groups])
     n = len(ids)
     start, end = np.zeros(n), np.zeros(n)
     c0, c1, v0, v1 = (np.zeros((n, 2)) for _ in range(4))
     h0, h1 = np.zeros(n), np.zeros(n)
-    for j, i in enumerate(ids):
-        r = rows[rows[:, 1] == i]
-        r = r[np.argsort(r[:, 0], kind="stable")]
+    for j, (_, r) in enumerate(groups):
         t = r[:, 0] / fps
         c = r[:, 2:4] + r[:, 4:6] / 2
         start[j], end[j] = r[0, 0], r[-1, 0]
@@ -374,6 +364,28 @@ def link_ids(
     return out
 
 
+def _tracklets(rows: np.ndarray):
+    """(id, its rows sorted by frame) for every id of a MOT table, in id order."""
+    rows = rows[np.lexsort((rows[:, 0], rows[:, 1]))]
+    cuts = np.flatnonzero(np.diff(rows[:, 1])) + 1
+    for r in np.split(rows, cuts):
+        yield int(r[0, 1]), r
+
+
+def _mapped(ids: np.ndarray, mapping: dict[int, int]) -> np.ndarray:
+    """``ids`` with each key of ``mapping`` replaced by its value (others unchanged)."""
+    ids = np.asarray(ids)
+    out = ids.copy()
+    if mapping:
+        old = np.fromiter(mapping.keys(), int)
+        new = np.fromiter(mapping.values(), int)
+        order = np.argsort(old)
+        pos = np.clip(np.searchsorted(old[order], ids), 0, len(old) - 1)
+        hit = old[order][pos] == ids
+        out[hit] = new[order][pos][hit]
+    return out
+
+
 def _velocity(t: np.ndarray, c: np.ndarray) -> np.ndarray:
     if len(t) < 2 or np.ptp(t) == 0:
         return np.zeros(2)
@@ -395,9 +407,7 @@ def interpolate(rows, max_frames: int) -> np.ndarray:
     if rows.size == 0:
         return rows.reshape(0, 10)
     out = [rows]
-    for i in np.unique(rows[:, 1]):
-        r = rows[rows[:, 1] == i]
-        r = r[np.argsort(r[:, 0], kind="stable")]
+    for _, r in _tracklets(rows):
         for a, b in zip(r[:-1], r[1:], strict=True):
             g = int(b[0] - a[0])
             if 1 < g <= max_frames:
@@ -426,7 +436,7 @@ def refine(
     mapping = link_ids(rows, fps, max_gap=max_gap, max_dist=max_dist)
     out = rows.copy()
     if len(out):
-        out[:, 1] = [mapping[int(i)] for i in out[:, 1]]
+        out[:, 1] = _mapped(out[:, 1].astype(int), mapping)
         if fill:
             out = interpolate(out, int(math.floor(max_gap * fps)))
     return out, mapping
@@ -434,8 +444,4 @@ def refine(
 
 def relabel(objs: Objects, mapping: dict[int, int]) -> Objects:
     """`Objects` with every id replaced by ``mapping[id]`` (ids not in it unchanged)."""
-    ids = np.asarray(objs.id)
-    new = ids.copy()
-    for old, to in mapping.items():
-        new[ids == old] = to
-    return objs._replace(id=new)
+    return objs._replace(id=_mapped(objs.id, mapping))

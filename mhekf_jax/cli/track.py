@@ -166,9 +166,7 @@ def run(args) -> int:
         raise CLIError("--objects, --confirm, --online and --max-gap need --all")
     if args.online and args.max_gap is not None:
         raise CLIError("--max-gap is for the offline step; --online has none")
-    if args.all:
-        check_output(args.output, (".txt", ".json"), "-o")
-    check_output(args.output, TRACK_SUFFIXES, "-o")
+    check_output(args.output, (".txt", ".json") if args.all else TRACK_SUFFIXES, "-o")
     changes = parse_set(args.set)
     image_size = args.image_size
     if _is_multi_query(args.dets):

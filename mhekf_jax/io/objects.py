@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mhekf_jax.io.tracks import _fmt, _jsonable, _nums
+from mhekf_jax.io.tracks import _fmt, _jsonable, _nums, _short, _xywh
 
 __all__ = [
     "OBJECT_FORMATS",
@@ -102,12 +102,10 @@ def mot_rows(objs, *, confirmed_only: bool = True, coasting: bool = False) -> np
     if not coasting:
         keep &= np.asarray(objs.detected, bool)
     t, k = np.nonzero(keep)
-    b = box[t, k]
-    xywh = np.concatenate([b[:, :2] - b[:, 2:] / 2, b[:, 2:]], axis=1)
     rows = np.full((len(t), 10), -1.0)
     rows[:, 0] = t + 1
     rows[:, 1] = ids[t, k]
-    rows[:, 2:6] = xywh
+    rows[:, 2:6] = _xywh(box[t, k])
     rows[:, 6] = exist[t, k]
     order = np.lexsort((rows[:, 1], rows[:, 0]))
     return rows[order]
@@ -124,7 +122,7 @@ def save_objects(
         return save_mot_rows(mot_rows(objs), path)
     box, ids, exist, confirmed = _arrays(objs)
     detected = np.asarray(objs.detected, bool)
-    xywh = np.concatenate([box[..., :2] - box[..., 2:] / 2, box[..., 2:]], axis=-1)
+    xywh = _xywh(box)
     frames = []
     for t in range(box.shape[0]):
         live = np.flatnonzero((ids[t] > 0) & np.isfinite(box[t]).all(-1))
@@ -133,7 +131,7 @@ def save_objects(
                 "id": int(ids[t, k]),
                 "box_cxcywh": _nums(box[t, k]),
                 "box_xywh": _nums(xywh[t, k]),
-                "exist": float(_fmt_float(exist[t, k])),
+                "exist": _short(exist[t, k]),
                 "confirmed": bool(confirmed[t, k]),
                 "detected": bool(detected[t, k]),
             }
@@ -157,10 +155,6 @@ def save_mot_rows(rows, path: str | os.PathLike) -> Path:
         for r in np.asarray(rows, np.float64)
     ]
     return atomic_write_text(path, "".join(lines))
-
-
-def _fmt_float(x) -> float:
-    return float(_fmt(float(x)))
 
 
 @dataclasses.dataclass
