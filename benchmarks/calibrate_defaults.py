@@ -62,6 +62,7 @@ import mhekf_jax as mk  # noqa: E402
 from mhekf_jax.analysis.sweep import single_target, sweep  # noqa: E402
 from mhekf_jax.core.params import DEFAULTS_FILE, spec_values  # noqa: E402
 from mhekf_jax.io import atomic_write_text  # noqa: E402
+from mhekf_jax.progress import Bar  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 CAPACITY = 16
@@ -116,8 +117,13 @@ CANDIDATES = {
 }
 
 
-def log(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+def log(msg: str, bar: Bar | None = None) -> None:
+    """A time-stamped line on stderr (through ``bar``, which stays below it on a terminal)."""
+    line = f"[{time.strftime('%H:%M:%S')}] {msg}"
+    if bar is not None:
+        bar.write(line)
+    else:
+        print(line, file=sys.stderr, flush=True)
 
 
 def synthetic_cases(preset: str):
@@ -155,6 +161,7 @@ def group_auc(cases, values: dict, grid: dict) -> np.ndarray:
         capacity=CAPACITY,
         context=CONTEXT,
         base=base_params(values, cases),
+        progress=False,
     )
     return res.auc
 
@@ -182,9 +189,11 @@ def choose(cands, cur, objective) -> tuple[int, int, bool]:
 def search(train: dict, passes: int) -> tuple[dict, list]:
     values = dict(START)
     path = []
+    bar = Bar(passes * len(CANDIDATES), "search", unit="fields")  # a bar on a terminal only
     for p in range(passes):
         changed = False
         for field, cands in CANDIDATES.items():
+            bar.set_description(f"search: pass {p + 1}, {field}")
             per_group = {g: group_auc(c, values, {field: cands}) for g, c in train.items()}
             objective = np.mean(list(per_group.values()), axis=0)
             cur = values[field]
@@ -206,16 +215,20 @@ def search(train: dict, passes: int) -> tuple[dict, list]:
             j_new = j if move else j_cur
             log(
                 f"pass {p + 1} {field}: {cur} -> {values[field]} "
-                f"(objective {objective[j_cur]:.4f} -> {objective[j_new]:.4f})"
+                f"(objective {objective[j_cur]:.4f} -> {objective[j_new]:.4f})",
+                bar,
             )
+            bar.update()
         if not changed:
             break
+    bar.close()
     return values, path
 
 
 def evaluate(groups_: dict, settings: dict) -> dict:
     """Mean AUC per group for each named setting (a full Params per group, and a context K)."""
     out = {}
+    bar = Bar(len(settings) * len(groups_), "evaluate", unit="groups")  # a terminal only
     for name, (values, context, spec) in settings.items():
         row = {}
         for g, cases in groups_.items():
@@ -231,9 +244,12 @@ def evaluate(groups_: dict, settings: dict) -> dict:
                 capacity=CAPACITY,
                 context=context,
                 base=base,
+                progress=False,
             )
             row[g] = float(res.auc[0])
+            bar.update()
         out[name] = row
+    bar.close()
     return out
 
 

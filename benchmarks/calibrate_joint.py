@@ -48,6 +48,7 @@ from mhekf_jax.analysis.objects import track_objects  # noqa: E402
 from mhekf_jax.core.params import DEFAULTS_FILE, spec_values  # noqa: E402
 from mhekf_jax.eval.mot import evaluate_mot  # noqa: E402
 from mhekf_jax.io import atomic_write_text  # noqa: E402
+from mhekf_jax.progress import Bar  # noqa: E402
 
 MOT_TRAIN = ("TUD-Campus", "PETS09-S2L1")
 MOT_WEIGHT = 1.0
@@ -78,21 +79,26 @@ def mot_hota(name: str, values: dict, field: str, cands) -> np.ndarray:
 
 def mot_scores(names, values: dict) -> dict:
     out = {}
+    bar = Bar(len(names), "multi-object scores", unit="sequences")  # a terminal only
     for name in names:
         d = protocol.detections(name)
         p = mk.Params.from_dict(_values(name, values))
         rows = mk.io.mot_rows(track_objects(d, p, objects=OBJECTS))
         r = evaluate_mot(protocol.gt_path(name), rows, seq_name=name, num_frames=d.num_frames)
         out[name] = {k: float(r[k]) for k in ("HOTA", "IDF1", "MOTA", "IDSW")}
+        bar.update()
+    bar.close()
     return out
 
 
 def search(train: dict, start: dict) -> tuple[dict, list]:
     values = dict(start)
     path = []
+    bar = Bar(cal.MAX_PASSES * len(CANDIDATES), "search", unit="fields")  # a terminal only
     for p in range(cal.MAX_PASSES):
         changed = False
         for field, cands in CANDIDATES.items():
+            bar.set_description(f"search: pass {p + 1}, {field}")
             auc = np.mean([cal.group_auc(c, values, {field: cands}) for c in train.values()], 0)
             hota = np.mean([mot_hota(n, values, field, cands) for n in MOT_TRAIN], 0)
             objective = auc + MOT_WEIGHT * hota
@@ -111,9 +117,11 @@ def search(train: dict, start: dict) -> tuple[dict, list]:
                     "chosen": values[field],
                 }
             )
-            cal.log(f"pass {p + 1} {field}: {cur} -> {values[field]}")
+            cal.log(f"pass {p + 1} {field}: {cur} -> {values[field]}", bar)
+            bar.update()
         if not changed:
             break
+    bar.close()
     return values, path
 
 

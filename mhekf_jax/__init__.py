@@ -30,6 +30,7 @@ from mhekf_jax.analysis.sweep import sweep
 from mhekf_jax.core import models
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.filter import init, make_config, run, step, track
+from mhekf_jax.core.memory import InsufficientMemoryError
 from mhekf_jax.core.params import FilterConfig, Params, grid_params
 from mhekf_jax.core.types import FilterState, Frame, Track
 from mhekf_jax.data import groundtruth, synthetic
@@ -61,6 +62,7 @@ __all__ = [
     "FilterConfig",
     "FilterState",
     "Frame",
+    "InsufficientMemoryError",
     "Objects",
     "Params",
     "Track",

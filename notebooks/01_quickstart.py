@@ -22,7 +22,9 @@
 # This notebook runs it once on a seeded synthetic world — the one `mhekf demo` renders: a
 # target, two look-alikes, an occluder and about four clutter boxes per frame — and looks at
 # what comes out: the MAP box against the raw detections, the mixture box, and the
-# hypotheses themselves.
+# hypotheses themselves. The world is `DEMO_SEED` (11), a typical one rather than a
+# hand-picked one: the filter's success AUC in it is at the median of seeds 0–49
+# (`benchmarks/results/demo_seeds.md`).
 
 # %%
 import time
@@ -84,10 +86,13 @@ print(f"first call (compile + run) {t1 - t0:.2f} s; second call {1e3 * (t2 - t1)
 # weight, so it is pulled toward the alternatives while they carry weight. The grey band is
 # the occlusion: no detection of the target at all.
 #
-# The bottom strip says what the MAP hypothesis was updated with in each frame. This seed
-# shows the point of keeping several hypotheses: inside the occlusion the MAP takes a
-# look-alike's box for a few frames and is dragged off (IoU 0), but hypotheses that only
-# predicted stay in the set, and when the target reappears one of them wins again.
+# The bottom strip says what the MAP hypothesis was updated with in each frame. In this
+# world it takes the target's box in every frame where the target is detected, and never a
+# look-alike's. The one stretch of trouble is the occlusion (frames 80–91): the MAP takes
+# two clutter boxes there (frames 83 and 86) and, predicting from them, drifts off the
+# hidden target (IoU down to 0.19 at the end of the occlusion), without losing it
+# altogether. Hypotheses that only predicted stay in the set, and when the target reappears
+# one of them wins again: from frame 92 the MAP box is back on the target.
 
 # %%
 raw = top_detection_boxes(dets)
@@ -150,13 +155,15 @@ for name, m in scores.items():
 # hypotheses that chose the *same detection* as the MAP — the filter's association
 # probability of the box it reports.
 #
-# Before the look-alike arrives (frame ~20) one hypothesis holds almost all the weight.
-# While the look-alike overlaps and then during the occlusion, the set fills up with
-# alternatives. After the target reappears, the set settles into a few copies that keep
-# choosing the same detection: their means converge, they receive the same likelihood every
-# frame, and so their weights stop changing. The MAP weight stays near 0.23, yet the weight
-# on the MAP's detection is ≈ 1 — the filter is sure; the weight is split between
-# hypotheses that no longer differ.
+# Before the occlusion one hypothesis holds almost all the weight (0.9 or more), while the
+# number of live hypotheses slowly grows to about 20: alternatives on other boxes, too
+# unlikely to matter. Inside the occlusion, with no detection of the target, the set fills
+# up to 26 and the weight spreads out: the MAP's falls to about 0.35. After the target
+# reappears, the set shrinks to about a dozen (it grows again later) and settles into two
+# copies that keep choosing the same detection: their means converge, they receive the same
+# likelihood every frame, and so their weights stop changing. The MAP weight stays near 0.53
+# and the second copy holds most of the rest, yet the weight on the MAP's detection is ≈ 1 —
+# the filter is sure; the weight is split between hypotheses that no longer differ.
 
 # %%
 w = np.asarray(out.weights)
@@ -188,13 +195,15 @@ plt.show()
 # The renderer draws, on a frame: every detection with its score (blue), the detections the
 # hypotheses chose, shaded by their summed weight (pink), the mixture box (thin, light), and
 # the MAP box (thick green; dashed while it only predicts) with a trail of its centre. The
-# thin white box is the ground truth (dashed: hidden). Four moments: all clear; the
-# look-alike passing; inside the occlusion, where the MAP has taken the other look-alike;
-# just after the target reappears.
+# thin white box is the ground truth (dashed: hidden). Four moments: all clear; the last
+# frame of the occlusion, where the MAP, predicting, has drifted furthest off the hidden
+# target; just after the target reappears, the MAP back on it; and the frame where a
+# look-alike passes closest to the target.
 
 # %%
 scene = SceneRenderer(world)
-moments = [10, 21, 32, occluded.max() + 3]
+nearest = np.linalg.norm(world.distractor_boxes[..., :2] - gt[:, None, :2], axis=-1).min(1)
+moments = [10, occluded.max(), occluded.max() + 3, int(np.argmin(nearest))]
 tiles = [render_frame(scene.frame(t), t, dets, out, gt=gt) for t in moments]
 mosaic = np.vstack([np.hstack(tiles[:2]), np.hstack(tiles[2:])])
 mosaic = cv2.resize(mosaic, None, fx=0.7, fy=0.7, interpolation=cv2.INTER_AREA)

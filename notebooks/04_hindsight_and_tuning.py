@@ -54,10 +54,11 @@ SMOKE = os.environ.get("MHEKF_NB_SMOKE") == "1"  # set by tests/test_notebooks.p
 # %% [markdown]
 # ## 1 · Hindsight on the quickstart's scene
 #
-# In `01_quickstart` the MAP box took a look-alike's box inside the occlusion and was
-# dragged off the target until it reappeared. The hindsight trajectory replays the history
-# of the hypothesis that is best at the *end*, and smooths it with everything that came
-# after as well as before.
+# The quickstart's world is `DEMO_SEED` (11), a typical one (at the median of seeds 0–49),
+# not one picked for this section. In `01_quickstart` the MAP box took two clutter boxes
+# inside the occlusion and drifted off the hidden target (IoU down to 0.19) until it
+# reappeared. The hindsight trajectory replays the history of the hypothesis that is best at
+# the *end*, and smooths it with everything that came after as well as before.
 
 # %%
 dets, gt, world = mk.synthetic.make_scenario(DEMO_SCENARIO, DEMO_SEED, return_world=True)
@@ -104,10 +105,14 @@ print("inside the occlusion, the traced hypothesis took: " + (", ".join(
     for t, d in absorbed) or "nothing (it only predicted)"))
 
 # %% [markdown]
-# The best final hypothesis shares part of the detour — it too absorbed wrong boxes inside
-# the occlusion — but the smoother also sees where the target reappears and bends the whole
-# stretch back toward it: the error inside the occlusion stays bounded and no frame is lost.
-# The fixed-lag version (online, ten frames late) comes close to the full smoother here.
+# The best final hypothesis is not the one the MAP followed through the occlusion: it took
+# neither clutter box, it only predicted there, and it took over when the target reappeared.
+# The smoother also sees where the target reappears and bends the predicted stretch toward
+# it: inside the occlusion the centre error stays under 8 px, where the filter's grows to
+# about 30 px by the occlusion's end. In this world the filter loses no frame either, so
+# hindsight turns a drift into a close track rather than repairing a loss. The fixed-lag
+# version (online, ten frames late) is as close inside the occlusion, and over the whole
+# sequence it scores higher than the full smoother here (AUC 0.871 against 0.833).
 #
 # Does hindsight help in general? The same scene type over 20 seeds, one vmapped call per
 # estimator (the filter and the smoother run inside one `jit`, batched over the seeds):
@@ -147,10 +152,17 @@ ax.set(xlabel="success AUC, filter (MAP)", ylabel="success AUC, hindsight",
 plt.show()
 
 # %% [markdown]
-# Hindsight moves the points that are near the diagonal up a little (smoother boxes) and
-# repairs detours like seed 6's; it cannot repair a loss. Where the filter ends on a
-# look-alike, the best final hypothesis's history is the look-alike's, and smoothing it
-# changes nothing. A better tracker, not a better smoother, moves those points.
+# Hindsight moves up every point where the filter holds the target, by 0.02 to 0.09
+# (smoother boxes, and drifts inside the occlusion bent back, as in seed 11). It moves most,
+# by about 0.09, three worlds where the filter drifted far off the hidden target inside the
+# occlusion: seeds 5, 16 and 17, the points furthest above the diagonal. In 17 the MAP box
+# leaves the target altogether at the end of the occlusion and for a few frames after it,
+# taking clutter; run section 1 with seed 17 in place of `DEMO_SEED` to watch the smoother
+# repair that. Hindsight cannot repair a loss (seeds 0, 9 and 10). Where the filter ends on
+# a look-alike, the best final hypothesis's history is the look-alike's from the switch on:
+# smoothing it changes nothing in seed 9, and in seeds 0 and 10 only the frames before the
+# switch, so they stay near the bottom left. A better tracker, not a better smoother, moves
+# those points.
 #
 # ## 2 · Gradient tuning against the sweep (MOT15 TUD)
 #

@@ -49,6 +49,7 @@ __all__ = [
 ]
 
 COLOR_SPACES = ("hsv", "bgr", "lab")
+"""The colour spaces the histograms can be computed in (``space=``)."""
 
 
 def _as_image(frame, t: int) -> np.ndarray:

@@ -29,13 +29,7 @@ a common (T, M) (appended frames are empty and excluded) and the filter is vmapp
 One evaluation of the loss and its gradient is one forward and one backward pass of the
 filter per sequence; `FitResult` records how many there were.
 
-Example:
-    >>> import mhekf_jax as mk
-    >>> dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=30)
-    >>> p0 = mk.Params.spec_default(dets.image_size).replace(meas_std_pos=30.0)
-    >>> res = fit(dets, p0, steps=5, learning_rate=0.1, capacity=8, init_box=gt[0])
-    >>> bool(res.loss[-1] < res.loss[0]), res.num_evaluations
-    (True, 6)
+Example: see `fit` (its docstring example runs a small fit against ground truth).
 """
 
 from __future__ import annotations
@@ -54,6 +48,7 @@ from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.models import get_model
 from mhekf_jax.core.params import Params
 from mhekf_jax.eval.metrics import iou
+from mhekf_jax.progress import Bar
 
 __all__ = [
     "DEFAULT_FIELDS",
@@ -68,8 +63,10 @@ __all__ = [
 ]
 
 DEFAULT_FIELDS = ("accel_std_pos", "accel_std_size", "meas_std_pos", "meas_std_size")
+"""The absolute noise stds (SPEC §5): what `fit` tunes when the relative ones are off."""
 # With box-relative noise (`Params.default`) the noise lives in these instead:
 RELATIVE_FIELDS = ("accel_rel_pos", "accel_rel_size", "meas_rel_pos", "meas_rel_size")
+"""The box-relative noise fields: what `fit` tunes when they are all positive."""
 
 
 def default_fields(params: Params) -> tuple[str, ...]:
@@ -172,7 +169,7 @@ def _objective(
     has_gt,
     use_map,
 ):
-    from mhekf_jax.core.filter import track
+    from mhekf_jax.core.filter import _log_clutter, track
 
     params = base.replace(**{k: jnp.exp(theta[k]) for k in fields})
     boxes, scores, valid, frame_mask, init_boxes, gt = data
@@ -190,9 +187,10 @@ def _objective(
         )
         used = v & (s >= params.score_threshold)
         gamma = jnp.clip(s, 1e-6, 1 - 1e-6)
-        common = jnp.sum(
-            jnp.where(used, jnp.log(params.clutter_density) + jnp.log1p(-gamma), 0.0), -1
-        )
+        # the filter's own log κ_i (absolute + box-relative clutter), so the calibrated defaults
+        # (clutter_density = 0, clutter_rel > 0) give a finite evidence too
+        log_kappa = jax.vmap(_log_clutter, (0, 0, None))(b, used, params)
+        common = jnp.sum(jnp.where(used, log_kappa + jnp.log1p(-gamma), 0.0), -1)
         prior = jnp.concatenate([jnp.zeros((1,), bool), out.tracking[:-1]])[: m.shape[0]]
         ev = jnp.sum(jnp.where(m, out.log_evidence + jnp.where(prior, common, 0.0), 0.0))
         if has_gt:
@@ -294,6 +292,7 @@ def fit(
     gt_weight: float = 1.0,
     box: str = "mixture",
     schedule: str = "constant",
+    progress: bool | None = None,
 ) -> FitResult:
     """Tune ``fields`` of ``params`` by Adam on their logarithms, through the jitted filter.
 
@@ -303,7 +302,10 @@ def fit(
             sequence); must be unbatched.
         steps: Adam steps (each one loss-and-gradient evaluation).
         learning_rate: Adam step size in log space (0.05 ≈ 5 % per step at most).
-        capacity, assoc, model, n_scan: the filter's static configuration.
+        capacity: hypothesis slots H (static, as for `mhekf_jax.track`).
+        assoc: "pda" or "paper" branching (static, as for `mhekf_jax.track`).
+        model: the model or its name (static, as for `mhekf_jax.track`).
+        n_scan: N-scan pruning depth (static, as for `mhekf_jax.track`).
         init_box: the init box (cx, cy, w, h), or one per sequence, or None.
         gt: ground truth [T, 4] (NaN where absent), or one per sequence; adds the tracking
             loss (see the module docstring).
@@ -314,12 +316,16 @@ def fit(
         box: "mixture" (default) or "map": which box the tracking loss scores.
         schedule: "constant" (default) or "cosine": step i uses
             lr · ½ (1 + cos(π i / steps)), large moves first, then settling.
+        progress: progress on stderr, one count per step with the loss it evaluated,
+            "compiling" during the first (`mhekf_jax.progress.Bar`): None, a bar only on a
+            terminal; True, also a summary line elsewhere; False, nothing.
 
     Returns:
         A `FitResult`; ``params`` is the best iterate.
 
     Raises:
-        ValueError: unknown or non-positive fields, a batched ``params``, bad lengths.
+        ValueError: unknown or non-positive fields, a batched ``params``, bad lengths, or
+            no sequence with a frame holding a valid detection (nothing to fit).
 
     Example:
         >>> import mhekf_jax as mk
@@ -331,6 +337,9 @@ def fit(
     seqs = [dets] if isinstance(dets, Detections) else list(dets)
     if not seqs or not all(isinstance(d, Detections) for d in seqs):
         raise TypeError("dets must be a Detections or a non-empty list of Detections")
+    if not any(d.num_frames and np.asarray(d.valid).any() for d in seqs):
+        # the loss would be constant (no frame, or nothing to associate): refuse to "fit"
+        raise ValueError("nothing to fit: no sequence has a frame with a detection")
     n_seq = len(seqs)
     sizes = {tuple(d.image_size) for d in seqs}
     if len(sizes) > 1:
@@ -408,18 +417,24 @@ def fit(
     thetas, losses, evs, tls, gnorms = [], [], [], [], []
     t0 = time.perf_counter()
     compile_s = 0.0
-    for i in range(int(steps)):
-        (loss, (ev, tl)), grad = _value_and_grad(theta, params, data, *weights, **static)
-        thetas.append(theta)
-        losses.append(loss), evs.append(ev), tls.append(tl)
-        gnorms.append(jnp.sqrt(sum(jnp.sum(g * g) for g in grad.values())))
-        lr = learning_rate
-        if schedule == "cosine":
-            lr = learning_rate * 0.5 * (1 + math.cos(math.pi * i / steps))
-        theta, state = _adam_step(theta, grad, state, jnp.asarray(lr, dtype))
-        if i == 0:
-            jax.block_until_ready(theta)
-            compile_s = time.perf_counter() - t0
+    bar = Bar(int(steps), "fit (compiling)" if steps else "fit", unit="steps", progress=progress)
+    with bar:
+        for i in range(int(steps)):
+            (loss, (ev, tl)), grad = _value_and_grad(theta, params, data, *weights, **static)
+            thetas.append(theta)
+            losses.append(loss), evs.append(ev), tls.append(tl)
+            gnorms.append(jnp.sqrt(sum(jnp.sum(g * g) for g in grad.values())))
+            lr = learning_rate
+            if schedule == "cosine":
+                lr = learning_rate * 0.5 * (1 + math.cos(math.pi * i / steps))
+            theta, state = _adam_step(theta, grad, state, jnp.asarray(lr, dtype))
+            if i == 0:
+                jax.block_until_ready(theta)
+                compile_s = time.perf_counter() - t0
+                bar.set_description("fit")
+            if bar.active:  # the loss waits for the step: only when it is shown
+                bar.set_postfix(loss=float(loss))
+            bar.update()
     loss, (ev, tl) = _value(theta, params, data, *weights, **static)
     thetas.append(theta)
     losses.append(loss), evs.append(ev), tls.append(tl)

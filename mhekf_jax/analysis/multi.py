@@ -98,6 +98,7 @@ class MultiDetections:
     detector: str = ""
 
     def tree_flatten(self):
+        """JAX pytree protocol: the arrays are leaves, the metadata is static."""
         return (self.boxes, self.scores, self.valid), (
             self.queries,
             self.num_frames,
@@ -108,10 +109,12 @@ class MultiDetections:
 
     @classmethod
     def tree_unflatten(cls, aux, leaves):
+        """JAX pytree protocol: rebuild from `tree_flatten`'s parts."""
         return cls(*leaves, *aux)
 
     @property
     def num_queries(self) -> int:
+        """Q, the number of queries."""
         return len(self.queries)
 
     def __len__(self) -> int:
@@ -315,8 +318,12 @@ def track_many(
         stacked: from `stack_detections` or `load_multi_detections`.
         params: one `Params` for all queries, or a batched one with leading axis Q
             (default `Params.default(image_size)`).
-        capacity, assoc, model, outputs, n_scan, context: as for `mhekf_jax.track` (static;
-            ``context`` None = `mhekf_jax.track`'s default).
+        capacity: as for `mhekf_jax.track` (static).
+        assoc: as for `mhekf_jax.track` (static).
+        model: as for `mhekf_jax.track` (static).
+        outputs: as for `mhekf_jax.track` (static).
+        n_scan: as for `mhekf_jax.track` (static).
+        context: as for `mhekf_jax.track` (static; None = `mhekf_jax.track`'s default).
         init_boxes: None, or [Q, 4] (cx, cy, w, h) boxes, one per query, at frame 0.
 
     Returns:
@@ -360,10 +367,11 @@ def unstack(track: Track, stacked: MultiDetections) -> list[Track]:
 
     Example:
         >>> import mhekf_jax as mk
-        >>> d, _ = mk.synthetic.make_scenario("easy", seed=0, num_frames=12)
+        >>> d, gt = mk.synthetic.make_scenario("easy", seed=0, num_frames=20)
         >>> s = stack_detections([d, d.slice_frames(0, 5)])
-        >>> [t.tracking.shape for t in unstack(track_many(s, capacity=4), s)]
-        [(12,), (5,)]
+        >>> out = track_many(s, capacity=4, init_boxes=np.stack([gt[0], gt[0]]))
+        >>> [t.tracking.shape for t in unstack(out, s)]
+        [(20,), (5,)]
     """
     return [
         jax.tree.map(lambda a, i=i, t=t: a[i, :t], track) for i, t in enumerate(stacked.num_frames)

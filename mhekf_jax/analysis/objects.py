@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.filter import (
     _NO_BOX,
@@ -71,7 +72,9 @@ __all__ = [
 ]
 
 DEFAULT_OBJECTS = 32  # object columns K of `track_objects`
+"""The object columns K of `track_objects`."""
 DEFAULT_CONFIRM = 0.5  # existence at which an object is confirmed (reported)
+"""The existence at which an object is confirmed (and then reported)."""
 
 _OUTPUTS = (
     "map_box",
@@ -213,10 +216,18 @@ def track_objects(
         init_box: optional (cx, cy, w, h) of the queried target at frame 0 ([Q, 4] for Q
             queries): it is column 0 with id 1.
         confirm: existence at or above which an object is confirmed (traced).
-        assoc, model, topk, init_embedding: as for `mhekf_jax.track` (the target's).
+        assoc: as for `mhekf_jax.track` (the target's).
+        model: as for `mhekf_jax.track` (the target's).
+        topk: as for `mhekf_jax.track` (the target's).
+        init_embedding: as for `mhekf_jax.track` (the target's).
 
     Returns:
         `Objects` with leading axis T (Q, T for many queries).
+
+    Raises:
+        mhekf_jax.core.memory.InsufficientMemoryError: (a `MemoryError`) more memory than the
+            device has free would be needed (`mhekf_jax.core.memory.objects_memory`); raised
+            before anything is allocated.
 
     Example:
         >>> import mhekf_jax as mk
@@ -244,6 +255,14 @@ def track_objects(
     if init_box is not None and objects < 2:
         raise ValueError("with init_box, objects must be >= 2 (the target and a context object)")
     config = _objects_config(objects, capacity, has_init, assoc, model, topk)
+    if not memory.is_traced(dets.boxes, dets.scores, dets.valid, dets.embeddings, params, init_box):
+        emb_dim = None if dets.embeddings is None else dets.embeddings.shape[-1]
+        need = memory.objects_memory(
+            dets.num_frames, dets.max_detections, objects=objects, capacity=capacity,
+            has_init=has_init, model=config.model, emb_dim=emb_dim,
+            dtype=jnp.result_type(params.dt),
+        )  # fmt: skip
+        memory.check_memory(need)  # before anything is allocated or compiled
     return _objects_arrays(
         dets.boxes,
         dets.scores,
@@ -292,7 +311,9 @@ def _track_objects_many(
 
 
 DEFAULT_MAX_GAP = 2.0  # seconds a linked gap may last (benchmarks/eval_mot.py, train only)
+"""Seconds a gap between two linked tracklets may last (chosen on training sequences only)."""
 DEFAULT_MAX_DIST = 0.5  # link cost bound, in box heights
+"""Two tracklets are joined only when their link cost, in box heights, is below this."""
 VELOCITY_FRAMES = 5  # reported frames at each tracklet end that estimate its velocity
 
 

@@ -409,7 +409,8 @@ def smooth(
         params,
         jnp.asarray(init_box, dtype),
         model=model,
-        lag=None if lag is None else int(lag),
+        # L >= T - 1 is the full smoother (docs/DESIGN.md), so with T = 0 every L is
+        lag=None if lag is None or dets.num_frames == 0 else int(lag),
     )
 
 

@@ -54,14 +54,17 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.params import Params, grid_params
 from mhekf_jax.eval import metrics
+from mhekf_jax.progress import Bar
 
 __all__ = ["METRICS", "SweepCase", "SweepResult", "single_target", "sweep"]
 
 METRICS = ("auc", "precision20", "mean_iou", "frames_lost")
+"""The per-setting scores of a `SweepResult` (its fields of the same names)."""
 
 
 class SweepCase(NamedTuple):
@@ -136,6 +139,7 @@ class SweepResult:
         return list(self.settings[0]) if self.settings else []
 
     def metric(self, name: str) -> np.ndarray:
+        """The per-setting values of one of `METRICS` (ValueError for another name)."""
         if name not in METRICS:
             raise ValueError(f"unknown metric {name!r}; metrics: {', '.join(METRICS)}")
         return getattr(self, name)
@@ -252,6 +256,8 @@ def _cases(dets, gt, init_box) -> list[SweepCase]:
 
 
 def _check_case(k: int, case: SweepCase):
+    if case.dets.num_frames == 0:
+        raise ValueError(f"sequence {k} has no frames: nothing to sweep")
     gt = np.asarray(case.gt, dtype=np.float64)
     if gt.shape != (case.dets.num_frames, 4):
         raise ValueError(
@@ -468,6 +474,7 @@ def sweep(
     base: Params | None = None,
     devices: Sequence | None = None,
     context: int = DEFAULT_CONTEXT,
+    progress: bool | None = None,
 ) -> SweepResult:
     """Filter + metrics for every setting of ``grid`` as one compiled, vmapped computation.
 
@@ -487,12 +494,18 @@ def sweep(
             ``Params.default(first sequence's image_size, fps=its fps)``).
         devices: devices to shard the settings over (default ``jax.devices()``).
         context: context objects K, as for `mhekf_jax.track` (static).
+        progress: progress on stderr, counted in settings as each chunk's metrics reach the
+            host, "compiling" shown first (`mhekf_jax.progress.Bar`): None, a bar only on a
+            terminal; True, also a summary line elsewhere; False, nothing.
 
     Returns:
         A `SweepResult`; its metrics are averaged over the sequences.
 
     Raises:
         ValueError: bad grid, ground truth, init box or chunk size.
+        mhekf_jax.core.memory.InsufficientMemoryError: (a `MemoryError`) one chunk would need
+            more memory than a device has free (`mhekf_jax.core.memory.sweep_memory`): lower
+            ``chunk_size``; raised before anything is allocated.
     """
     cases = _cases(dets, gt, init_box)
     if grid is None:
@@ -508,6 +521,13 @@ def sweep(
     chunk = min(int(chunk_size), n)
     chunk = nd * math.ceil(chunk / nd)
     n_chunks = math.ceil(n / chunk)
+    need = memory.sweep_memory(
+        arrays[0].shape[1], arrays[0].shape[2], settings=chunk // nd, sequences=len(cases),
+        capacity=capacity, context=context, has_init=has_init, model=model,
+        emb_dim=arrays[6].shape[-1] if len(arrays) > 6 else None,
+        dtype=jnp.result_type(params.dt),
+    )  # fmt: skip
+    memory.check_memory(need, devices[0])  # per device, before anything is allocated
 
     mesh = Mesh(np.array(devices), ("settings",))
     by_setting = NamedSharding(mesh, P("settings"))
@@ -536,14 +556,20 @@ def sweep(
         sl = slice(i * chunk, (i + 1) * chunk)
         return Params(**{k: _global_array(v[sl], by_setting) for k, v in host_params.items()})
 
-    t_compile = time.perf_counter()
-    first = chunk_params(0)
-    compiled, cached = _compiled(first, data, static, devices)
-    compile_s = time.perf_counter() - t_compile
-    t_run = time.perf_counter()
-    outs = [compiled(chunk_params(i), *data) for i in range(n_chunks)]  # dispatched async
-    host = [jax.tree.map(_to_host, o) for o in outs]
-    run_s = time.perf_counter() - t_run
+    with Bar(n, "sweep (compiling)", unit="settings", progress=progress) as bar:
+        t_compile = time.perf_counter()
+        first = chunk_params(0)
+        compiled, cached = _compiled(first, data, static, devices)
+        compile_s = time.perf_counter() - t_compile
+        bar.set_description("sweep")
+        bar.restart_clock()
+        t_run = time.perf_counter()
+        outs = [compiled(chunk_params(i), *data) for i in range(n_chunks)]  # dispatched async
+        host = []
+        for i, o in enumerate(outs):
+            host.append(jax.tree.map(_to_host, o))
+            bar.update(min(chunk, n - i * chunk))
+        run_s = time.perf_counter() - t_run
     per_seq = {
         m: np.concatenate([getattr(h, m) for h in host])[:n].astype(np.float64) for m in METRICS
     }

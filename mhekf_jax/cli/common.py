@@ -1,5 +1,5 @@
-"""What every ``mhekf`` sub-command shares: errors, the parser and help formatter, progress,
-argument types, and the loaders of input files.
+"""What every ``mhekf`` sub-command shares: errors, the parser and help formatter, one-line
+notes, argument types, and the loaders of input files.
 
 Every loader turns any failure to read its file into a `CLIError` (exit status 2, bad input);
 `check_output` refuses an output path before the long work starts. `main` turns a `CLIError`
@@ -17,7 +17,6 @@ import math
 import os
 import shutil
 import sys
-import time
 from pathlib import Path
 
 __all__ = [
@@ -74,38 +73,25 @@ class Formatter(argparse.HelpFormatter):
 
 
 # ---------------------------------------------------------------------------------------------
-# progress and small parsers
+# notes and small parsers
 
 
 class Progress:
-    """Progress of long work on stderr: a live counter on a terminal, ~10 lines otherwise."""
+    """One-line notes of a sub-command on stderr (``mhekf <cmd>: text``), silenced by --quiet.
 
-    def __init__(self, label: str, *, what: str = "", quiet: bool = False, stream=None):
+    Not the progress bars: the library calls draw those (`mhekf_jax.progress.Bar`), given
+    ``progress=self.bars`` (True, or False with --quiet).
+    """
+
+    def __init__(self, label: str, *, quiet: bool = False, stream=None):
         self.label = label
-        self.what = what
         self.quiet = quiet
         self.stream = stream or sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.start = time.perf_counter()
-        self._last_decile = -1
 
-    def __call__(self, done: int, total: int | None) -> None:
-        if self.quiet:
-            return
-        elapsed = time.perf_counter() - self.start
-        what = f"{self.what} " if self.what else ""
-        if total:
-            text = f"{self.label}: {what}{done}/{total} frames ({elapsed:.1f} s)"
-            decile = int(10 * done / total)
-        else:
-            text = f"{self.label}: {what}{done} frames ({elapsed:.1f} s)"
-            decile = done // 50
-        if self.tty:
-            self.stream.write("\r" + text + ("\n" if total and done >= total else ""))
-            self.stream.flush()
-        elif decile != self._last_decile:
-            self._last_decile = decile
-            print(text, file=self.stream, flush=True)
+    @property
+    def bars(self) -> bool:
+        """The ``progress`` argument for the library calls of this command."""
+        return not self.quiet
 
     def note(self, text: str) -> None:
         if not self.quiet:

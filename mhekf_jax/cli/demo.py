@@ -3,6 +3,7 @@
 ::
 
     mhekf demo [-o DIR] [--frames T] [--size WxH] [--seed S] [--scenario NAME] [--capacity N]
+               [--spread N]
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from mhekf_jax.cli.common import (
     Progress,
     example,
     metrics_table,
+    non_negative_int,
     positive_int,
     size_wxh,
 )
@@ -25,18 +27,21 @@ __all__ = ["add_parser", "run"]
 def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add ``demo`` to ``subparsers`` (``common``: the options every command has)."""
     from mhekf_jax.data.synthetic import PRESETS
-    from mhekf_jax.viz.demo import DEMO_SEED
+    from mhekf_jax.viz.demo import DEMO_SEED, DEMO_SPREAD
 
     p = subparsers.add_parser(
         "demo",
         parents=[common],
         formatter_class=Formatter,
         help="offline demo: render a synthetic scene, detect (simulated), track, draw",
-        description="Render a synthetic scene (a target, look-alike distractors, an occluder, "
-        "clutter), take the simulated noisy detector's output on it, track it, and write "
-        "overlay.mp4 (raw | filtered), scene.mp4, track.json, trajectory.png, detections.npz "
-        "and metrics.json. Needs no network and no model weights. Prints the accuracy of the "
-        "raw detector (its top-scoring box per frame) and of the filter.",
+        description="Simulate a synthetic world (a target, look-alike distractors, an occluder, "
+        "clutter) and render it as a video; the detections are sampled from the simulated world "
+        "(true boxes plus noise, misses, look-alikes, clutter), not computed from the pixels. "
+        "Track them and write overlay.mp4 (raw | filtered), scene.mp4, track.json, "
+        "trajectory.png, detections.npz and metrics.json. Needs no network and no model "
+        "weights. Prints the accuracy of the raw detector (its top-scoring box per frame) and "
+        "of the filter, and the filter's success AUC beside its spread over the worlds of "
+        "seeds 0..N-1 at the same settings (--spread N).",
         epilog=example(
             "mhekf demo -o demo/\nmhekf demo -o small/ --frames 60 --size 320x240 --seed 3"
         ),
@@ -66,6 +71,13 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         help="world: the demo's, or a synthetic preset (default demo)",
     )
     p.add_argument("--capacity", type=positive_int, default=64, help="hypothesis slots (64)")
+    p.add_argument(
+        "--spread",
+        type=non_negative_int,
+        default=DEMO_SPREAD,
+        metavar="N",
+        help=f"also score seeds 0..N-1 at these settings, 0: off (default {DEMO_SPREAD})",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -76,7 +88,7 @@ def run(args) -> int:
     from mhekf_jax.viz.demo import DEMO_SCENARIO, run_demo
 
     scenario = DEMO_SCENARIO if args.scenario == "demo" else PRESETS[args.scenario]
-    prog = Progress("mhekf demo", what="rendering", quiet=args.quiet)
+    prog = Progress("mhekf demo", quiet=args.quiet)
     result = run_demo(
         args.output,
         num_frames=args.frames,
@@ -84,11 +96,14 @@ def run(args) -> int:
         seed=args.seed,
         scenario=scenario,
         capacity=args.capacity,
-        progress=prog,
+        spread=args.spread,
+        progress=prog.bars,
         log=prog.note,
     )
     m = result["metrics"]
     print(metrics_table({"raw detector (top score)": m["raw"], "MHEKF (MAP track)": m["mhekf"]}))
+    if result["spread_line"]:
+        print(result["spread_line"])
     files = result["files"]
     out = Path(args.output)
     print(

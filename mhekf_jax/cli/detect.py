@@ -134,7 +134,7 @@ def run(args) -> int:
             image_size=video.size,
             fps=video.fps,
             num_frames=total,
-            progress=not args.quiet,
+            progress=prog.bars,
             out_path=args.output,
         )
     except detect.DetectorUnavailable as e:

@@ -97,6 +97,13 @@ def run(args) -> int:
     rec = read_track(args.track)
     prog = Progress("mhekf eval", quiet=args.quiet)
     gt = align_gt(gt, rec.num_frames, prog)
+    if not np.isfinite(gt).all(-1).any():  # every metric would be 0/0
+        if rec.num_frames == 0:
+            raise CLIError(f"nothing to score: the track {args.track} has no frames")
+        raise CLIError(
+            f"nothing to score: none of the {rec.num_frames} frames of {args.track} has a "
+            f"ground-truth box in {args.gt}"
+        )
     rows = {"MHEKF (MAP track)": metrics.evaluate(rec.map_box, gt, tracking=rec.tracking)}
     if args.dets is not None:
         dets = read_dets(args.dets, image_size=args.image_size)
@@ -141,6 +148,8 @@ def run_mot(args) -> int:
         check_output(args.json, (".json",), "--json")
     gt_rows = _read_mot_rows(args.gt, "ground truth")
     res_rows = _read_mot_rows(args.track, "MOT results")
+    if len(gt_rows) == 0:  # TrackEval would score it, as 0 (or a negative MOTA)
+        raise CLIError(f"nothing to score: the ground truth {args.gt} has no rows")
     ini, seqinfo = _mot_seqinfo(Path(args.gt))
     num_frames = seqinfo.get("num_frames")
     if num_frames is None:

@@ -99,7 +99,7 @@ def run(args) -> int:
     )
     dets = read_dets(args.dets, **meta)
     rec = read_track(args.track)
-    prog = Progress("mhekf render", what="rendering", quiet=args.quiet)
+    prog = Progress("mhekf render", quiet=args.quiet)
     if rec.num_frames != dets.num_frames:
         raise CLIError(
             f"the track has {rec.num_frames} frames but the detections "
@@ -123,6 +123,8 @@ def run(args) -> int:
     if args.gt is not None:
         gt = align_gt(read_gt(args.gt, args.id), rec.num_frames, prog)
     total = min(video.num_frames, rec.num_frames)
+    if total == 0:
+        raise CLIError(_nothing_to_render(args, video, rec))
     if video.num_frames != rec.num_frames:
         prog.note(
             f"warning: the video has {video.num_frames} frames, the track "
@@ -140,7 +142,7 @@ def run(args) -> int:
         trail=args.trail,
         num_frames=total,
         scale=scale,
-        progress=prog,
+        progress=prog.bars,
     )
     print(
         f"{args.output}: {n} frames"
@@ -172,8 +174,10 @@ def _render_all(args, video) -> int:
         rec = load_objects(args.track, num_frames=dets.num_frames)
     except ValueError as e:
         raise CLIError(str(e)) from None
-    prog = Progress("mhekf render", what="rendering", quiet=args.quiet)
+    prog = Progress("mhekf render", quiet=args.quiet)
     total = min(video.num_frames, rec.num_frames)
+    if total == 0:
+        raise CLIError(_nothing_to_render(args, video, rec))
     scale = auto_scale(video.size) if args.scale is None else args.scale
     n = render_objects_video(
         video,
@@ -184,7 +188,13 @@ def _render_all(args, video) -> int:
         trail=args.trail,
         num_frames=total,
         scale=scale,
-        progress=prog,
+        progress=prog.bars,
     )
     print(f"{args.output}: {n} frames, {len(rec.ids)} ids")
     return 0
+
+
+def _nothing_to_render(args, video, rec) -> str:
+    """The one-line error of a render with no frame to draw (an empty track or video)."""
+    empty = f"the video {args.video}" if video.num_frames == 0 else f"the track {args.track}"
+    return f"nothing to render: {empty} has no frames"

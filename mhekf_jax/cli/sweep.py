@@ -54,16 +54,18 @@ def add_parser(
 ) -> argparse.ArgumentParser:
     """Add the ``sweep`` sub-command to an ``argparse`` subparsers object and return it.
 
-    ``run`` becomes its handler (``func``). ``common`` (the options `mhekf_jax.cli.main` gives
-    every command) is accepted for the same signature as the other sub-commands, and not used:
-    ``sweep`` prints no progress, so it has no ``--quiet``.
+    ``run`` becomes its handler (``func``). ``common``: the options `mhekf_jax.cli.main` gives
+    every command (``--quiet``); without it (the stand-alone `main`) ``--quiet`` is added here.
     """
     p = subparsers.add_parser(
         "sweep",
+        parents=[] if common is None else [common],
         help="sweep filter parameters against ground truth (table + heatmap)",
         description="Run the MHEKF for every setting of a parameter grid as one compiled, "
         "vmapped computation and score each against the ground truth.",
     )
+    if common is None:
+        p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("dets", metavar="DETS", help="detections file (.npz, MOT .txt, COCO .json)")
     p.add_argument("--gt", required=True, help="ground truth (OTB txt, MOT gt.txt, DAVIS folder)")
     p.add_argument("--grid", required=True, help="JSON file: Params field -> list of values")
@@ -183,8 +185,13 @@ def write_heatmap(result, axis1: str, axis2: str, path, metric: str = "auc") -> 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mhekf sweep`` for parsed ``args``; returns the exit status (0, 1 or 2)."""
+    from mhekf_jax.core.memory import InsufficientMemoryError
+
     try:
         return _run(args)
+    except InsufficientMemoryError as e:  # refused before allocating: the settings are too big
+        print(f"{PROG}: error: {e.message('--chunk-size (or --capacity)')}", file=sys.stderr)
+        return 2
     except (UsageError, ValueError, TypeError, FileNotFoundError, IsADirectoryError) as e:
         print(f"{PROG}: error: {one_line(e)}", file=sys.stderr)
         return 2
@@ -254,11 +261,18 @@ def _run(args) -> int:
 
     from mhekf_jax.analysis.sweep import single_target, sweep
     from mhekf_jax.data.groundtruth import load_groundtruth
-    from mhekf_jax.io import atomic_write_text, load_detections
+    from mhekf_jax.io import atomic_paths, atomic_write_text, load_detections
 
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)  # fail before the sweep, not after it
     dets = load_detections(args.dets, image_size=image_size, fps=args.fps)
+    if dets.num_frames == 0:
+        raise ValueError(f"{args.dets} has no frames: nothing to sweep")
+    if not np.asarray(dets.valid).any() and not args.quiet:
+        print(
+            f"{PROG}: warning: {args.dets} has no detection: every setting tracks the same",
+            file=sys.stderr,
+        )
     gt = load_groundtruth(args.gt, target_id=args.id, num_frames=dets.num_frames)
     if args.init_from_gt:
         dets, gt, init_box = single_target(dets, gt)
@@ -271,6 +285,7 @@ def _run(args) -> int:
         init_box=init_box,
         chunk_size=args.chunk_size,
         context=args.context,
+        progress=not args.quiet,
     )
 
     t = result.timing
@@ -281,12 +296,13 @@ def _run(args) -> int:
         f"assoc {args.assoc}; {t['total_s']:.1f} s ({t['compile_s']:.1f} s compile) on "
         f"{t['num_devices']} {t['backend']} device(s).\n\n"
     )
-    atomic_write_text(
-        out / "sweep_results.md", head + result.to_table(sort_by=args.metric, top=args.top) + "\n"
-    )
-    atomic_write_text(out / "sweep_results.csv", result.to_table("csv", sort_by=args.metric))
-    if axes:
-        write_heatmap(result, axes[0], axes[1], out / "sweep_heatmap.png", args.metric)
+    names = ["sweep_results.md", "sweep_results.csv"] + (["sweep_heatmap.png"] if axes else [])
+    with atomic_paths(*(out / n for n in names)) as tmps:  # all of them, or none (a kill)
+        table = result.to_table(sort_by=args.metric, top=args.top)
+        atomic_write_text(tmps[0], head + table + "\n")
+        atomic_write_text(tmps[1], result.to_table("csv", sort_by=args.metric))
+        if axes:
+            write_heatmap(result, axes[0], axes[1], tmps[2], args.metric)
     best = result.best(args.metric)
     print(
         f"best {args.metric} = {best[args.metric]:.4f} at "

@@ -19,6 +19,7 @@ the linked ids).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 from pathlib import Path
@@ -174,11 +175,6 @@ def run(args) -> int:
             raise CLIError("--all takes a single-query detections file")
         return _track_multi_query(args, changes)
     dets = read_dets(args.dets, image_size=image_size, fps=args.fps)
-    if dets.num_frames == 0 or not bool(np.asarray(dets.valid).any()):
-        what = "no frames" if dets.num_frames == 0 else f"{dets.num_frames} frames, no detection"
-        Progress("mhekf track", quiet=args.quiet).note(
-            f"warning: {args.dets} has {what}: the output has no track"
-        )
     init_box = args.init_box
     if args.init_from_gt is not None:
         gt = read_gt(args.init_from_gt, args.id)
@@ -187,6 +183,14 @@ def run(args) -> int:
                 f"--init-from-gt: the ground truth has no box in frame 0 ({args.init_from_gt})"
             )
         init_box = np.asarray(gt[0]).tolist()
+    if dets.num_frames == 0 or not bool(np.asarray(dets.valid).any()):
+        what = "no frames" if dets.num_frames == 0 else f"{dets.num_frames} frames, no detection"
+        if dets.num_frames and init_box is not None:
+            outcome = "the target only coasts from its init box"
+        else:
+            outcome = "the output has no " + ("objects" if args.all else "track")
+        note = f"warning: {args.dets} has {what}: {outcome}"
+        Progress("mhekf track", quiet=args.quiet).note(note)
     params = mk.Params.default(dets.image_size, fps=dets.fps).replace(**changes)
     if args.all:
         return _track_all(args, dets, params, init_box)
@@ -196,15 +200,16 @@ def run(args) -> int:
         f"capacity {args.capacity}, context {args.context}, assoc {args.assoc}, "
         f"model {args.model}"
     )
-    out = mk.track(
-        dets,
-        params,
-        capacity=args.capacity,
-        assoc=args.assoc,
-        init_box=init_box,
-        model=MODELS[args.model],
-        context=args.context,
-    )
+    with _refused_if_too_big("--capacity (or --context)"):
+        out = mk.track(
+            dets,
+            params,
+            capacity=args.capacity,
+            assoc=args.assoc,
+            init_box=init_box,
+            model=MODELS[args.model],
+            context=args.context,
+        )
     meta = {
         "image_size": list(dets.image_size),
         "fps": dets.fps,
@@ -231,11 +236,13 @@ def run(args) -> int:
 
 
 def _track_all(args, dets, params, init_box) -> int:
-    """``--all``: every instance, MOT results + JSON (written atomically, MOT last)."""
+    """``--all``: every instance, MOT results + JSON (written atomically, as a pair: an
+    interrupted run leaves both old files or both new ones, never one of each)."""
     import numpy as np
 
     import mhekf_jax as mk
     from mhekf_jax.analysis import objects as objlib
+    from mhekf_jax.io.atomic import atomic_paths
     from mhekf_jax.io.objects import mot_rows, save_mot_rows, save_objects
 
     k = objlib.DEFAULT_OBJECTS if args.objects is None else args.objects
@@ -250,16 +257,17 @@ def _track_all(args, dets, params, init_box) -> int:
         f"{dets.num_frames} frames, up to {dets.max_detections} detections each; "
         f"every instance: {k} objects, confirm at {confirm:g}, model {args.model}"
     )
-    objs = mk.track_objects(
-        dets,
-        params,
-        objects=k,
-        capacity=args.capacity,
-        init_box=init_box,
-        confirm=confirm,
-        assoc=args.assoc,
-        model=MODELS[args.model],
-    )
+    with _refused_if_too_big("--objects" + (" (or --capacity)" if init_box is not None else "")):
+        objs = mk.track_objects(
+            dets,
+            params,
+            objects=k,
+            capacity=args.capacity,
+            init_box=init_box,
+            confirm=confirm,
+            assoc=args.assoc,
+            model=MODELS[args.model],
+        )
     objs = jax_to_numpy(objs)
     rows = mot_rows(objs)
     if not args.online:
@@ -281,13 +289,26 @@ def _track_all(args, dets, params, init_box) -> int:
         "init_box": init_box,
         "detections": os.path.abspath(args.dets),
     }
-    save_objects(objs, json_path, metadata=meta)
-    save_mot_rows(rows, mot_path)
+    with atomic_paths(json_path, mot_path) as (json_tmp, mot_tmp):  # both or neither
+        save_objects(objs, json_tmp, metadata=meta)
+        save_mot_rows(rows, mot_tmp)
     print(
         f"{mot_path}, {json_path}: {dets.num_frames} frames, {len(np.unique(rows[:, 1]))} "
         f"objects, {len(rows)} boxes" + (" (online)" if args.online else " (linked, gaps filled)")
     )
     return 0
+
+
+@contextlib.contextmanager
+def _refused_if_too_big(knob: str):
+    """A computation the library refuses for memory (before allocating) exits 2, naming the
+    command-line ``knob`` to lower."""
+    from mhekf_jax.core.memory import InsufficientMemoryError
+
+    try:
+        yield
+    except InsufficientMemoryError as e:
+        raise CLIError(e.message(knob)) from None
 
 
 def jax_to_numpy(tree):

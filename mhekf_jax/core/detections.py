@@ -166,6 +166,7 @@ class Detections:
 
     # -- pytree (arrays are leaves, metadata is static) --------------------------------
     def tree_flatten(self):
+        """JAX pytree protocol: the arrays are leaves, the metadata is static."""
         leaves = (self.boxes, self.scores, self.valid)
         if self.embeddings is not None:
             leaves = (*leaves, self.embeddings)
@@ -173,16 +174,19 @@ class Detections:
 
     @classmethod
     def tree_unflatten(cls, aux, leaves):
+        """JAX pytree protocol: rebuild from `tree_flatten`'s parts, without validation."""
         emb = leaves[3] if len(leaves) > 3 else None
         return cls(*leaves[:3], *aux, embeddings=emb)
 
     # -- shape -------------------------------------------------------------------------
     @property
     def num_frames(self) -> int:
+        """T, the number of frames."""
         return int(np.shape(self.boxes)[0])
 
     @property
     def max_detections(self) -> int:
+        """M, the detection slots per frame (padding included)."""
         return int(np.shape(self.boxes)[1])
 
     def __len__(self) -> int:
@@ -340,9 +344,11 @@ class Detections:
         return np.asarray(self.boxes[t])[v], np.asarray(self.scores[t])[v]
 
     def to_frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """`frame` of every frame: the input of `Detections.from_frames`."""
         return [self.frame(t) for t in range(self.num_frames)]
 
     def replace(self, **changes) -> Detections:
+        """A copy with some fields changed (`dataclasses.replace`)."""
         return dataclasses.replace(self, **changes)
 
     def with_embeddings(self, embeddings) -> Detections:

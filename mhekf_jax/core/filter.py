@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mhekf_jax.core import context as ctx_lib
-from mhekf_jax.core import gaussian, hypotheses
+from mhekf_jax.core import gaussian, hypotheses, memory
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.models import get_model
 from mhekf_jax.core.params import FilterConfig, Params
@@ -35,6 +35,7 @@ from mhekf_jax.core.types import FilterState, Frame, Track
 __all__ = ["init", "step", "run", "track", "make_config", "state_covariances", "DEFAULT_CONTEXT"]
 
 DEFAULT_CONTEXT = 16  # context objects of `track` (docs/DESIGN.md, "Other instances")
+"""The context objects K of `track` by default (docs/DESIGN.md, "Other instances")."""
 
 
 def make_config(
@@ -545,6 +546,11 @@ def track(
     Returns:
         A `Track` of per-frame outputs with leading axis T.
 
+    Raises:
+        mhekf_jax.core.memory.InsufficientMemoryError: (a `MemoryError`) the call would need
+            more memory than the device has free, by `mhekf_jax.core.memory.track_memory`;
+            raised before anything is allocated (not checked under a caller's jit or vmap).
+
     Example:
         >>> import mhekf_jax as mk
         >>> dets, gt = mk.synthetic.make_scenario("clutter", seed=1)
@@ -562,6 +568,15 @@ def track(
     if has_init and dets.num_frames == 0:
         has_init = False
     box0 = _NO_BOX if init_box is None else init_box
+    outputs = _check_outputs(outputs)
+    if not memory.is_traced(dets.boxes, dets.scores, dets.valid, dets.embeddings, params, init_box):
+        emb_dim = None if dets.embeddings is None else dets.embeddings.shape[-1]
+        need = memory.track_memory(
+            dets.num_frames, dets.max_detections, capacity=config.capacity,
+            context=config.context, outputs=outputs, has_init=has_init, model=config.model,
+            n_scan=n_scan, emb_dim=emb_dim, dtype=_dtype_of(params),
+        )  # fmt: skip
+        memory.check_memory(need)  # before anything is allocated or compiled
     return _track_arrays(
         dets.boxes,
         dets.scores,
@@ -570,7 +585,7 @@ def track(
         box0,
         config=config,
         has_init=has_init,
-        outputs=_check_outputs(outputs),
+        outputs=outputs,
         embeddings=dets.embeddings,
         init_template=_check_init_embedding(init_embedding, dets, init_box),
     )

@@ -164,10 +164,12 @@ class Params(NamedTuple):
         return self._replace(**cast)
 
     def to_dict(self) -> dict[str, Any]:
+        """Every field as a plain float (or nested list when batched), e.g. for JSON."""
         return {k: np.asarray(v).tolist() for k, v in self._asdict().items()}
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
+        """The leading shape of the leaves: () for one setting, (n,) after `stack`."""
         return tuple(jnp.shape(self.dt))
 
     def stack(self, n: int) -> Params:

@@ -47,6 +47,7 @@ import numpy as np
 __all__ = ["load_groundtruth", "mot_track_lengths", "GT_FORMATS"]
 
 GT_FORMATS = ("otb", "mot", "davis")
+"""The ground-truth formats `load_groundtruth` reads."""
 _MAX_FRAMES = 10_000_000
 _SPLIT = re.compile(r"[,\s]+")
 
@@ -265,6 +266,7 @@ def _load_mot(path: Path, target_id, num_frames: int | None) -> np.ndarray:
         raise ValueError(f"target_id must be an integer, got {target_id!r}")
     target_id = int(target_id)
     rows: dict[int, list[float]] = {}
+    line_of: dict[int, int] = {}  # frame -> the line that gave it
     ids = set()
     for lineno, tid, t, (x, y, w, h) in _mot_rows(path):
         ids.add(tid)
@@ -275,8 +277,12 @@ def _load_mot(path: Path, target_id, num_frames: int | None) -> np.ndarray:
                 f"{path} line {lineno}: frame number {t + 1} is beyond num_frames={num_frames}"
             )
         if t in rows:
-            raise ValueError(f"{path} line {lineno}: id {tid} appears twice in frame {t + 1}")
+            raise ValueError(
+                f"{path} line {lineno}: id {tid} appears twice in frame {t + 1} (line "
+                f"{line_of[t]} and line {lineno})"
+            )
         rows[t] = _cxcywh(x, y, w, h)
+        line_of[t] = lineno
     if not rows:
         raise ValueError(f"{path}: no rows for target_id={target_id} (ids: {sorted(ids)})")
     length = max(rows) + 1 if num_frames is None else num_frames
@@ -299,8 +305,9 @@ def _read_mask(file: Path) -> np.ndarray:
                 if im.mode not in ("P", "L", "1", "I", "I;16"):
                     im = im.convert("L")
                 arr = np.asarray(im)
-        except OSError as e:
-            raise ValueError(f"{file}: cannot read the mask image ({e})") from None
+        except Exception as e:  # PIL's decoders fail in many ways (OSError, ValueError, ...)
+            msg = " ".join(str(e).split()) or type(e).__name__
+            raise ValueError(f"{file}: cannot read the mask image ({msg})") from None
     else:  # pragma: no cover
         import cv2
 

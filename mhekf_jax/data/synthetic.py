@@ -365,14 +365,17 @@ class World:
 
     @property
     def num_frames(self) -> int:
+        """T, the number of frames."""
         return int(self.target_boxes.shape[0])
 
     @property
     def num_distractors(self) -> int:
+        """D, the number of distractors (look-alikes of the target)."""
         return int(self.distractor_boxes.shape[1])
 
     @property
     def image_size(self) -> tuple[int, int]:
+        """(W, H) pixels, that of the detections."""
         return self.detections.image_size
 
     def summary(self) -> dict[str, float]:

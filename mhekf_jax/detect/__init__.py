@@ -10,7 +10,7 @@ Five detectors (`DETECTORS`), built by `make_detector`:
 
 A detector is called on a list of H x W x 3 uint8 RGB frames and returns one
 ``(boxes_xyxy [n, 4] original pixels, scores [n] in [0, 1])`` per frame. `detect_frames`
-streams a video through one in batches with a progress bar and writes the `Detections` file
+streams a video through one in batches with progress on stderr and writes the `Detections` file
 as it goes.
 
 Nothing heavy is imported here: cv2, torch and transformers load when a detector is built.
@@ -36,14 +36,13 @@ from mhekf_jax.detect.detector import (
 )
 from mhekf_jax.detect.masks import MaskStore, load_masks, save_masks
 from mhekf_jax.detect.registry import DETECTORS, detector_options, make_detector
-from mhekf_jax.detect.stream import ProgressBar, detect_frames
+from mhekf_jax.detect.stream import detect_frames
 
 __all__ = [
     "DETECTORS",
     "Detector",
     "DetectorUnavailable",
     "MaskStore",
-    "ProgressBar",
     "detect_frames",
     "detector_options",
     "load_masks",

@@ -1,4 +1,4 @@
-"""Streaming frames through a detector into a `Detections` file, with a progress bar.
+"""Streaming frames through a detector into a `Detections` file, with progress on stderr.
 
 `detect_frames` reads frames one at a time from any iterable (a video reader), runs the
 detector on ``detector.batch_size`` of them at once, and keeps only the small per-frame
@@ -11,109 +11,13 @@ is a complete, loadable `Detections` of a prefix of the video at every moment.
 from __future__ import annotations
 
 import os
-import sys
-import time
 from collections.abc import Iterable
-from typing import TextIO
 
 import numpy as np
 
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.detect.detector import Detector, check_frame
-
-
-class ProgressBar:
-    """A small progress bar on a stream (stderr by default).
-
-    On a terminal it redraws one line (at most every ``min_interval`` s); elsewhere (a log
-    file, a pipe) it prints a plain line at most every ``log_interval`` s, and always a last
-    line from `close`. Shows done / total, percent, rate and the time left when the total is
-    known.
-
-    Example:
-        >>> import io
-        >>> out = io.StringIO()
-        >>> bar = ProgressBar(3, "detect", stream=out, unit="frames")
-        >>> bar.update(3); bar.close()
-        >>> "3/3 frames" in out.getvalue()
-        True
-    """
-
-    def __init__(
-        self,
-        total: int | None,
-        desc: str = "",
-        *,
-        stream: TextIO | None = None,
-        unit: str = "frames",
-        enabled: bool = True,
-        min_interval: float = 0.1,
-        log_interval: float = 10.0,
-    ):
-        self.total = total if total is None or total > 0 else None
-        self.desc = desc
-        self.stream = stream if stream is not None else sys.stderr
-        self.unit = unit
-        self.enabled = enabled
-        self.done = 0
-        self._start = time.monotonic()
-        self._last = -float("inf")
-        try:
-            self._tty = bool(self.stream.isatty())
-        except (AttributeError, ValueError):
-            self._tty = False
-        self._interval = min_interval if self._tty else log_interval
-        self._width = 0
-
-    def update(self, n: int = 1) -> None:
-        """Count ``n`` more items done; redraw when due."""
-        self.done += n
-        now = time.monotonic()
-        if self.enabled and now - self._last >= self._interval:
-            self._last = now
-            self._draw(final=False)
-
-    def close(self) -> None:
-        """Draw the final state and end the line."""
-        if self.enabled:
-            self._draw(final=True)
-
-    def text(self) -> str:
-        """The bar's current line."""
-        elapsed = time.monotonic() - self._start
-        rate = self.done / elapsed if elapsed > 0 else 0.0
-        head = f"{self.desc}: " if self.desc else ""
-        if self.total:
-            frac = min(1.0, self.done / self.total)
-            filled = int(20 * frac)
-            bar = "#" * filled + "-" * (20 - filled)
-            left = (self.total - self.done) / rate if rate > 0 else float("nan")
-            eta = _clock(left) if np.isfinite(left) else "?"
-            return (
-                f"{head}[{bar}] {self.done}/{self.total} {self.unit} {100 * frac:3.0f}% "
-                f"{rate:.2f} {self.unit}/s, {_clock(elapsed)} elapsed, {eta} left"
-            )
-        return f"{head}{self.done} {self.unit} {rate:.2f} {self.unit}/s, {_clock(elapsed)} elapsed"
-
-    def _draw(self, final: bool) -> None:
-        line = self.text()
-        try:
-            if self._tty:
-                pad = " " * max(0, self._width - len(line))
-                self.stream.write("\r" + line + pad + ("\n" if final else ""))
-                self._width = len(line)
-            else:
-                self.stream.write(line + "\n")
-            self.stream.flush()
-        except (OSError, ValueError):  # a closed or broken stream must not stop the work
-            self.enabled = False
-
-
-def _clock(seconds: float) -> str:
-    s = int(round(seconds))
-    if s >= 3600:
-        return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
-    return f"{s // 60}:{s % 60:02d}"
+from mhekf_jax.progress import Bar
 
 
 def detect_frames(
@@ -123,7 +27,7 @@ def detect_frames(
     image_size: tuple[int, int],
     fps: float,
     num_frames: int | None = None,
-    progress: bool = True,
+    progress: bool | None = None,
     out_path: str | os.PathLike | None = None,
     checkpoint_every: int = 25,
     masks_path: str | os.PathLike | None = None,
@@ -136,7 +40,8 @@ def detect_frames(
         image_size: (W, H) of every frame.
         fps: the video's frame rate (stored in the result).
         num_frames: the expected count, for the progress bar (None: unknown).
-        progress: draw a progress bar on stderr.
+        progress: progress on stderr (`mhekf_jax.progress.Bar`): None, a bar only on a
+            terminal; True, also a summary line elsewhere; False, nothing.
         out_path: write the detections here (any format `mhekf_jax.save_detections` knows)
             every ``checkpoint_every`` frames, at the end, and on interruption.
         checkpoint_every: frames between intermediate writes (0: only at the end).
@@ -174,7 +79,7 @@ def detect_frames(
         store = MaskStore((w, h))
     results: list[tuple[np.ndarray, np.ndarray]] = []
     batch: list[np.ndarray] = []
-    bar = ProgressBar(num_frames, f"detect [{detector.name}]", enabled=progress)
+    bar = Bar(num_frames, f"detect [{detector.name}]", unit="frames", progress=progress)
     last_saved = 0
 
     def build() -> Detections:
@@ -222,7 +127,7 @@ def detect_frames(
             run_batch()
         finished = True
     finally:
+        bar.close(failed=not finished)
         if finished or len(results) > last_saved:
             save()  # the end, or what was done before an interruption
-        bar.close()
     return build()

@@ -57,6 +57,7 @@ __all__ = [
 ]
 
 BASELINES = ("raw", "nearest", "kf", "sort", "mhekf-paper", "mhekf-pda")
+"""The baselines `run_baseline` knows, by name."""
 
 
 class BaselineTrack(NamedTuple):

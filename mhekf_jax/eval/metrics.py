@@ -49,6 +49,7 @@ __all__ = [
 
 #: IoU thresholds of the success curve, 0:0.05:1.
 THRESHOLDS = np.linspace(0.0, 1.0, 21)
+"""IoU thresholds of the success curve, 0:0.05:1."""
 
 
 class Metrics(NamedTuple):

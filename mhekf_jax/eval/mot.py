@@ -239,7 +239,8 @@ def evaluate_mot(
     """Score MOT ``results`` against ``gt`` with TrackEval (HOTA, CLEAR, Identity; MOT15 rules).
 
     Args:
-        gt, results: paths of MOTChallenge txt files, or arrays [N, >= 6] of MOT rows.
+        gt: path of a MOTChallenge txt file, or an array [N, >= 6] of MOT rows.
+        results: the same for the tracker's output.
         seq_name: the sequence's name inside TrackEval (letters, digits, ``._-``).
         num_frames: the sequence length (seqLength); default the last frame in gt or results.
         image_size: (W, H), written to the sequence's seqinfo.ini; MOT15 scoring does not use
@@ -388,7 +389,8 @@ def motmetrics_scores(gt, results) -> dict[str, Any]:
     to 0 are dropped, as TrackEval's MOT15 preprocessing drops them.
 
     Args:
-        gt, results: paths of MOTChallenge txt files, or arrays [N, >= 6] of MOT rows.
+        gt: path of a MOTChallenge txt file, or an array [N, >= 6] of MOT rows.
+        results: the same for the tracker's output.
 
     Returns:
         ``{"IDF1": float, "MOTA": float, "IDSW": int, "FP": int, "FN": int,

@@ -7,7 +7,13 @@ Example:
     ('npz', 'mot', 'coco')
 """
 
-from mhekf_jax.io.atomic import atomic_open, atomic_path, atomic_write_bytes, atomic_write_text
+from mhekf_jax.io.atomic import (
+    atomic_open,
+    atomic_path,
+    atomic_paths,
+    atomic_write_bytes,
+    atomic_write_text,
+)
 from mhekf_jax.io.detections import (
     EXTENSIONS,
     FORMATS,
@@ -26,6 +32,7 @@ __all__ = [
     "SCORE_TRANSFORMS",
     "atomic_open",
     "atomic_path",
+    "atomic_paths",
     "atomic_write_bytes",
     "atomic_write_text",
     "load_detections",

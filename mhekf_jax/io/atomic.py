@@ -1,7 +1,10 @@
 """Atomic file writes: a failing or killed writer leaves the old file or none, never a part.
 
 Each writer writes a temporary file beside the target and ``os.replace``-s it into place, so
-an existing file stays intact until the new one is complete.
+an existing file stays intact until the new one is complete. `atomic_paths` does the same for
+several files that belong together, renaming them only once all are written. A process killed
+mid-write (SIGKILL) cannot remove its temporary file: a hidden ``.NAME.XXXXXXXX.tmp.EXT`` may
+remain beside the target, which itself is never partial.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
-__all__ = ["atomic_path", "atomic_open", "atomic_write_text", "atomic_write_bytes"]
+__all__ = ["atomic_path", "atomic_paths", "atomic_open", "atomic_write_text", "atomic_write_bytes"]
 
 
 @contextlib.contextmanager
@@ -40,23 +43,52 @@ def atomic_path(path: str | os.PathLike, *, fsync: bool = True) -> Iterator[Path
         >>> np.load(out).tolist()
         [0, 1, 2]
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _reserve_temp(path)
-    try:
+    with atomic_paths(path, fsync=fsync) as (tmp,):
         yield tmp
-        if fsync:
-            with open(tmp, "rb") as f:
-                os.fsync(f.fileno())
-        with contextlib.suppress(FileNotFoundError):
-            os.chmod(tmp, stat.S_IMODE(os.stat(path).st_mode))
-        os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def atomic_paths(*paths: str | os.PathLike, fsync: bool = True) -> Iterator[list[Path]]:
+    """`atomic_path` for several files that belong together: one temporary path each, all
+    moved into place only after the block has written every one of them.
+
+    A failure or a kill while any of them is written leaves every old file as it was (or
+    none), never a new file beside an old one. The renames run one after the other at the
+    end; only a kill in the microseconds between two of them could still mix the sets.
+
+    Example:
+        >>> import tempfile
+        >>> folder = Path(tempfile.mkdtemp())
+        >>> with atomic_paths(folder / "a.txt", folder / "b.txt") as (a, b):
+        ...     _ = a.write_text("1"), b.write_text("2")
+        >>> sorted(p.name for p in folder.iterdir())
+        ['a.txt', 'b.txt']
+    """
+    paths = [Path(p) for p in paths]
+    if len(set(paths)) != len(paths):
+        raise ValueError(f"atomic_paths: the same path twice in {[str(p) for p in paths]}")
+    tmps: list[Path] = []
+    try:
+        for path in paths:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmps.append(_reserve_temp(path))
+        yield list(tmps)
+        for tmp, path in zip(tmps, paths, strict=True):
+            if fsync:
+                with open(tmp, "rb") as f:
+                    os.fsync(f.fileno())
+            with contextlib.suppress(FileNotFoundError):
+                os.chmod(tmp, stat.S_IMODE(os.stat(path).st_mode))
+        for tmp, path in zip(tmps, paths, strict=True):
+            os.replace(tmp, path)
     except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
+        for tmp in tmps:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
         raise
     if fsync:
-        _fsync_dir(path.parent)
+        for folder in dict.fromkeys(p.parent for p in paths):
+            _fsync_dir(folder)
 
 
 @contextlib.contextmanager

@@ -47,7 +47,6 @@ import errno
 import json
 import math
 import os
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -58,11 +57,15 @@ from mhekf_jax.core.detections import Detections, convert_boxes
 from mhekf_jax.io.atomic import atomic_open, atomic_write_text
 
 FORMATS = ("npz", "mot", "coco")
+"""The detection file formats `load_detections` reads and `save_detections` writes."""
 EXTENSIONS = {".npz": "npz", ".txt": "mot", ".json": "coco"}
+"""The format each file extension stands for when no ``format`` is given."""
 SCORE_TRANSFORMS = ("clip", "minmax", "sigmoid")
+"""The named maps of raw detector scores to [0, 1] (`transform_scores`)."""
 FORMAT_VERSION = 1  # of the npz and coco files `save_detections` writes
 _COCO_TAG = "mhekf_jax.detections"
 _MAX_FRAMES = 10**7  # largest frame index inferred from a file without num_frames
+_MAX_SLOTS = 10**5  # largest max_detections a COCO header may ask for
 _NPZ_KEYS = ("boxes", "scores", "valid", "image_size", "fps", "query", "detector")
 
 ScoreTransform = str | Callable[[np.ndarray], Any] | None
@@ -264,8 +267,8 @@ def _as_int(value, name: str) -> int:
         raise ValueError(f"{name} must be an integer, got {value!r}")
     try:
         f = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be an integer, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name} must be an integer, got {_short_repr(value)}") from None
     if not f.is_integer():
         raise ValueError(f"{name} must be an integer, got {value!r}")
     return int(f)
@@ -320,10 +323,21 @@ def _build(
     valid[frames, slot] = True
     if "image_size" not in meta:
         raise ValueError(f"{path}: the file does not give the image size; pass image_size=(W, H)")
+    if "fps" in meta:
+        _check_fps(path, meta["fps"])
     try:
         return Detections.from_arrays(padded_boxes, padded_scores, valid, **meta)
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
+
+
+def _check_fps(path: Path, fps) -> None:
+    try:
+        ok = math.isfinite(float(fps)) and float(fps) > 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{path}: the frame rate (fps) must be a positive number, got {fps!r}")
 
 
 def _check_record(
@@ -431,29 +445,64 @@ def _num(v: float) -> str:
 # -- npz -----------------------------------------------------------------------------------
 
 
-def _load_npz(path: Path, meta: dict, num_frames, score_transform) -> Detections:
-    try:
-        archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise ValueError(f"{path}: not a readable .npz detections file ({e})") from None
-    if isinstance(archive, np.ndarray):
-        raise ValueError(f"{path}: holds a single array, not a .npz detections archive")
-    with archive:
-        missing = [k for k in (*_NPZ_KEYS, "format_version") if k not in archive.files]
-        if missing:
-            raise ValueError(f"{path}: missing array(s) {missing}; not a detections .npz")
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+    """The arrays of a detections .npz; any failure to read the archive is a ValueError."""
+    with open(path, "rb") as f:  # our own handle: closed even when numpy gives up half-way
         try:
-            data = {k: archive[k] for k in (*_NPZ_KEYS, "format_version")}
-            emb = archive["embeddings"] if "embeddings" in archive.files else None
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-            raise ValueError(f"{path}: corrupt .npz archive ({e})") from None
-    version = int(data["format_version"])
+            archive = np.load(f, allow_pickle=False)
+        except Exception as e:  # numpy's, zipfile's and zlib's many ways to refuse a file
+            raise ValueError(
+                f"{path}: not a readable .npz detections file ({_one_line(e)})"
+            ) from None
+        if isinstance(archive, np.ndarray):
+            raise ValueError(f"{path}: holds a single array, not a .npz detections archive")
+        with archive:
+            missing = [k for k in (*_NPZ_KEYS, "format_version") if k not in archive.files]
+            if missing:
+                raise ValueError(f"{path}: missing array(s) {missing}; not a detections .npz")
+            try:
+                data = {k: archive[k] for k in (*_NPZ_KEYS, "format_version")}
+                emb = archive["embeddings"] if "embeddings" in archive.files else None
+            except Exception as e:  # a corrupt member: bad CRC, zlib stream, .npy header...
+                raise ValueError(f"{path}: corrupt .npz archive ({_one_line(e)})") from None
+    return data, emb
+
+
+def _npz_array(path: Path, name: str, a: np.ndarray, kinds: str, what: str, shape=None):
+    """``a`` (the archive's array ``name``) if its dtype kind is one of ``kinds`` and, when
+    given, its shape is ``shape``."""
+    if a.dtype.kind not in kinds or (shape is not None and a.shape != shape):
+        raise ValueError(
+            f"{path}: array {name!r} must be {what}, got {a.dtype} of shape {list(a.shape)}"
+        )
+    return a
+
+
+def _load_npz(path: Path, meta: dict, num_frames, score_transform) -> Detections:
+    data, emb = _read_npz(path)
+
+    def field(name, kinds, what, shape=None):
+        return _npz_array(path, name, data[name], kinds, what, shape)
+
+    version = field("format_version", "iu", "an integer", ()).item()
     if version > FORMAT_VERSION:
         raise ValueError(
             f"{path}: format_version {version} is newer than this reader "
             f"({FORMAT_VERSION}); upgrade mhekf_jax"
         )
-    boxes, scores, valid = data["boxes"], data["scores"], data["valid"].astype(bool)
+    boxes = field("boxes", "biuf", "numeric")
+    scores = field("scores", "biuf", "numeric")
+    valid = field("valid", "biu", "boolean").astype(bool)
+    if emb is not None:
+        emb = _npz_array(path, "embeddings", emb, "biuf", "numeric")
+    field("image_size", "iuf", "two numbers (W, H)", (2,))
+    field("fps", "iuf", "a number", ())
+    for name in ("query", "detector"):
+        field(name, "U", "a string", ())
     shapes_ok = boxes.ndim == 3 and boxes.shape[-1] == 4
     if not (shapes_ok and scores.shape == valid.shape == boxes.shape[:2]):
         raise ValueError(
@@ -480,6 +529,7 @@ def _load_npz(path: Path, meta: dict, num_frames, score_transform) -> Detections
         "query": str(data["query"]),
         "detector": str(data["detector"]),
     }
+    _check_fps(path, (stored | meta)["fps"])
     try:
         return Detections.from_arrays(boxes, scores, valid, embeddings=emb, **(stored | meta))
     except ValueError as e:
@@ -507,7 +557,7 @@ def read_seqinfo(path: str | os.PathLike) -> dict[str, Any]:
     try:
         parser.read_string(_read_text(path), source=str(path))
     except configparser.Error as e:
-        raise ValueError(f"{path}: not a valid seqinfo.ini ({e})") from None
+        raise ValueError(f"{path}: not a valid seqinfo.ini ({_one_line(e)})") from None
     section = next((parser[s] for s in parser.sections() if s.lower() == "sequence"), None)
     if section is None:
         raise ValueError(f"{path}: no [Sequence] section")
@@ -518,7 +568,7 @@ def read_seqinfo(path: str | os.PathLike) -> dict[str, Any]:
         if "framerate" in section:
             out["fps"] = float(section["framerate"])
         if "seqlength" in section:
-            out["num_frames"] = _as_int(section["seqlength"], "seqLength")
+            out["num_frames"] = _counted(section["seqlength"], "seqLength", _MAX_FRAMES)
         if "imwidth" in section and "imheight" in section:
             out["image_size"] = (
                 _as_int(section["imwidth"], "imWidth"),
@@ -663,8 +713,17 @@ def _load_coco(path: Path, meta: dict, num_frames, first_frame: int, score_trans
 
 def _json_number(value, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"{what} must be a number, got {value!r}")
-    return float(value)
+        raise ValueError(f"{what} must be a number, got {_short_repr(value)}")
+    try:
+        return float(value)
+    except OverflowError:
+        raise ValueError(f"{what} is too large: {_short_repr(value)}") from None
+
+
+def _short_repr(value, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a JSON integer may have thousands)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _coco_entry(path: Path, where: str, entry) -> tuple[float, ...]:
@@ -704,10 +763,21 @@ def _coco_info(info: dict) -> tuple[dict, int | None, int]:
         meta["image_size"] = tuple(_as_int(v, "image_size") for v in size)
     if "fps" in meta:
         meta["fps"] = _json_number(meta["fps"], "field 'fps'")
+    for key in ("query", "detector"):
+        if key in meta and not isinstance(meta[key], str):
+            raise ValueError(f"field {key!r} must be a string, got {_short_repr(meta[key])}")
     num_frames = info.get("num_frames")
     if num_frames is not None:
-        num_frames = _as_int(num_frames, "num_frames")
-    return meta, num_frames, _as_int(info.get("max_detections", 0), "max_detections")
+        num_frames = _counted(num_frames, "num_frames", _MAX_FRAMES)
+    return meta, num_frames, _counted(info.get("max_detections", 0), "max_detections", _MAX_SLOTS)
+
+
+def _counted(value, name: str, most: int) -> int:
+    """An integer in [0, most]: a size read from a file, checked before it is allocated."""
+    n = _as_int(value, name)
+    if not 0 <= n <= most:
+        raise ValueError(f"{name} must be in [0, {most}], got {n}")
+    return n
 
 
 def _coco_text(dets: Detections, rows) -> str:

@@ -58,6 +58,7 @@ __all__ = [
 ]
 
 OBJECT_FORMATS = ("mot", "json")
+_MAX_FRAMES = 10**7  # a larger frame number is a typo, not a sequence to allocate
 
 
 def _format(path: str | os.PathLike, format: str | None) -> str:
@@ -166,6 +167,7 @@ class ObjectRecord:
 
     @property
     def num_frames(self) -> int:
+        """T, the number of frames."""
         return len(self.frames)
 
     @property
@@ -189,6 +191,8 @@ def load_objects(
         text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise ValueError(f"{path}: cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     if fmt == "json":
         frames, meta = _from_json(path, text)
     else:
@@ -217,8 +221,13 @@ def _from_mot(path: Path, text: str) -> list:
             ) from None
         frame, ident, x, y, w, h = vals[:6]
         score = vals[6] if len(vals) > 6 else 1.0
-        if not (np.isfinite(vals).all() and frame >= 1 and frame == int(frame)):
-            raise ValueError(f"{path}, line {n}: frame must be an integer >= 1, got {parts[0]}")
+        if not np.isfinite(vals).all():
+            raise ValueError(f"{path}, line {n}: every field must be finite: {line.strip()!r}")
+        if not (1 <= frame <= _MAX_FRAMES and frame == int(frame)):
+            raise ValueError(
+                f"{path}, line {n}: frame must be an integer >= 1 (at most {_MAX_FRAMES}), got "
+                f"{parts[0]}"
+            )
         if ident != int(ident) or ident < 1:
             raise ValueError(f"{path}, line {n}: id must be an integer >= 1, got {parts[1]}")
         if w < 0 or h < 0:
@@ -234,20 +243,29 @@ def _from_json(path: Path, text: str):
         doc = json.loads(text)
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not valid JSON (line {e.lineno}): {e.msg}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not valid JSON (nested too deeply)") from None
     if not isinstance(doc, dict) or doc.get("format") != "mhekf-objects":
         raise ValueError(f'{path}: not an mhekf-objects file ("format" is missing or other)')
+    if not isinstance(doc.get("frames", []), list) or not isinstance(doc.get("metadata", {}), dict):
+        raise ValueError(f"{path}: fields 'frames' (a list) and 'metadata' (an object) expected")
     frames = []
     for t, entry in enumerate(doc.get("frames", [])):
         rows = []
-        for obj in entry.get("objects", []) if isinstance(entry, dict) else [None]:
+        objs = entry.get("objects", []) if isinstance(entry, dict) else None
+        if not isinstance(objs, list):
+            raise ValueError(f"{path}, frame {t}: an object with an 'objects' list expected")
+        for obj in objs:
             if not isinstance(obj, dict):
                 raise ValueError(f"{path}, frame {t}: each object must be a JSON object")
             try:
                 box = np.asarray(obj["box_cxcywh"], np.float64)
-                ident = int(obj["id"])
+                ident = obj["id"]
                 score = float(obj.get("exist", 1.0))
-            except (KeyError, TypeError, ValueError) as e:
+            except (KeyError, TypeError, ValueError, OverflowError) as e:
                 raise ValueError(f"{path}, frame {t}: bad object field ({e})") from None
+            if isinstance(ident, bool) or not isinstance(ident, int) or ident < 1:
+                raise ValueError(f"{path}, frame {t}: 'id' must be an integer >= 1, got {ident!r}")
             if box.shape != (4,) or not np.isfinite(box).all():
                 raise ValueError(f"{path}, frame {t}, id {ident}: box_cxcywh must be 4 numbers")
             if obj.get("confirmed", True):

@@ -66,6 +66,10 @@ __all__ = ["TRACK_FORMATS", "TrackRecord", "load_track", "save_track", "track_fo
 TRACK_FORMATS = {".json": "json", ".txt": "mot", ".csv": "csv"}
 """Extension -> format of track files."""
 
+_MAX_FRAMES = 10**6  # a larger MOT frame number (9 h at 30 fps) is a typo: nothing is allocated
+_MAX_CAPACITY = 10**5  # hypothesis tables are padded to a file's capacity up to this
+_MAX_COUNT = 2**62  # n_active is stored as int64
+
 _CSV_HEADER = [
     "frame",
     "tracking",
@@ -115,6 +119,7 @@ class TrackRecord:
 
     @property
     def num_frames(self) -> int:
+        """T, the number of frames."""
         return int(self.map_box.shape[0])
 
     @property
@@ -421,7 +426,7 @@ def _box(path: Path, t: int, value, key: str, shape=(4,)) -> np.ndarray:
         return np.full(shape, np.nan)
     try:
         arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{path}: frame {t}: field '{key}' is not numeric") from None
     if arr.shape != shape or not np.isfinite(arr).all():
         raise ValueError(
@@ -436,6 +441,8 @@ def _from_json(path: Path, text: str) -> TrackRecord:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not valid JSON (nested too deeply)") from None
     if not isinstance(doc, dict) or doc.get("format") != "mhekf-track":
         raise ValueError(f'{path}: not an mhekf track file (no "format": "mhekf-track")')
     frames = doc.get("frames")
@@ -462,7 +469,8 @@ def _from_json(path: Path, text: str) -> TrackRecord:
         if not isinstance(tracking, bool):
             raise ValueError(f"{path}: frame {t}: field 'tracking' must be true or false")
         n_active = f.get("n_active", 0)
-        if isinstance(n_active, bool) or not isinstance(n_active, int) or n_active < 0:
+        count = isinstance(n_active, int) and not isinstance(n_active, bool)
+        if not count or not 0 <= n_active <= _MAX_COUNT:
             raise ValueError(f"{path}: frame {t}: field 'n_active' must be a count")
         out["tracking"][t] = tracking
         out["n_active"][t] = n_active
@@ -475,7 +483,12 @@ def _from_json(path: Path, text: str) -> TrackRecord:
                 mix[t] = _box(path, t, f.get("mixture_box_cxcywh"), "mixture_box_cxcywh")
         if has_ev:
             v = f.get("log_evidence")
-            log_ev[t] = np.nan if v is None else v
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
+                raise ValueError(f"{path}: frame {t}: field 'log_evidence' must be a number")
+            try:
+                log_ev[t] = np.nan if v is None else float(v)
+            except OverflowError:
+                raise ValueError(f"{path}: frame {t}: field 'log_evidence' is too large") from None
         h = f.get("hypotheses", {})
         if not isinstance(h, dict):
             raise ValueError(f"{path}: frame {t}: field 'hypotheses' must be an object")
@@ -497,9 +510,14 @@ def _from_json(path: Path, text: str) -> TrackRecord:
 
 
 def _hypothesis_arrays(path: Path, hyps: list[dict], meta: dict):
+    for t, h in enumerate(hyps):
+        for key in ("weight", "det_index", "parent"):
+            if not isinstance(h.get(key, []), list):
+                raise ValueError(f"{path}: frame {t}: field 'hypotheses.{key}' must be a list")
     width = max((len(h.get("weight", [])) for h in hyps), default=0)
     cap = meta.get("capacity")
-    if isinstance(cap, int) and cap >= width:
+    # pad to the capacity the file names (as the Track had it), unless that is implausible
+    if isinstance(cap, int) and not isinstance(cap, bool) and width <= cap <= _MAX_CAPACITY:
         width = cap
     t_len = len(hyps)
     weights = np.zeros((t_len, width))
@@ -511,7 +529,7 @@ def _hypothesis_arrays(path: Path, hyps: list[dict], meta: dict):
             w = np.asarray(w, dtype=np.float64).reshape(-1)
             d = np.asarray(h.get("det_index", [-1] * len(w)), dtype=np.int64).reshape(-1)
             p = np.asarray(h.get("parent", [-1] * len(w)), dtype=np.int64).reshape(-1)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ValueError(f"{path}: frame {t}: field 'hypotheses' is not numeric") from None
         if not (len(d) == len(p) == len(w)) or not np.isfinite(w).all() or (w < 0).any():
             raise ValueError(
@@ -524,7 +542,8 @@ def _hypothesis_arrays(path: Path, hyps: list[dict], meta: dict):
 
 def _from_mot(path: Path, text: str) -> TrackRecord:
     rows: dict[int, tuple[list[float], float]] = {}
-    ids = set()
+    line_of: dict[int, int] = {}  # frame -> the line that gave it
+    first_id: tuple[float, int] | None = None  # (id, line) of the first row
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
@@ -540,22 +559,30 @@ def _from_mot(path: Path, text: str) -> TrackRecord:
             )
         frame, tid, x, y, w, h = values[:6]
         conf = values[6] if len(values) > 6 else 1.0
-        if not frame.is_integer() or frame < 1:
+        if not (frame.is_integer() and 1 <= frame <= _MAX_FRAMES):
             raise ValueError(
-                f"{path}: line {lineno}: frame must be an integer >= 1, got {fields[0]}"
+                f"{path}: line {lineno}: frame must be an integer >= 1 (at most "
+                f"{_MAX_FRAMES}), got {fields[0]}"
             )
         if not all(math.isfinite(v) for v in (x, y, w, h)) or w < 0 or h < 0:
             raise ValueError(f"{path}: line {lineno}: the box must be finite with w, h >= 0")
-        ids.add(tid)
-        if len(ids) > 1:
+        if not math.isfinite(tid):
+            raise ValueError(f"{path}: line {lineno}: the id must be finite, got {fields[1]}")
+        if first_id is None:
+            first_id = (tid, lineno)
+        elif tid != first_id[0]:
             raise ValueError(
-                f"{path}: line {lineno}: a track file holds one target, this one has ids "
-                f"{sorted(int(i) for i in ids)}"
+                f"{path}: line {lineno}: a track file holds one target, this one has id "
+                f"{tid:g} here and id {first_id[0]:g} on line {first_id[1]}"
             )
         t = int(frame) - 1
         if t in rows:
-            raise ValueError(f"{path}: line {lineno}: frame {int(frame)} appears twice")
+            raise ValueError(
+                f"{path}: line {lineno}: frame {int(frame)} appears twice (line "
+                f"{line_of[t]} and line {lineno})"
+            )
         rows[t] = ([x + w / 2, y + h / 2, w, h], conf)
+        line_of[t] = lineno
     t_len = max(rows, default=-1) + 1
     out = _empty(t_len)
     weights = np.zeros((t_len, 1))
@@ -567,13 +594,27 @@ def _from_mot(path: Path, text: str) -> TrackRecord:
     return TrackRecord(**out, weights=weights, metadata={"num_frames": t_len})
 
 
-def _from_csv(path: Path, text: str) -> TrackRecord:
+def _csv_rows(path: Path, text: str):
+    """(first line, fields) of every CSV record; a malformed record is a ValueError."""
     reader = csv.reader(io.StringIO(text))
-    header = next(reader, None)
+    while True:
+        start = reader.line_num + 1  # a quoted field may span lines: name the first
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as e:
+            raise ValueError(f"{path}: line {start}: not CSV ({e})") from None
+        yield start, row
+
+
+def _from_csv(path: Path, text: str) -> TrackRecord:
+    rows = _csv_rows(path, text)
+    header = next(rows, (1, None))[1]
     if header is None or [h.strip() for h in header[: len(_CSV_HEADER)]] != _CSV_HEADER:
         raise ValueError(f"{path}: line 1: the header must be {','.join(_CSV_HEADER)}")
     parsed = []
-    for lineno, row in enumerate(reader, start=2):
+    for lineno, row in rows:
         if not row:
             continue
         if len(row) < len(_CSV_HEADER):
@@ -589,6 +630,8 @@ def _from_csv(path: Path, text: str) -> TrackRecord:
             raise ValueError(f"{path}: line {lineno}: frame {frame}, expected {len(parsed)}")
         if tracking not in (0, 1):
             raise ValueError(f"{path}: line {lineno}: field 'tracking' must be 0 or 1")
+        if not 0 <= n_active <= _MAX_COUNT:
+            raise ValueError(f"{path}: line {lineno}: field 'n_active' must be a count")
         if tracking and not np.isfinite(vals[:4]).all():
             raise ValueError(f"{path}: line {lineno}: a tracking frame needs cx,cy,w,h")
         parsed.append((bool(tracking), n_active, vals))

@@ -1,10 +1,13 @@
 """The offline demo: a synthetic scene rendered to video, a simulated detector, the filter.
 
 `run_demo` needs no network and no model weights. It simulates a world with
-`mhekf_jax.synthetic` (a target, look-alike distractors, an occluder, clutter), draws it as a
-video of coloured textured shapes (`SceneRenderer`), takes the world's simulated noisy
-open-vocabulary detector output as the detections of that video, tracks with the MHEKF and
-writes, into one folder:
+`mhekf_jax.synthetic` (a target, look-alike distractors, an occluder, clutter) and draws it as
+a video of coloured textured shapes (`SceneRenderer`). No detector looks at those pixels: the
+detections are sampled from the simulated world itself (each visible object's true box plus
+box-relative noise, sometimes missed, none behind the occluder, plus random clutter boxes;
+see `mhekf_jax.data.synthetic`), as a noisy open-vocabulary detector might report them. The
+video is drawn from the same world, so the boxes sit on the figures. It tracks those
+detections with the MHEKF and writes, into one folder:
 
 * ``overlay.mp4``: side by side, the raw detector (every box with its score, the top-scoring
   one thick orange) and the filtered track (MAP box, trail, hypotheses; see
@@ -16,7 +19,10 @@ writes, into one folder:
 It returns (and the CLI prints) the accuracy of the raw detector (the highest-scoring
 detection of every frame) and of the filter: success AUC, precision at 20 px, mean IoU.
 As in single-object benchmarks (OTB), the target's true box in frame 0 is given to the filter
-(``init_box``); everything after frame 0 is detections only.
+(``init_box``); everything after frame 0 is detections only. One world says little on its own,
+so it also scores the filter on the worlds of seeds ``0 .. spread - 1`` at the same settings
+(`seed_spread`; about 1 s for 30 worlds at the defaults) and reports where this world's result
+lies among them (`spread_line`).
 
 The same files come out of the command-line pipeline::
 
@@ -29,9 +35,9 @@ The same files come out of the command-line pipeline::
 Example:
     >>> import tempfile
     >>> result = run_demo(tempfile.mkdtemp(), num_frames=12, image_size=(160, 120), capacity=8,
-    ...                   log=None)
-    >>> sorted(result["metrics"])
-    ['mhekf', 'raw']
+    ...                   spread=4, log=None)
+    >>> sorted(result["metrics"]), result["spread"]["seeds"]
+    (['mhekf', 'raw'], [0, 1, 2, 3])
 """
 
 from __future__ import annotations
@@ -46,8 +52,17 @@ from pathlib import Path
 import numpy as np
 
 from mhekf_jax.data.synthetic import PRESETS, ScenarioConfig, World
+from mhekf_jax.progress import Bar
 
-__all__ = ["DEMO_SCENARIO", "DEMO_SEED", "SceneRenderer", "run_demo"]
+__all__ = [
+    "DEMO_SCENARIO",
+    "DEMO_SEED",
+    "DEMO_SPREAD",
+    "SceneRenderer",
+    "run_demo",
+    "seed_spread",
+    "spread_line",
+]
 
 DEMO_SCENARIO: ScenarioConfig = PRESETS["clutter"].replace(
     name="demo",
@@ -58,13 +73,21 @@ DEMO_SCENARIO: ScenarioConfig = PRESETS["clutter"].replace(
 )
 """The demo's world: the ``clutter`` preset plus two look-alikes and one occlusion."""
 
-DEMO_SEED = 6
-"""The demo's default seed: a world where the filter holds the target through the occlusion.
+DEMO_SEED = 11
+"""The demo's default seed: a typical world, at the median of seeds 0-49.
 
-Other seeds give other worlds (``--seed``); in some the track takes a clutter box during the
-occlusion and does not come back. Over seeds 0-29 at the defaults, the median mean IoU is
-about 0.43 for the filter against 0.18 for the top-scoring detection.
+At the defaults (150 frames, 640 x 480, 64 slots) the filter's success AUC over seeds 0-49 has
+median 0.794 (10-90 %: 0.68-0.83); seed 11 scores 0.793 (rank 27 of 50). In 45 of the 50
+worlds the filter holds the target (AUC 0.70-0.85); in 5 it loses it (AUC 0.09-0.50: seeds
+0, 9, 10, 24 and 35). The top-scoring detection alone scores 0.13-0.27. In this world the
+MAP box takes two clutter boxes inside the occlusion (frames 80-91) and drifts off the hidden
+target, and another hypothesis wins again when the target reappears. Every seed's scores:
+``benchmarks/results/demo_seeds.md`` (``python benchmarks/demo_seeds.py``). Until issue 16 the
+default was seed 6, picked for a clean track (0.822, rank 7 of 50).
 """
+
+DEMO_SPREAD = 30
+"""Worlds (seeds ``0 .. DEMO_SPREAD - 1``) that `run_demo` scores beside its own by default."""
 
 # RGB colours of the scene
 _TARGET = (236, 128, 36)
@@ -257,8 +280,99 @@ def _wall(img, box) -> None:
     img[y0:y1, x0:x1] = np.clip(tex, 0, 255).astype(np.uint8)
 
 
-def _progress_noop(done: int, total: int) -> None:
-    return None
+def seed_spread(
+    scenario: str | ScenarioConfig,
+    seeds,
+    *,
+    capacity: int,
+    num_frames: int | None = None,
+    image_size: tuple[int, int] | None = None,
+    params=None,
+    known: dict[int, float] | None = None,
+) -> dict:
+    """The filter's success AUC on the worlds of several seeds at the same settings.
+
+    Every world is simulated with `mhekf_jax.synthetic.make_scenario` and tracked as
+    `run_demo` tracks its own (``init_box`` the first true box, the same ``capacity`` and
+    ``params``). The worlds of one scenario, length and size have the same shapes, so the
+    filter compiled for the first one serves all of them (one call per world, no new compile).
+
+    Args:
+        scenario: a `ScenarioConfig` or a preset name.
+        seeds: the seeds (ints).
+        capacity: hypothesis slots of the filter.
+        num_frames: T (None: the scenario's).
+        image_size: (W, H) (None: the scenario's).
+        params: the filter's `Params` (default ``Params.default(image_size)``).
+        known: seed -> AUC already computed (reused, not tracked again).
+
+    Returns:
+        ``{"metric": "auc", "seeds": [...], "auc": [...], "median", "p10", "p90", "seconds"}``:
+        one AUC per seed, their median and 10th / 90th percentiles (linear interpolation), and
+        the wall time spent.
+    """
+    from mhekf_jax.core.filter import track
+    from mhekf_jax.core.params import Params
+    from mhekf_jax.data.synthetic import make_scenario
+    from mhekf_jax.eval import metrics
+
+    start = time.perf_counter()
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("seed_spread: seeds must not be empty")
+    known = dict(known or {})
+    aucs = []
+    for s in seeds:
+        if s not in known:
+            dets, gt = make_scenario(scenario, s, num_frames=num_frames, image_size=image_size)
+            p = Params.default(dets.image_size) if params is None else params
+            out = track(dets, p, capacity=capacity, init_box=gt[0])  # run_demo's program
+            known[s] = metrics.evaluate(out.map_box, gt, tracking=out.tracking)["auc"]
+        aucs.append(float(known[s]))
+    values = np.asarray(aucs)
+    p10, median, p90 = (float(v) for v in np.percentile(values, [10, 50, 90]))
+    return {
+        "metric": "auc",
+        "seeds": seeds,
+        "auc": aucs,
+        "median": median,
+        "p10": p10,
+        "p90": p90,
+        "seconds": time.perf_counter() - start,
+    }
+
+
+def _seed_label(seeds: list[int]) -> str:
+    if len(seeds) == 1:
+        return f"seed {seeds[0]}"
+    if seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"seeds {seeds[0]}-{seeds[-1]}"
+    return f"{len(seeds)} seeds"
+
+
+def spread_line(auc: float, seed: int, spread: dict) -> str:
+    """One line: this world's filter AUC beside the spread over the seeds of `seed_spread`.
+
+    The rank counts this world among the spread's worlds (with it, if its seed is not one of
+    them); 1 is the best, ties share the better rank.
+
+    Example:
+        >>> print(spread_line(0.5, 7, {"seeds": [0, 1, 2], "auc": [0.2, 0.6, 0.5], "median": 0.5,
+        ...                            "p10": 0.26, "p90": 0.58}))  # doctest: +ELLIPSIS
+        filter AUC 0.500 (seeds 0-2 at these settings: median 0.500, ...; this world ranks 2/4, ...)
+    """
+    rank, of = _rank(auc, seed, spread)
+    return (
+        f"filter AUC {auc:.3f} ({_seed_label(spread['seeds'])} at these settings: median "
+        f"{spread['median']:.3f}, 10-90 % {spread['p10']:.3f}-{spread['p90']:.3f}; this world "
+        f"ranks {rank}/{of}, 1 = best)"
+    )
+
+
+def _rank(auc: float, seed: int, spread: dict) -> tuple[int, int]:
+    """(rank, number of worlds) of this world among the spread's worlds and itself."""
+    others = [a for s, a in zip(spread["seeds"], spread["auc"], strict=True) if s != seed]
+    return 1 + sum(a > auc for a in others), len(others) + 1
 
 
 def run_demo(
@@ -269,7 +383,8 @@ def run_demo(
     seed: int = DEMO_SEED,
     scenario: str | ScenarioConfig = DEMO_SCENARIO,
     capacity: int = 64,
-    progress: Callable[[int, int], None] | None = None,
+    spread: int = DEMO_SPREAD,
+    progress: bool | None = None,
     log: Callable[[str], None] | None = print,
 ) -> dict:
     """Simulate, render, detect (simulated), track, and write the demo's files.
@@ -281,13 +396,23 @@ def run_demo(
         seed: the world's seed.
         scenario: a `ScenarioConfig` or a preset name of `mhekf_jax.synthetic.PRESETS`.
         capacity: hypothesis slots of the filter.
-        progress: ``progress(done, total)`` while the videos are written.
+        spread: also score the filter on the worlds of seeds ``0 .. spread - 1`` at the same
+            settings (`seed_spread`) and return `spread_line`'s line; 0: off.
+        progress: progress on stderr while the videos are written (`mhekf_jax.progress.Bar`):
+            None, a bar only on a terminal; True, also a summary line elsewhere; False, nothing.
         log: where status lines go (None: silent).
 
     Returns:
-        ``{"metrics": {"raw": {...}, "mhekf": {...}}, "files": {name: path}, "seconds": s,
-        "num_frames": T, "image_size": (W, H)}``.
+        ``{"metrics": {"raw": {...}, "mhekf": {...}}, "spread": {...} or None,
+        "spread_line": str or None, "files": {name: path}, "seconds": s, "num_frames": T,
+        "image_size": (W, H)}``; ``spread`` is `seed_spread`'s dict plus this world's
+        ``"rank"`` and ``"of"``, and is also written to ``metrics.json``.
+
+    Raises:
+        ValueError: for a negative ``spread``.
     """
+    if int(spread) != spread or spread < 0:
+        raise ValueError(f"run_demo: spread must be an integer >= 0, got {spread!r}")
     from mhekf_jax.core.filter import track
     from mhekf_jax.core.params import Params
     from mhekf_jax.data.synthetic import make_scenario
@@ -299,7 +424,6 @@ def run_demo(
 
     start = time.perf_counter()
     say = log or (lambda _msg: None)
-    progress = progress or _progress_noop
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dets, gt, world = make_scenario(
@@ -345,13 +469,14 @@ def run_demo(
     with (
         VideoWriter(out / "scene.mp4", fps=dets.fps, size=size) as scene_w,
         VideoWriter(out / "overlay.mp4", fps=dets.fps, size=(2 * size[0], size[1])) as ov_w,
+        Bar(t_len, "rendering", unit="frames", progress=progress) as bar,
     ):
         for t, frame in enumerate(scene):
             scene_w.write(frame)
             ov_w.write(
                 render_frame(frame, t, dets, out_track, gt=gt, side_by_side=True, raw_top=raw_top)
             )
-            progress(t + 1, t_len)
+            bar.update()
     files["overlay"] = out / "overlay.mp4"
     files["scene"] = out / "scene.mp4"
     files["trajectory"] = plot_trajectory(
@@ -367,13 +492,31 @@ def run_demo(
         "mhekf": metrics.evaluate(out_track.map_box, gt, tracking=out_track.tracking),
     }
     scores = {k: {m: float(v) for m, v in d.items()} for k, d in scores.items()}
+    spread_info = line = None
+    if spread:
+        say(f"scoring the worlds of seeds 0-{spread - 1} at these settings, for the spread")
+        spread_info = seed_spread(
+            scenario,
+            range(spread),
+            capacity=capacity,
+            num_frames=t_len,
+            image_size=size,
+            params=params,
+            known={seed: scores["mhekf"]["auc"]},
+        )
+        rank, of = _rank(scores["mhekf"]["auc"], seed, spread_info)
+        spread_info.update(rank=rank, of=of)
+        line = spread_line(scores["mhekf"]["auc"], seed, spread_info)
     seconds = time.perf_counter() - start
     files["metrics"] = atomic_write_text(
         out / "metrics.json",
-        json.dumps({"num_frames": t_len, "seed": seed, **scores}, indent=2) + "\n",
+        json.dumps({"num_frames": t_len, "seed": seed, **scores, "spread": spread_info}, indent=2)
+        + "\n",
     )
     return {
         "metrics": scores,
+        "spread": spread_info,
+        "spread_line": line,
         "files": files,
         "seconds": seconds,
         "num_frames": t_len,

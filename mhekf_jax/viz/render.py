@@ -38,10 +38,12 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
+
+from mhekf_jax.progress import Bar
 
 __all__ = [
     "COLORS",
@@ -464,7 +466,7 @@ def render_video(
     trail: int = TRAIL,
     num_frames: int | None = None,
     scale: float | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: bool | None = None,
 ) -> int:
     """Stream ``frames`` into an overlay mp4 at ``out_path`` (written atomically).
 
@@ -480,7 +482,8 @@ def render_video(
         num_frames: stop after this many frames (default: all that ``frames`` yields).
         scale: resize the frames (and everything drawn) by this factor before drawing, so
             that small videos get legible labels; see `auto_scale`. None or 1: as they are.
-        progress: called as ``progress(done, total)`` after each frame.
+        progress: progress on stderr (`mhekf_jax.progress.Bar`): None, a bar only on a
+            terminal; True, also a summary line elsewhere; False, nothing.
 
     Returns:
         The number of frames written.
@@ -517,6 +520,7 @@ def _write_video(frames, draw, out_path, fps, num_frames, scale, total, progress
 
     count = 0
     writer = None
+    bar = Bar(total, "rendering", unit="frames", progress=progress)
     try:
         for frame in frames:
             if num_frames is not None and count >= num_frames:
@@ -529,12 +533,13 @@ def _write_video(frames, draw, out_path, fps, num_frames, scale, total, progress
                 writer.__enter__()
             writer.write(img)
             count += 1
-            if progress is not None:
-                progress(count, total)
+            bar.update()
     except BaseException as e:
+        bar.close(failed=True)
         if writer is not None:
             writer.__exit__(type(e), e, e.__traceback__)
         raise
+    bar.close(failed=writer is None)
     if writer is None:
         raise ValueError(f"no frames to render into {out_path}")
     writer.__exit__(None, None, None)
@@ -602,10 +607,10 @@ def render_objects_video(
     trail: int = TRAIL,
     num_frames: int | None = None,
     scale: float | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: bool | None = None,
 ) -> int:
     """Stream ``frames`` into an mp4 of every object (`render_objects_frame`), atomically.
-    Returns the number of frames written."""
+    Returns the number of frames written; ``progress`` as for `render_video`."""
     from mhekf_jax.io.objects import ObjectRecord
 
     s = 1.0 if scale is None else float(scale)

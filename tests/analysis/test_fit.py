@@ -74,3 +74,23 @@ def test_adam_moves_against_the_gradient_and_tracking_loss_is_zero_on_truth():
     assert float(loss) == pytest.approx(0.0, abs=1e-6) and int(n) == 2
     worse, _ = tracking_loss(jnp.asarray(gt) + 5.0, jnp.asarray(gt))
     assert float(worse) > 0.1
+
+
+def test_evidence_with_the_calibrated_defaults_is_finite_and_uses_box_relative_clutter():
+    # Params.default has clutter_density = 0 and clutter_rel > 0: the evidence's clutter term
+    # must be the filter's κ_i = κ + κ_rel / (w_i h_i)², not log 0 = -inf (NaN losses before).
+    dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=6)
+    p = mk.Params.default(dets.image_size, fps=dets.fps)
+    assert float(p.clutter_density) == 0.0 and float(p.clutter_rel) > 0.0
+    res = fit(dets, p, steps=0, capacity=4, init_box=gt[0], progress=False)  # forward only
+    assert np.isfinite(res.loss).all() and np.isfinite(res.log_evidence).all()
+    out = mk.track(dets, p, capacity=4, init_box=gt[0], outputs=("tracking", "log_evidence"))
+    b, s, v = (np.asarray(a, np.float64) for a in (dets.boxes, dets.scores, dets.valid))
+    used = (v > 0) & (s >= float(p.score_threshold))
+    wh = np.maximum(b[..., 2:4], 1.0)
+    kappa = float(p.clutter_rel) / (wh[..., 0] * wh[..., 1]) ** 2
+    gamma = np.clip(s, 1e-6, 1 - 1e-6)
+    common = np.where(used, np.log(kappa) + np.log1p(-gamma), 0.0).sum(-1)
+    prior = np.concatenate([[False], np.asarray(out.tracking)[:-1]])
+    expected = np.mean(np.asarray(out.log_evidence, np.float64) + np.where(prior, common, 0.0))
+    np.testing.assert_allclose(res.log_evidence[0], expected, rtol=1e-4)

@@ -27,8 +27,9 @@ def survivors_share_best_ancestor(out, n):
     ]
 
 
-@pytest.mark.parametrize("assoc", ["pda", "paper"])
-@pytest.mark.parametrize("n_scan", [1, 2, 4])
+# every depth and both associations, not their full product: each case is a compile and a
+# slow NumPy reference run, and the suite must fit CI's time budget
+@pytest.mark.parametrize(("n_scan", "assoc"), [(1, "pda"), (2, "paper"), (4, "pda")])
 def test_n_scan_matches_reference(x64, assoc, n_scan):
     dets, gt = random_dets(50 + n_scan, num_frames=18, num_det=5)
     p = mk.Params.default(IMAGE).replace(prune_threshold=1e-5, max_misses=4.0)

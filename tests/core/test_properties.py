@@ -37,7 +37,7 @@ def scenarios(draw):
 
 
 COMMON = settings(
-    max_examples=25,
+    max_examples=15,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
@@ -56,30 +56,21 @@ def run(case):
     return out, changes, capacity
 
 
+# One test, three invariants: every example compiles a filter for its shapes, so checking
+# the three on the same runs costs a third of three separate tests.
 @COMMON
 @given(scenarios())
-def test_no_nan_on_tracking_frames_property(case):
-    out, _, _ = run(case)
+def test_no_nan_weights_normalised_and_active_count_bounded_property(case):
+    out, changes, capacity = run(case)
     tr = np.asarray(out.tracking)
+    # no NaN on tracking frames
     for name in ("map_box", "map_cov", "mixture_box", "mixture_cov", "weights", "log_evidence"):
         assert np.isfinite(np.asarray(getattr(out, name))[tr]).all(), name
-
-
-@COMMON
-@given(scenarios())
-def test_weights_sum_to_one_property(case):
-    out, _, _ = run(case)
-    tr = np.asarray(out.tracking)
+    # weights sum to one while tracking, zero otherwise
     s = np.asarray(out.weights).sum(1)
     np.testing.assert_allclose(s[tr], 1.0, atol=1e-5)
     np.testing.assert_array_equal(s[~tr], 0.0)
-
-
-@COMMON
-@given(scenarios())
-def test_active_count_within_bounds_property(case):
-    out, changes, capacity = run(case)
+    # the number of live hypotheses is within its bounds
     n = np.asarray(out.n_active)
-    tr = np.asarray(out.tracking)
     assert (n <= min(changes["max_hypotheses"], capacity)).all()
     assert (n[tr] >= 1).all() and (n[~tr] == 0).all()

@@ -4,7 +4,6 @@ streaming with checkpoints, progress bar, masks file, option errors."""
 from __future__ import annotations
 
 import doctest
-import io
 import subprocess
 import sys
 from pathlib import Path
@@ -17,7 +16,6 @@ from mhekf_jax.detect import (
     Detector,
     DetectorUnavailable,
     MaskStore,
-    ProgressBar,
     detect_frames,
     load_masks,
     logistic_score,
@@ -357,25 +355,14 @@ def test_detect_frames_masks_path_needs_a_mask_detector(tmp_path):
         )
 
 
-def test_detect_frames_draws_progress_on_stderr(capsys):
-    detect_frames(frames_of([1, 2, 3]), FakeDetector(), image_size=(64, 48), fps=30, num_frames=3)
+def test_detect_frames_with_progress_writes_one_summary_line_to_a_log(capsys):
+    kw = dict(image_size=(64, 48), fps=30, num_frames=3)
+    detect_frames(frames_of([1, 2, 3]), FakeDetector(), progress=True, **kw)
     err = capsys.readouterr().err
-    assert "detect [fake]" in err and "3/3 frames 100%" in err
-
-
-def test_progress_bar_redraws_one_line_on_a_terminal():
-    class Tty(io.StringIO):
-        def isatty(self):
-            return True
-
-    out = Tty()
-    bar = ProgressBar(None, "x", stream=out, min_interval=0)
-    for _ in range(3):
-        bar.update()
-    bar.close()
-    text = out.getvalue()
-    assert text.count("\r") == 4 and text.endswith("\n") and text.count("\n") == 1
-    assert "3 frames" in text
+    assert err.startswith("detect [fake] 3/3 frames in ") and err.count("\n") == 1
+    assert "\r" not in err
+    detect_frames(frames_of([1, 2, 3]), FakeDetector(), **kw)  # auto: no terminal, nothing
+    assert capsys.readouterr().err == ""
 
 
 # -- masks file --------------------------------------------------------------------------

@@ -85,10 +85,9 @@ def test_side_by_side_is_twice_as_wide_with_the_raw_panel_left(scene):
     [(False, None, SIZE[0]), (True, None, 2 * SIZE[0]), (True, 2, 4 * SIZE[0])],
 )
 def test_render_video_writes_a_readable_mp4_with_every_frame(
-    tmp_path, scene, side_by_side, scale, width
+    tmp_path, scene, side_by_side, scale, width, capsys
 ):
     dets, gt, out = scene
-    calls = []
     n = render_video(
         _black(),
         dets,
@@ -98,12 +97,12 @@ def test_render_video_writes_a_readable_mp4_with_every_frame(
         side_by_side=side_by_side,
         gt=gt,
         scale=scale,
-        progress=lambda d, t: calls.append((d, t)),
+        progress=True,
     )
     video = open_video(tmp_path / "o.mp4")
     assert n == T and sum(1 for _ in video) == T
     assert video.size[0] == width and video.fps == 10.0
-    assert calls[-1] == (T, T)
+    assert capsys.readouterr().err.startswith(f"rendering {T}/{T} frames in ")
 
 
 def test_render_video_stops_at_num_frames(tmp_path, scene):
