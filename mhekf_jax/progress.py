@@ -9,14 +9,15 @@ that value and on whether the stream is a terminal (its ``isatty()``):
 ``progress``                  terminal                          log file, pipe, notebook
 ============================  ================================  ==============================
 ``None`` (auto, the default)  tqdm's bar                        nothing
-``True``                      tqdm's bar                        one summary line at the end
+``True``                      tqdm's bar                        summary lines (end, each 60 s)
 ``False``                     nothing                           nothing
 ============================  ================================  ==============================
 
 The bar (tqdm's) shows done / total, percent, rate and the time left, redrawn in place at most
 every 0.1 s. Away from a terminal nothing is redrawn, so no carriage return ever reaches a log:
 with ``progress=True`` one line is written when the loop ends normally, such as
-``rendering 40/40 frames in 00:03 (12.5 frames/s)``, and nothing when it ends by an exception
+``rendering 40/40 frames in 00:03 (12.5 frames/s)`` (and one such line of the counts so far
+every minute of a long loop), and nothing more when it ends by an exception
 (the error says what happened). The ``mhekf`` commands pass ``progress=True``, or ``False``
 with ``--quiet``.
 
@@ -91,6 +92,9 @@ class Bar:
             else one summary line at the end; False: nothing. See the module docstring.
         stream: where to write (default: ``sys.stderr`` at construction).
         mininterval: least seconds between two redraws of the bar.
+        log_interval: with ``progress=True`` away from a terminal, a plain line of the counts so
+            far every ``log_interval`` seconds (so a long job in a batch log shows it is alive),
+            besides the summary line at the end.
 
     Attributes:
         mode: ``"bar"``, ``"summary"`` or ``"off"``.
@@ -108,6 +112,7 @@ class Bar:
         progress: bool | None = None,
         stream: TextIO | None = None,
         mininterval: float = 0.1,
+        log_interval: float = 60.0,
     ):
         if progress is not None and progress not in (True, False):
             raise TypeError(f"progress must be None, True or False, got {progress!r}")
@@ -118,6 +123,8 @@ class Bar:
         self.n = 0
         self._postfix = ""
         self._start = time.monotonic()
+        self._log_interval = float(log_interval)
+        self._last_line = self._start
         self._closed = False
         self._tqdm = None
         if progress is False:
@@ -152,6 +159,11 @@ class Bar:
                 self._tqdm.update(n)
             except (OSError, ValueError):  # a closed or broken stream must not stop the work
                 self._tqdm.disable = True
+        elif self.mode == "summary":
+            now = time.monotonic()
+            if now - self._last_line >= self._log_interval:
+                self._last_line = now
+                self.write(self.summary())
 
     def set_description(self, desc: str) -> None:
         """Change what the bar says is being done (a phase: ``"sweep (compiling)"``)."""

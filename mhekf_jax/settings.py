@@ -8,6 +8,9 @@ part of the jit cache key.
   is installed, else ``lax.top_k``), ``native`` or ``xla``.
 - ``MHEKF_TRACEBACK``: the ``mhekf`` command prints full tracebacks (``1``) instead of
   one-line errors.
+- ``MHEKF_MEMORY_CHECK``: ``0`` turns off the memory check of `mhekf_jax.core.memory`
+  (``track``, ``track_objects``, ``track_many`` and ``sweep`` then never refuse, for an
+  estimate that is too cautious on some backend); on by default.
 """
 
 from __future__ import annotations
@@ -16,3 +19,4 @@ import os
 
 TOPK: str = os.environ.get("MHEKF_TOPK", "auto").strip().lower() or "auto"
 TRACEBACK: bool = os.environ.get("MHEKF_TRACEBACK", "").strip() not in ("", "0")
+MEMORY_CHECK: bool = os.environ.get("MHEKF_MEMORY_CHECK", "1").strip() not in ("0", "off", "no")

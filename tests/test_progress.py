@@ -58,6 +58,21 @@ def test_away_from_a_terminal_nothing_redraws_and_at_most_one_line(progress):
         assert text.startswith("work 3/3 frames in 00:00 (") and text.endswith(", loss=0.5\n")
 
 
+def test_a_long_loop_in_a_log_writes_a_plain_line_of_the_counts_every_log_interval():
+    out = io.StringIO()
+    with Bar(3, "detect", unit="frames", progress=True, stream=out, log_interval=0) as bar:
+        for _ in range(3):
+            bar.update()
+    lines = out.getvalue().splitlines()
+    assert "\r" not in out.getvalue()
+    assert [ln.split(" in ")[0] for ln in lines] == [
+        "detect 1/3 frames",
+        "detect 2/3 frames",
+        "detect 3/3 frames",
+        "detect 3/3 frames",  # the summary at the end
+    ]
+
+
 def test_progress_false_writes_nothing_even_on_a_terminal():
     out = Tty()
     with Bar(3, "work", progress=False, stream=out) as bar:

@@ -7,14 +7,21 @@ truth, by Adam (written out below, optax-style ``init``/``update``) on θ = log(
 tuned value stays positive:
 
     loss(θ) = − w_ev · Σ_s Σ_t E_t,s / Σ_s T_s  +  w_gt · mean_s ℓ_s,
-    E_t     = Z_t + Σ_(used i) [log κ + log(1 − γ_i)]   (frames that follow a tracking frame),
+    E_t     = Z_t + Σ_(used i) [log κ_i + log(1 − γ_i)]   (frames that follow a tracking frame),
     ℓ_s     = mean over frames with ground truth of  ρ(‖c_t − c*_t‖ / d*_t) + 1 − IoU(b_t, b*_t),
     ρ(x)    = √(x² + ε²) − ε  (ε = 0.01, a smooth |x|).
 
 E_t is the complete log-likelihood of frame t's used detections in the "pda" model (SPEC §3):
-Z_t divides out the factor Π_j (1 − γ_j) κ common to all children. That factor does not depend
-on the noise standard deviations (so it changes no gradient of theirs); it makes the reported
-evidence comparable with other models. Birth and ``init_box`` frames contribute 0. The clutter
+Z_t divides out the factor Π_j (1 − γ_j) κ_j common to all children, with the filter's own
+clutter density κ_i = κ + κ_rel / (w_i h_i)² at detection i (absolute plus box-relative, as in
+`mhekf_jax.core.filter`; the calibrated defaults have κ = 0). That factor does not depend on
+the noise standard deviations (so it changes no gradient of theirs); it makes the reported
+evidence comparable with other models. With context objects (``context`` > 0, the default) the
+filter normalises the target's children against log κ_i − λ_i0, λ_i0 the context objects'
+message for detection i (docs/DESIGN.md "Other instances"), which depends on the parameters
+too; E_t adds back log κ_i only, so it is then the evidence of the target given the context
+messages, not the joint evidence of all objects; ``context=0`` gives SPEC §3's exact E_t.
+Birth and ``init_box`` frames contribute 0. The clutter
 density κ itself cannot be fitted by the evidence: it is the normaliser of the clutter
 distribution (1/V of the box space, SPEC §3), the evidence is unbounded in it (Z_t alone grows
 as κ → 0, E_t as κ → ∞), and `fit` refuses it unless the evidence weight is 0.
@@ -45,6 +52,7 @@ import numpy as np
 
 from mhekf_jax.analysis.multi import pad_arrays
 from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.models import get_model
 from mhekf_jax.core.params import Params
 from mhekf_jax.eval.metrics import iou
@@ -165,6 +173,7 @@ def _objective(
     assoc,
     model,
     n_scan,
+    context,
     has_init,
     has_gt,
     use_map,
@@ -183,6 +192,7 @@ def _objective(
             model=model,
             outputs=_OUTPUTS,
             n_scan=n_scan,
+            context=context,
             init_box=box if has_init else None,
         )
         used = v & (s >= params.score_threshold)
@@ -215,6 +225,7 @@ _STATIC = (
     "assoc",
     "model",
     "n_scan",
+    "context",
     "has_init",
     "has_gt",
     "use_map",
@@ -288,6 +299,7 @@ def fit(
     fields: Sequence[str] | None = None,
     model=None,
     n_scan: int = 0,
+    context: int | None = None,
     evidence_weight: float | None = None,
     gt_weight: float = 1.0,
     box: str = "mixture",
@@ -306,6 +318,9 @@ def fit(
         assoc: "pda" or "paper" branching (static, as for `mhekf_jax.track`).
         model: the model or its name (static, as for `mhekf_jax.track`).
         n_scan: N-scan pruning depth (static, as for `mhekf_jax.track`).
+        context: context objects K (static, as for `mhekf_jax.track`; None: its default).
+            With K > 0 the evidence is that of the target given the context objects'
+            messages (see the module docstring); K = 0 gives SPEC §3's exact evidence.
         init_box: the init box (cx, cy, w, h), or one per sequence, or None.
         gt: ground truth [T, 4] (NaN where absent), or one per sequence; adds the tracking
             loss (see the module docstring).
@@ -406,6 +421,7 @@ def fit(
         assoc=assoc,
         model=get_model(model),
         n_scan=int(n_scan),
+        context=DEFAULT_CONTEXT if context is None else int(context),
         has_init=inits is not None,
         has_gt=gts is not None,
         use_map=box == "map",

@@ -341,9 +341,19 @@ def track_many(
     if not isinstance(stacked, MultiDetections):
         raise TypeError(f"stacked must be a MultiDetections, got {type(stacked).__name__}")
     params, params_axis, has_init, boxes0 = query_inputs(stacked, params, init_boxes)
+    from mhekf_jax.core import memory
     from mhekf_jax.core.filter import DEFAULT_CONTEXT, _check_outputs
     from mhekf_jax.core.models import get_model
 
+    context = DEFAULT_CONTEXT if context is None else int(context)
+    outputs = _check_outputs(outputs)
+    if not memory.is_traced(stacked.boxes, stacked.scores, params, boxes0):
+        q, t, m = stacked.boxes.shape[:3]
+        one = memory.track_memory(
+            t, m, capacity=int(capacity), context=context, outputs=outputs, has_init=has_init,
+            model=get_model(model), n_scan=int(n_scan), dtype=jnp.result_type(params.dt),
+        )  # fmt: skip
+        memory.check_memory(memory.scaled(one, q, "track_many", f"{q} queries"))
     return _track_many(
         jnp.asarray(stacked.boxes),
         jnp.asarray(stacked.scores),
@@ -354,11 +364,11 @@ def track_many(
         capacity=int(capacity),
         assoc=assoc,
         model=get_model(model),
-        outputs=_check_outputs(outputs),
+        outputs=outputs,
         n_scan=int(n_scan),
         params_axis=params_axis,
         has_init=has_init,
-        context=DEFAULT_CONTEXT if context is None else int(context),
+        context=context,
     )
 
 

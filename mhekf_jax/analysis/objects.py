@@ -293,6 +293,13 @@ def _track_objects_many(
     if has_init and objects < 2:
         raise ValueError("with init_box, objects must be >= 2")
     config = _objects_config(objects, capacity, has_init, assoc, model, topk)
+    if not memory.is_traced(stacked.boxes, stacked.scores, params, boxes0):
+        q, t, m = stacked.boxes.shape[:3]
+        one_query = memory.objects_memory(
+            t, m, objects=objects, capacity=capacity, has_init=has_init, model=config.model,
+            dtype=boxes0.dtype,
+        )  # fmt: skip
+        memory.check_memory(memory.scaled(one_query, q, "track_objects", f"{q} queries"))
     confirm = jnp.asarray(confirm, boxes0.dtype)
 
     def one(b, s, v, p, box0):

@@ -54,6 +54,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from mhekf_jax import settings
 from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
@@ -461,6 +462,30 @@ def _to_host(x: jax.Array) -> np.ndarray:
     return np.asarray(multihost_utils.process_allgather(x, tiled=True))
 
 
+def _check_memory(need, devices) -> None:
+    """`memory.check_memory` of one chunk per device, the same decision on every process.
+
+    Each process asks one of its own devices (another process's device cannot be asked); with
+    several processes the smallest free memory of all is used, gathered with
+    ``process_allgather``, so that no process raises while the others go on into the
+    collectives of the sweep and wait for it.
+    """
+    if need.total < memory._ALWAYS_FITS or not settings.MEMORY_CHECK:  # same on every process
+        return
+    mine = [d for d in devices if d.process_index == jax.process_index()]
+    free = memory.available_memory(mine[0] if mine else None)
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        every = np.asarray(
+            multihost_utils.process_allgather(np.int64(-1 if free is None else free))
+        )
+        known = every[every >= 0]
+        free = int(known.min()) if known.size else None
+    if free is not None:
+        memory.check_memory(need, available=free)
+
+
 def sweep(
     dets,
     gt=None,
@@ -527,7 +552,7 @@ def sweep(
         emb_dim=arrays[6].shape[-1] if len(arrays) > 6 else None,
         dtype=jnp.result_type(params.dt),
     )  # fmt: skip
-    memory.check_memory(need, devices[0])  # per device, before anything is allocated
+    _check_memory(need, devices)  # per device, before anything is allocated
 
     mesh = Mesh(np.array(devices), ("settings",))
     by_setting = NamedSharding(mesh, P("settings"))

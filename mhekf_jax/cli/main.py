@@ -109,6 +109,13 @@ def main(argv: list[str] | None = None) -> int:
     except CLIError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return e.code
+    except MemoryError as e:  # refused before allocating (InsufficientMemoryError): bad input
+        knob = getattr(e, "knob", None)
+        if knob is None:  # a real out-of-memory failure: a runtime error, as below
+            print(f"{prog}: error: MemoryError: {one_line(e)}", file=sys.stderr)
+            return 1
+        print(f"{prog}: error: {e.message(_flag(knob))}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
@@ -119,6 +126,12 @@ def main(argv: list[str] | None = None) -> int:
             traceback.print_exc()
         print(f"{prog}: error: {type(e).__name__}: {one_line(e)}", file=sys.stderr)
         return 1
+
+
+def _flag(knob: str) -> str:
+    """The command-line flag of a library knob (``"chunk_size"`` -> ``"--chunk-size"``)."""
+    name = knob.split(" (")[0]
+    return "--" + name.replace("_", "-")
 
 
 if __name__ == "__main__":  # pragma: no cover

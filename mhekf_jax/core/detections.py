@@ -129,6 +129,11 @@ def validate_embeddings(embeddings, valid: np.ndarray) -> np.ndarray:
     return np.where(valid[..., None], e, 0.0)
 
 
+MAX_FILE_FRAMES = 10**7
+"""The largest frame number a file may name (about 93 h at 30 fps): a larger one is a typo, and
+the readers refuse it instead of allocating that many frames (io, data.groundtruth)."""
+
+
 @jax.tree_util.register_pytree_node_class
 @dataclasses.dataclass(frozen=True, eq=False)
 class Detections:

@@ -48,6 +48,7 @@ import os
 import jax
 import numpy as np
 
+from mhekf_jax import settings
 from mhekf_jax.core.models import get_model
 from mhekf_jax.core.types import Track
 
@@ -59,6 +60,7 @@ __all__ = [
     "format_bytes",
     "is_traced",
     "objects_memory",
+    "scaled",
     "sweep_memory",
     "track_memory",
 ]
@@ -247,6 +249,25 @@ def track_memory(
         temp,
         _sizes(t, m, h, k, b),
         "capacity (or keep fewer outputs=...)" if outputs is None else "capacity",
+    )
+
+
+def scaled(estimate: MemoryEstimate, n: int, what: str, label: str) -> MemoryEstimate:
+    """``n`` independent copies of a computation in one call (a vmapped batch of queries).
+
+    Example:
+        >>> one = track_memory(100, 10, capacity=64, context=16)
+        >>> scaled(one, 3, "track_many", "3 queries").outputs == 3 * one.outputs
+        True
+    """
+    n = int(n)
+    return dataclasses.replace(
+        estimate,
+        what=what,
+        inputs=n * estimate.inputs,
+        outputs=n * estimate.outputs,
+        temp=n * estimate.temp,
+        sizes=f"{label} x {estimate.sizes}",
     )
 
 
@@ -469,8 +490,8 @@ def check_memory(estimate: MemoryEstimate, device=None, *, available: int | None
         ...
         mhekf_jax.core.memory.InsufficientMemoryError: track needs ~1.84 TB (capacity 100000000 x 1500 frames x 12 detections, context 16, float32) but 20.1 GB is available: lower capacity (or keep fewer outputs=...)
     """  # noqa: E501
-    if available is None and estimate.total < _ALWAYS_FITS:
-        return
+    if available is None and (estimate.total < _ALWAYS_FITS or not settings.MEMORY_CHECK):
+        return  # small, or checks turned off (MHEKF_MEMORY_CHECK=0, read once: settings)
     free = available_memory(device) if available is None else available
     if free is not None and estimate.total > free:
         raise InsufficientMemoryError(estimate, free)

@@ -44,11 +44,13 @@ from pathlib import Path
 
 import numpy as np
 
+from mhekf_jax.core.detections import MAX_FILE_FRAMES
+
 __all__ = ["load_groundtruth", "mot_track_lengths", "GT_FORMATS"]
 
 GT_FORMATS = ("otb", "mot", "davis")
 """The ground-truth formats `load_groundtruth` reads."""
-_MAX_FRAMES = 10_000_000
+_MAX_FRAMES = MAX_FILE_FRAMES  # one bound for every reader (core/detections.py)
 _SPLIT = re.compile(r"[,\s]+")
 
 

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from mhekf_jax.core.detections import Detections, convert_boxes
+from mhekf_jax.core.detections import MAX_FILE_FRAMES, Detections, convert_boxes
 from mhekf_jax.io.atomic import atomic_open, atomic_write_text
 
 FORMATS = ("npz", "mot", "coco")
@@ -64,7 +64,7 @@ SCORE_TRANSFORMS = ("clip", "minmax", "sigmoid")
 """The named maps of raw detector scores to [0, 1] (`transform_scores`)."""
 FORMAT_VERSION = 1  # of the npz and coco files `save_detections` writes
 _COCO_TAG = "mhekf_jax.detections"
-_MAX_FRAMES = 10**7  # largest frame index inferred from a file without num_frames
+_MAX_FRAMES = MAX_FILE_FRAMES  # one bound for every reader (core/detections.py)
 _MAX_SLOTS = 10**5  # largest max_detections a COCO header may ask for
 _NPZ_KEYS = ("boxes", "scores", "valid", "image_size", "fps", "query", "detector")
 

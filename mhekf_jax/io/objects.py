@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mhekf_jax.core.detections import MAX_FILE_FRAMES
 from mhekf_jax.io.tracks import _fmt, _jsonable, _nums, _short, _xywh
 
 __all__ = [
@@ -58,7 +59,7 @@ __all__ = [
 ]
 
 OBJECT_FORMATS = ("mot", "json")
-_MAX_FRAMES = 10**7  # a larger frame number is a typo, not a sequence to allocate
+_MAX_FRAMES = MAX_FILE_FRAMES  # one bound for every reader (core/detections.py)
 
 
 def _format(path: str | os.PathLike, format: str | None) -> str:

@@ -61,12 +61,14 @@ from typing import Any
 
 import numpy as np
 
+from mhekf_jax.core.detections import MAX_FILE_FRAMES
+
 __all__ = ["TRACK_FORMATS", "TrackRecord", "load_track", "save_track", "track_format"]
 
 TRACK_FORMATS = {".json": "json", ".txt": "mot", ".csv": "csv"}
 """Extension -> format of track files."""
 
-_MAX_FRAMES = 10**6  # a larger MOT frame number (9 h at 30 fps) is a typo: nothing is allocated
+_MAX_FRAMES = MAX_FILE_FRAMES  # one bound for every reader (core/detections.py)
 _MAX_CAPACITY = 10**5  # hypothesis tables are padded to a file's capacity up to this
 _MAX_COUNT = 2**62  # n_active is stored as int64
 

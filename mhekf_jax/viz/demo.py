@@ -413,6 +413,7 @@ def run_demo(
     """
     if int(spread) != spread or spread < 0:
         raise ValueError(f"run_demo: spread must be an integer >= 0, got {spread!r}")
+    spread = int(spread)  # 3.0 is 3
     from mhekf_jax.core.filter import track
     from mhekf_jax.core.params import Params
     from mhekf_jax.data.synthetic import make_scenario

@@ -57,8 +57,22 @@ for k in range(int(data["num"])):
     )
     cases.append((dets, data[f"gt{k}"], data[f"init{k}"]))
 res = sweep(cases, grid=spec["grid"], **spec["args"])
+
+# the memory check decides the same on every process: process 1 has little room, so both refuse
+from mhekf_jax.analysis import sweep as sweep_lib
+from mhekf_jax.core import memory
+
+memory._ALWAYS_FITS = 0
+memory.available_memory = lambda device=None: 10**12 if pid == 0 else 1000
+need = memory.sweep_memory(40, 12, settings=2, sequences=2, capacity=4, context=0)
+try:
+    sweep_lib._check_memory(need, jax.devices())
+    refused = False
+except memory.InsufficientMemoryError:
+    refused = True
 np.savez(
     out,
+    refused=refused,
     process_count=jax.process_count(),
     local_devices=jax.local_device_count(),
     num_devices=res.timing["num_devices"],
@@ -164,6 +178,7 @@ def test_two_processes_sweep_gives_every_process_the_one_process_result(tmp_path
         got = np.load(out)
         # a real cluster: 2 processes, 2 devices each, the settings sharded over all 4
         assert (int(got["process_count"]), int(got["local_devices"])) == (2, 2), i
+        assert bool(got["refused"]), f"process {i} did not refuse where process 1 has no room"
         assert int(got["num_devices"]) == 4, i
         assert json.loads(str(got["settings"])) == single.settings, i
         for m in METRICS:

@@ -160,6 +160,28 @@ def test_track_objects_and_sweep_refuse_before_compiling(small, no_compile):
         mk.sweep(dets, gt, {"gate": [1.0] * 4}, capacity=10**8, chunk_size=4, init_box=gt[0])
 
 
+def test_many_queries_are_checked_for_all_queries_before_compiling(small, monkeypatch):
+    from mhekf_jax.analysis import multi
+
+    def reached(*args, **kwargs):
+        raise AssertionError("the computation was reached: nothing should be compiled")
+
+    monkeypatch.setattr(multi, "_track_many", reached)
+    monkeypatch.setattr(objects_lib, "_objects_arrays", reached)
+    dets, _ = small
+    stacked = mk.stack_detections([dets, dets, dets])
+    one = memory.track_memory(dets.num_frames, dets.max_detections, capacity=10**9)
+    with pytest.raises(memory.InsufficientMemoryError, match=r"^track_many needs .*3 queries x "):
+        mk.track_many(stacked, capacity=10**9)
+    # three queries need three times one query's memory, refused when only one would fit
+    monkeypatch.setattr(memory, "available_memory", lambda device=None: 2 * one.total)
+    with pytest.raises(memory.InsufficientMemoryError) as info:
+        mk.track_many(stacked, capacity=10**9)
+    assert info.value.needed == 3 * one.total
+    with pytest.raises(memory.InsufficientMemoryError, match=r"^track_objects .*3 queries x "):
+        mk.track_objects(stacked, objects=10**9)
+
+
 def test_track_is_not_checked_under_a_callers_jit(small, monkeypatch):
     dets, _ = small
     monkeypatch.setattr(memory, "_ALWAYS_FITS", 0)
@@ -208,6 +230,15 @@ def test_cli_track_with_a_huge_capacity_exits_2_with_one_line(
     )
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert rc == 2 and "track_objects needs ~" in err and "lower --objects" in err
+    # any other command whose library call is refused: exit 2 and the flag (cli.main's handler)
+    demo_out = tmp_path / "demo"
+    rc = cli.main(
+        ["demo", "-o", str(demo_out), "--frames", "5", "--size", "160x120"]
+        + ["--spread", "0", "--capacity", "100000000", "--quiet"]
+    )
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert rc == 2 and "track needs ~" in err and err.endswith("lower --capacity"), err
+    assert not (demo_out / "track.json").exists()
 
 
 def test_a_cgroup_limit_lowers_what_is_available_and_page_cache_counts_as_free(tmp_path):
@@ -242,3 +273,12 @@ def test_cli_sweep_with_a_huge_capacity_exits_2_naming_the_chunk_size(
     assert rc == 2, err
     assert err.startswith("mhekf sweep: error: sweep needs ~") and "lower --chunk-size" in err
     assert not list((tmp_path / "out").glob("*"))
+
+
+def test_memory_check_env_switch_off_lets_the_call_through(small, no_compile, monkeypatch):
+    from mhekf_jax import settings
+
+    dets, _ = small
+    monkeypatch.setattr(settings, "MEMORY_CHECK", False)  # as MHEKF_MEMORY_CHECK=0 at import
+    with pytest.raises(AssertionError, match="the computation was reached"):
+        mk.track(dets, capacity=10**10)  # not refused: it goes on to the (patched) computation
