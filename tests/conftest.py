@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import os
 
 import jax
 import numpy as np
@@ -29,6 +30,19 @@ def _release_compiled_programs():
 
     sweep._EXECUTABLES.clear()
     gc.collect()
+
+
+@pytest.fixture
+def cli_env():
+    """In-process `mhekf_jax.cli.main` sets PJRT_NPROC and XLA_FLAGS for some commands
+    (`mhekf_jax.cli.process`): put them back after the test."""
+    saved = {k: os.environ.get(k) for k in ("PJRT_NPROC", "XLA_FLAGS")}
+    yield
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
 
 
 @pytest.fixture

@@ -55,6 +55,7 @@ from mhekf_jax.core.filter import (
     make_config,
 )
 from mhekf_jax.core.params import Params
+from mhekf_jax.core.types import OBJECT_FIELDS
 
 __all__ = [
     "DEFAULT_CONFIRM",
@@ -76,16 +77,7 @@ DEFAULT_OBJECTS = 32  # object columns K of `track_objects`
 DEFAULT_CONFIRM = 0.5  # existence at which an object is confirmed (reported)
 """The existence at which an object is confirmed (and then reported)."""
 
-_OUTPUTS = (
-    "map_box",
-    "tracking",
-    "parent",
-    "det_index",
-    "context_box",
-    "context_exist",
-    "context_age",
-    "context_det",
-)
+_OUTPUTS = OBJECT_FIELDS  # what the scan keeps (core/types.py)
 
 
 class Objects(NamedTuple):

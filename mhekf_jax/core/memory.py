@@ -50,7 +50,7 @@ import numpy as np
 
 from mhekf_jax import settings
 from mhekf_jax.core.models import get_model
-from mhekf_jax.core.types import Track
+from mhekf_jax.core.types import OBJECT_FIELDS, Track
 
 __all__ = [
     "InsufficientMemoryError",
@@ -271,18 +271,6 @@ def scaled(estimate: MemoryEstimate, n: int, what: str, label: str) -> MemoryEst
     )
 
 
-_OBJECT_OUTPUTS = (  # what `track_objects` keeps of the scan (analysis/objects.py)
-    "map_box",
-    "tracking",
-    "parent",
-    "det_index",
-    "context_box",
-    "context_exist",
-    "context_age",
-    "context_det",
-)
-
-
 def objects_memory(
     num_frames: int,
     max_detections: int,
@@ -309,7 +297,7 @@ def objects_memory(
     t, m, k = int(num_frames), int(max_detections), int(objects)
     h, ctx = (int(capacity), k - 1) if has_init else (1, k)
     inner = track_memory(
-        t, m, capacity=h, context=ctx, outputs=_OBJECT_OUTPUTS, has_init=has_init,
+        t, m, capacity=h, context=ctx, outputs=OBJECT_FIELDS, has_init=has_init,
         model=model, emb_dim=emb_dim, dtype=dtype,
     )  # fmt: skip
     outputs_b = t * k * (5 * b + 10)

@@ -86,3 +86,17 @@ class Track(NamedTuple):
     context_exist: Float[Array, "T K"] | None = None
     context_age: Int[Array, "T K"] | None = None
     context_det: Int[Array, "T K"] | None = None
+
+
+OBJECT_FIELDS = (
+    "map_box",
+    "tracking",
+    "parent",
+    "det_index",
+    "context_box",
+    "context_exist",
+    "context_age",
+    "context_det",
+)
+"""The `Track` fields `mhekf_jax.track_objects` keeps of the filter's scan (its ``outputs=``);
+`mhekf_jax.core.memory.objects_memory` sizes the same fields."""

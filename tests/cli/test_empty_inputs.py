@@ -8,7 +8,6 @@ here), a NaN summary or a traceback.
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
@@ -64,16 +63,7 @@ def files(tmp_path_factory):
     return d
 
 
-@pytest.fixture(autouse=True)
-def _process_settings():
-    """In-process `main` sets PJRT_NPROC and XLA_FLAGS (`cli.process`): put them back."""
-    saved = {k: os.environ.get(k) for k in ("PJRT_NPROC", "XLA_FLAGS")}
-    yield
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+pytestmark = pytest.mark.usefixtures("cli_env")  # tests/conftest.py
 
 
 def run(argv, capsys):

@@ -200,6 +200,7 @@ def test_fit_objective_gradient(x64):
         assoc="pda",
         model=models.constant_velocity(),
         n_scan=0,
+        context=fit_mod.DEFAULT_CONTEXT,
         has_init=True,
         has_gt=True,
         use_map=False,

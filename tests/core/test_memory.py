@@ -7,8 +7,6 @@ refuse a call that does not fit before they compile or allocate anything.
 
 from __future__ import annotations
 
-import os
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -195,18 +193,6 @@ def test_track_is_not_checked_under_a_callers_jit(small, monkeypatch):
         return mk.track(d, capacity=4, context=0, outputs=("tracking",)).tracking
 
     assert traced(jnp.asarray(dets.boxes)).shape == (dets.num_frames,)
-
-
-@pytest.fixture
-def cli_env():
-    """`cli.main` sets PJRT_NPROC and XLA_FLAGS for ``track`` (`cli.process`): put them back."""
-    saved = {k: os.environ.get(k) for k in ("PJRT_NPROC", "XLA_FLAGS")}
-    yield
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
 
 
 def test_cli_track_with_a_huge_capacity_exits_2_with_one_line(
