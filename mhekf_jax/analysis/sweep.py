@@ -54,7 +54,6 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from mhekf_jax import settings
 from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
@@ -470,7 +469,7 @@ def _check_memory(need, devices) -> None:
     ``process_allgather``, so that no process raises while the others go on into the
     collectives of the sweep and wait for it.
     """
-    if need.total < memory._ALWAYS_FITS or not settings.MEMORY_CHECK:  # same on every process
+    if not memory.worth_checking(need):  # the same on every process: no collective needed
         return
     mine = [d for d in devices if d.process_index == jax.process_index()]
     free = memory.available_memory(mine[0] if mine else None)
@@ -546,18 +545,18 @@ def sweep(
     chunk = min(int(chunk_size), n)
     chunk = nd * math.ceil(chunk / nd)
     n_chunks = math.ceil(n / chunk)
+    dtype = jnp.result_type(params.dt)
     need = memory.sweep_memory(
         arrays[0].shape[1], arrays[0].shape[2], settings=chunk // nd, sequences=len(cases),
         capacity=capacity, context=context, has_init=has_init, model=model,
         emb_dim=arrays[6].shape[-1] if len(arrays) > 6 else None,
-        dtype=jnp.result_type(params.dt),
+        dtype=dtype,
     )  # fmt: skip
     _check_memory(need, devices)  # per device, before anything is allocated
 
     mesh = Mesh(np.array(devices), ("settings",))
     by_setting = NamedSharding(mesh, P("settings"))
     replicated = NamedSharding(mesh, P())
-    dtype = jnp.result_type(params.dt)
     host_params = {k: np.asarray(v) for k, v in params._asdict().items()}
     pad = n_chunks * chunk - n  # repeat the last setting: same shapes, same executable
     host_params = {k: np.concatenate([v, np.repeat(v[-1:], pad)]) for k, v in host_params.items()}

@@ -109,23 +109,29 @@ def main(argv: list[str] | None = None) -> int:
     except CLIError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return e.code
-    except MemoryError as e:  # refused before allocating (InsufficientMemoryError): bad input
-        knob = getattr(e, "knob", None)
-        if knob is None:  # a real out-of-memory failure: a runtime error, as below
-            print(f"{prog}: error: MemoryError: {one_line(e)}", file=sys.stderr)
-            return 1
-        print(f"{prog}: error: {e.message(_flag(knob))}", file=sys.stderr)
+    except MemoryError as e:
+        from mhekf_jax.core.memory import InsufficientMemoryError
+
+        if not isinstance(e, InsufficientMemoryError):  # a real out-of-memory failure
+            return _runtime_failure(prog, e)
+        # refused before allocating: the sizes asked for are too big, bad input
+        print(f"{prog}: error: {e.message(_flag(e.knob))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `mhekf eval ... | head -1`
         return 0
-    except Exception as e:  # a runtime failure: one line, traceback only on request
-        if settings.TRACEBACK:
-            traceback.print_exc()
-        print(f"{prog}: error: {type(e).__name__}: {one_line(e)}", file=sys.stderr)
-        return 1
+    except Exception as e:
+        return _runtime_failure(prog, e)
+
+
+def _runtime_failure(prog: str, e: BaseException) -> int:
+    """A runtime failure: one line (a traceback only on request), exit status 1."""
+    if settings.TRACEBACK:
+        traceback.print_exception(e)
+    print(f"{prog}: error: {type(e).__name__}: {one_line(e)}", file=sys.stderr)
+    return 1
 
 
 def _flag(knob: str) -> str:

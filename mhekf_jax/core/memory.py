@@ -63,6 +63,7 @@ __all__ = [
     "scaled",
     "sweep_memory",
     "track_memory",
+    "worth_checking",
 ]
 
 _OVERHEAD = 8 * 1024  # small buffers, the parameters, XLA's bookkeeping
@@ -478,11 +479,18 @@ def check_memory(estimate: MemoryEstimate, device=None, *, available: int | None
         ...
         mhekf_jax.core.memory.InsufficientMemoryError: track needs ~1.84 TB (capacity 100000000 x 1500 frames x 12 detections, context 16, float32) but 20.1 GB is available: lower capacity (or keep fewer outputs=...)
     """  # noqa: E501
-    if available is None and (estimate.total < _ALWAYS_FITS or not settings.MEMORY_CHECK):
-        return  # small, or checks turned off (MHEKF_MEMORY_CHECK=0, read once: settings)
+    if available is None and not worth_checking(estimate):
+        return
     free = available_memory(device) if available is None else available
     if free is not None and estimate.total > free:
         raise InsufficientMemoryError(estimate, free)
+
+
+def worth_checking(estimate: MemoryEstimate) -> bool:
+    """Whether to ask the system for free memory at all: not for an estimate under 64 MiB, nor
+    with the checks turned off (``MHEKF_MEMORY_CHECK=0``, read once by `mhekf_jax.settings`).
+    It depends on the sizes alone, so every process of a cluster decides it the same way."""
+    return estimate.total >= _ALWAYS_FITS and settings.MEMORY_CHECK
 
 
 def is_traced(*trees) -> bool:
