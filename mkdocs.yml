@@ -24,6 +24,7 @@ nav:
       - notebooks/04_hindsight_and_tuning.ipynb
       - notebooks/05_open_vocabulary_detectors.ipynb
       - notebooks/06_every_instance.ipynb
+      - notebooks/07_motion_regimes.ipynb
   - API reference:
       - api/index.md
       - The filter: api/filter.md

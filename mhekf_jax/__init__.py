@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 
 from mhekf_jax import io, reference
 from mhekf_jax.analysis import appearance, multi
+from mhekf_jax.analysis.adapt import track_adaptive
 from mhekf_jax.analysis.fit import fit
 from mhekf_jax.analysis.multi import stack_detections, track_many
 from mhekf_jax.analysis.objects import Objects, track_objects
@@ -29,7 +30,7 @@ from mhekf_jax.analysis.smooth import smooth
 from mhekf_jax.analysis.sweep import sweep
 from mhekf_jax.core import models
 from mhekf_jax.core.detections import Detections
-from mhekf_jax.core.filter import init, make_config, run, step, track
+from mhekf_jax.core.filter import DEFAULT_REGIMES, init, make_config, run, step, track
 from mhekf_jax.core.memory import InsufficientMemoryError
 from mhekf_jax.core.params import FilterConfig, Params, grid_params
 from mhekf_jax.core.types import FilterState, Frame, Track
@@ -58,6 +59,7 @@ _LAZY_MODULES = {
 _LAZY_ATTRS = {"make_detector": "mhekf_jax.detect", "detect_frames": "mhekf_jax.detect"}
 
 __all__ = [
+    "DEFAULT_REGIMES",
     "Detections",
     "FilterConfig",
     "FilterState",
@@ -96,6 +98,7 @@ __all__ = [
     "synthetic",
     "topk_backend",
     "track",
+    "track_adaptive",
     "track_objects",
     "track_many",
     "trackio",

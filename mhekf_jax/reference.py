@@ -53,6 +53,30 @@ Conventions fixed by the project where SPEC.md is silent (all of them are implem
   i get the message λ_i0 added, the context objects take a hard (argmax) update, a JIPDA
   existence update, deletion and birth. The functions ``_context_*``, ``_association_weights``
   and ``_belief_propagation`` below cite that section's step numbers 1–8.
+- Motion regimes (``regimes`` = (m_0, …, m_{R−1}), exactly one 1.0, the nominal r*; docs/
+  DESIGN.md "Motion regimes, the frame's evidence, lost and found"): each slot carries a
+  regime (empty slots, births and the ``init_box`` slot: r*). A frame with active slots
+  branches H·R virtual parents v = k·R + r in that order (`_virtual_parents`): slot k
+  predicted with Q scaled by m_r² (any model: m_r² · Q; context objects: nominal) and
+  ℓ_v = ℓ_k + log T(r_k → r), log T(r → r) = −regime_switch·dt, log T(r → r′) =
+  log p − log(R − 1), p = −expm1(−regime_switch·dt); R = 1: log T = 0. A virtual parent
+  with ℓ_v = −∞ is left out (its children could never survive, and the flat order of the
+  others is unchanged). Child j of v has flat index v·B + j, births follow; a child's parent
+  output, misses, ancestors and template are slot k's, its regime r. ``regime_prob`` [R] is
+  the sum of the surviving slots' weights per regime (slot order; 0 on frames with no
+  track), None when R = 1.
+- The frame's evidence ``frame_log_evidence`` E_t: with K > 0, Σ_i log((1 − γ_i) κ_i) plus the Bethe
+  formula `_bethe_log_evidence` at the final messages (log z_j from a_j, b_j, also for the
+  target in the "paper" mode; pairs without an edge contribute exactly 0 and are skipped);
+  with K = 0, Σ_i log((1 − γ_i) κ_i) + Z_t (Z_t is 0 when the target had no active slot); 0 on the
+  ``init_box`` frame. Sums over used detections only.
+- Lost and found: after the outputs, the target's slots are emptied when the MAP slot has
+  misses ≥ max_misses or misses · dt > max_coast (strictly; float64). ``lost`` is True on
+  such a reset frame and on every following frame with no track, False on tracking frames
+  without a reset and before the first track.
+- Reported boxes: the w, h of ``map_box`` (the MAP box), ``mixture_box`` (the mixture of the
+  unfloored boxes) and ``context_box`` are floored at MIN_SIZE = 1 px after they are
+  computed; the covariances and the state use the unfloored boxes.
 """
 
 from __future__ import annotations
@@ -65,8 +89,8 @@ from typing import NamedTuple
 import numpy as np
 
 from mhekf_jax.core.detections import Detections
-from mhekf_jax.core.filter import DEFAULT_CONTEXT
-from mhekf_jax.core.models import Model, constant_velocity, get_model
+from mhekf_jax.core.filter import DEFAULT_CONTEXT, DEFAULT_REGIMES
+from mhekf_jax.core.models import MIN_SIZE, Model, constant_velocity, get_model
 from mhekf_jax.core.params import ASSOC_MODES, Params
 from mhekf_jax.core.types import Track
 
@@ -204,6 +228,8 @@ _EXTRA_DEFAULTS = {
     "context_birth": 0.5,  # existence r of a newborn context object
     "context_birth_threshold": 0.5,  # q_i a detection needs to start a context object
     "context_death": 0.05,  # a context object with r < this is deleted
+    "regime_switch": 0.0,  # regime switching rate per time unit: p = 1 − exp(−rate·dt)
+    "max_coast": math.inf,  # the target is lost after coasting longer than this (time units)
 }
 
 
@@ -345,16 +371,18 @@ class _JaxModel:
         return self._np(mu), self._np(P0)
 
 
-def _predict_innovate(lin, mean: np.ndarray, cov: np.ndarray):
+def _predict_innovate(lin, mean: np.ndarray, cov: np.ndarray, q_scale: float = 1.0):
     """Predict one Gaussian and innovate it once (SPEC §3 steps 1–2).
 
-    F and Q at the prior mean (SPEC §7), H and R at the predicted mean / box.
+    F and Q at the prior mean (SPEC §7), H and R at the predicted mean / box. ``q_scale`` is
+    m_r², the square of a motion regime's multiplier of the process-noise standard deviations
+    (DESIGN, issue 22): Σ̄ = F Σ Fᵀ + m_r² Q (1.0 * Q is Q bit for bit).
 
     Returns:
         (μ̄, Σ̄, `Innovation`).
     """
     f_mu, F = lin.motion(mean)
-    mean_bar, cov_bar = predict(f_mu, cov, F, lin.process_noise(mean))
+    mean_bar, cov_bar = predict(f_mu, cov, F, q_scale * lin.process_noise(mean))
     y_hat, H = lin.measure(mean_bar)
     return mean_bar, cov_bar, innovate(mean_bar, cov_bar, y_hat, H, lin.meas_noise(y_hat))
 
@@ -373,6 +401,7 @@ class _Slots(NamedTuple):
     misses: np.ndarray  # [H] int64, consecutive predict-only frames
     ancestors: np.ndarray  # [H, N] int64, slot ids 1..N frames back (−1: none)
     template: np.ndarray  # [H, D] appearance templates (D = 0 without embeddings)
+    regime: np.ndarray  # [H] int64 motion regime index (empty slots: the nominal one)
 
 
 class _Child(NamedTuple):
@@ -386,6 +415,18 @@ class _Child(NamedTuple):
     misses: int
     ancestors: tuple = ()  # its slot ids 1..N frames back, newest first (−1: none)
     template: np.ndarray | None = None  # appearance template [D] (None: no embeddings)
+    regime: int = 0  # motion regime: that of its virtual parent (births: the nominal one)
+
+
+class _VirtualParent(NamedTuple):
+    """Slot k predicted in motion regime r (DESIGN, issue 22): virtual parent v = k·R + r."""
+
+    slot: int  # k
+    regime: int  # r
+    log_weight: float  # ℓ_v = ℓ_k + log T(r_k → r)
+    mean_bar: np.ndarray  # μ̄_v = f(μ_k)
+    cov_bar: np.ndarray  # Σ̄_v = F Σ_k Fᵀ + m_r² Q_k
+    inn: Innovation  # innovated at μ̄_v
 
 
 class _Used(NamedTuple):
@@ -405,7 +446,9 @@ def _unit(x: np.ndarray) -> np.ndarray:
     return x / norm if norm > 0 else np.zeros_like(x)
 
 
-def _empty_slots(capacity: int, n: int, n_scan: int = 0, emb_dim: int = 0) -> _Slots:
+def _empty_slots(
+    capacity: int, n: int, n_scan: int = 0, emb_dim: int = 0, nominal: int = 0
+) -> _Slots:
     return _Slots(
         mean=np.zeros((capacity, n)),
         cov=np.tile(np.eye(n), (capacity, 1, 1)),
@@ -413,7 +456,72 @@ def _empty_slots(capacity: int, n: int, n_scan: int = 0, emb_dim: int = 0) -> _S
         misses=np.zeros(capacity, dtype=np.int64),
         ancestors=np.full((capacity, n_scan), -1, dtype=np.int64),
         template=np.zeros((capacity, emb_dim)),
+        regime=np.full(capacity, nominal, dtype=np.int64),
     )
+
+
+def _check_regimes(regimes) -> tuple[tuple[float, ...], int]:
+    """(the multipliers m_r as floats, the nominal index r*); ValueError unless ``regimes``
+    is a non-empty sequence of positive finite numbers with exactly one equal to 1.0."""
+    if isinstance(regimes, str | bytes) or not isinstance(regimes, Sequence) or not regimes:
+        raise ValueError(f"regimes must be a non-empty tuple of floats, got {regimes!r}")
+    values = []
+    for m in regimes:
+        if isinstance(m, bool) or not isinstance(m, int | float | np.integer | np.floating):
+            raise ValueError(f"regimes must be a tuple of floats, got {regimes!r}")
+        m = float(m)
+        if not (math.isfinite(m) and m > 0):
+            raise ValueError(f"every regime multiplier must be positive and finite: {regimes!r}")
+        values.append(m)
+    nominal = [r for r, m in enumerate(values) if m == 1.0]
+    if len(nominal) != 1:
+        raise ValueError(f"exactly one regime multiplier must be 1.0, got {regimes!r}")
+    return tuple(values), nominal[0]
+
+
+def _log_transitions(num_regimes: int, p: dict[str, float]) -> np.ndarray:
+    """log T [R, R], T[r, r′] = T(r → r′) (DESIGN, issue 22).
+
+    p = 1 − exp(−regime_switch · dt) (computed as −expm1(−regime_switch · dt));
+    log T(r → r) = −regime_switch · dt (= log(1 − p), exactly), log T(r → r′) = log p −
+    log(R − 1) for r′ ≠ r (−∞ when p = 0). R = 1: log T = 0 (no regimes, bit for bit).
+    """
+    log_t = np.zeros((num_regimes, num_regimes))
+    if num_regimes == 1:
+        return log_t
+    rate_dt = p["regime_switch"] * p["dt"]
+    switch = -math.expm1(-rate_dt)  # p
+    log_move = math.log(switch) - math.log(num_regimes - 1) if switch > 0 else -np.inf
+    for r in range(num_regimes):
+        for r2 in range(num_regimes):
+            log_t[r, r2] = -rate_dt if r2 == r else log_move
+    return log_t
+
+
+def _virtual_parents(
+    slots: _Slots, lin, regimes: tuple[float, ...], log_trans: np.ndarray
+) -> list[_VirtualParent]:
+    """The H·R virtual parents of a frame in flat order v = k·R + r (DESIGN, issue 22).
+
+    Slot k predicted in regime r: Σ̄_v = F Σ_k Fᵀ + m_r² Q_k (F, Q at the prior mean of slot
+    k, SPEC §7; H, R at μ̄_v), ℓ_v = ℓ_k + log T(r_k → r). Empty slots give none. A virtual
+    parent with ℓ_v = −∞ (p = 0, or p = 1 for r = r_k) is left out: all its children would
+    have c = −∞, which adds nothing to any logsumexp, is never the best child and is never
+    kept, and leaving it out keeps the flat order of the others. With R = 1 these are exactly
+    the active slots, predicted as without regimes.
+    """
+    parents = []
+    for k in range(len(slots.log_weight)):  # slots in order, best first
+        l_k = slots.log_weight[k]
+        if l_k == -np.inf:
+            continue  # empty slot: no virtual parent
+        for r, m in enumerate(regimes):  # then regime
+            l_v = l_k + log_trans[slots.regime[k], r]
+            if l_v == -np.inf:
+                continue
+            mean_bar, cov_bar, inn = _predict_innovate(lin, slots.mean[k], slots.cov[k], m * m)
+            parents.append(_VirtualParent(k, r, float(l_v), mean_bar, cov_bar, inn))
+    return parents
 
 
 def _logsumexp(c: Sequence[float]) -> float:
@@ -458,13 +566,18 @@ def _used_detections(boxes, scores, valid, p: dict[str, float], emb=None) -> lis
 
 def _branch(
     slots: _Slots,
+    parents: list[_VirtualParent],
     used: list[_Used],
-    lin,
     p: dict[str, float],
     assoc: str,
     lam: dict[int, float] | None = None,
 ):
-    """Children of every active parent, flattened parent-major (SPEC §3 steps 1–3, §7).
+    """Children of every virtual parent, flattened parent-major (SPEC §3 steps 1–3, §7).
+
+    ``parents``: `_virtual_parents` (steps 1–2: slot k predicted in regime r, innovated once),
+    in flat order v = k·R + r; child j of virtual parent v has flat index v·B + j. A child's
+    ``parent`` is slot k, its regime r, its miss count slot k's + 1 (or 0), its ancestors and
+    template those of slot k.
 
     ``lam`` (context objects only): detection slot -> λ_i0, the belief-propagation message
     added to the log-weight of every child updated with detection i (DESIGN "Other
@@ -473,13 +586,9 @@ def _branch(
     Returns the children (un-normalised log-weights) in flat order.
     """
     children: list[_Child] = []
-    for k in range(len(slots.log_weight)):  # parents in slot order, best first
-        l_k = slots.log_weight[k]
-        if l_k == -np.inf:
-            continue  # empty parent: no children
-        # Steps 1–2: predict (F and Q at the prior mean μ_k, SPEC §7), innovate once per
-        # parent (H and R at the predicted mean).
-        mean_bar, cov_bar, inn = _predict_innovate(lin, slots.mean[k], slots.cov[k])
+    for vp in parents:  # virtual parents in flat order
+        k, r, l_k = vp.slot, vp.regime, vp.log_weight  # l_k is ℓ_v here
+        mean_bar, cov_bar, inn = vp.mean_bar, vp.cov_bar, vp.inn
         miss = int(slots.misses[k]) + 1  # a predict-only child's miss count
         # every child of parent k descends from k one frame back, then from k's ancestors
         anc = (k, *slots.ancestors[k][:-1].tolist()) if slots.ancestors.shape[1] else ()
@@ -502,19 +611,23 @@ def _branch(
                 lw = lw + lam[det.slot]
             if d2 > p["gate"]:
                 lw = -np.inf  # gating: an updated child with d² > gate gets −∞
-            children.append(_Child(float(lw), mean_i, inn.cov, k, det.slot, 0, anc, tmpl_i))
+            children.append(_Child(float(lw), mean_i, inn.cov, k, det.slot, 0, anc, tmpl_i, r))
             if assoc == "paper":  # ... then its false-positive sibling (predict-only)
                 lw_fp = l_k + det.log_1m_gamma
-                children.append(_Child(float(lw_fp), mean_bar, cov_bar, k, -1, miss, anc, tmpl))
+                children.append(_Child(float(lw_fp), mean_bar, cov_bar, k, -1, miss, anc, tmpl, r))
         if assoc == "pda" or not used:
             # pda: always one predict-only child; paper: the "none" child, only when the
             # frame has no used detection.
-            children.append(_Child(float(l_k), mean_bar, cov_bar, k, -1, miss, anc, tmpl))
+            children.append(_Child(float(l_k), mean_bar, cov_bar, k, -1, miss, anc, tmpl, r))
     return children
 
 
 def _birth(
-    used: list[_Used], lin, n_scan: int = 0, lam: dict[int, float] | None = None
+    used: list[_Used],
+    lin,
+    n_scan: int = 0,
+    lam: dict[int, float] | None = None,
+    nominal: int = 0,
 ) -> list[_Child]:
     """Birth children, one per used detection (SPEC §3 "Birth", §7).
 
@@ -522,7 +635,7 @@ def _birth(
     objects (``lam``: detection slot -> λ_i0, DESIGN "Other instances", step 5) the birth
     child of detection i gets + λ_i0 before that normalisation:
     c̃_i = log γ_i + λ_i0 − logsumexp_i′(log γ_i′ + λ_i′0).
-    A birth has no ancestors (all −1).
+    A birth has no ancestors (all −1) and is in the nominal regime ``nominal``.
     """
     if lam is None:
         log_w = [d.log_gamma for d in used]
@@ -532,7 +645,9 @@ def _birth(
     children = []
     for det, lw in zip(used, log_w, strict=True):
         mean, cov = lin.birth(det.y)
-        children.append(_Child(lw - log_z, mean, cov, -1, det.slot, 0, (-1,) * n_scan, det.e))
+        children.append(
+            _Child(lw - log_z, mean, cov, -1, det.slot, 0, (-1,) * n_scan, det.e, nominal)
+        )
     return children
 
 
@@ -558,6 +673,7 @@ def _prune(
     n: int,
     n_scan: int = 0,
     emb_dim: int = 0,
+    nominal: int = 0,
 ):
     """Top-k, threshold, renormalise, store best first (SPEC §3 step 5, §7).
 
@@ -567,7 +683,7 @@ def _prune(
     Returns:
         (slots, parent [H], det_index [H]).
     """
-    slots = _empty_slots(capacity, n, n_scan, emb_dim)
+    slots = _empty_slots(capacity, n, n_scan, emb_dim, nominal)
     parent = np.full(capacity, -1, dtype=np.int64)
     det_index = np.full(capacity, -1, dtype=np.int64)
     if not children:
@@ -597,6 +713,7 @@ def _prune(
         slots.ancestors[s] = ch.ancestors
         if emb_dim:
             slots.template[s] = ch.template
+        slots.regime[s] = ch.regime
         parent[s] = ch.parent
         det_index[s] = ch.det_index
     return slots, parent, det_index
@@ -656,19 +773,19 @@ def _context_predict(ctx: _Context, used: list[_Used], lin, p: dict[str, float])
     return objects
 
 
-def _target_association(slots: _Slots, used: list[_Used], lin, p: dict[str, float]) -> dict:
-    """Step 3, the target's row: a_0i = logsumexp_k (ℓ_k + o_i + log N_ki − log κ + A_ki)
-    over the active slots k whose child is not gated out (d²_ki ≤ gate), i.e. the logsumexp
-    of the ``"pda"`` updated children of detection i (−∞ with no active slot).
+def _target_association(
+    slots: _Slots, parents: list[_VirtualParent], used: list[_Used], p: dict[str, float]
+) -> dict:
+    """Step 3, the target's row: a_0i = logsumexp_v (ℓ_v + o_i + log N_vi − log κ + A_ki)
+    over the virtual parents v = k·R + r (`_virtual_parents`; with R = 1 the active slots)
+    whose child is not gated out (d²_vi ≤ gate), i.e. the logsumexp of the ``"pda"`` updated
+    children of detection i (−∞ with no active slot). A_ki uses slot k's template.
 
     Returns detection slot -> a_0i.
     """
     terms: dict[int, list[float]] = {det.slot: [] for det in used}
-    for k in range(len(slots.log_weight)):
-        l_k = slots.log_weight[k]
-        if l_k == -np.inf:
-            continue  # empty slot: no children
-        mean_bar, _, inn = _predict_innovate(lin, slots.mean[k], slots.cov[k])
+    for vp in parents:
+        k, l_k, mean_bar, inn = vp.slot, vp.log_weight, vp.mean_bar, vp.inn  # l_k is ℓ_v
         tmpl = slots.template[k] if slots.template.shape[1] else None
         for det in used:
             _, d2, log_n = update(mean_bar, inn, det.y)
@@ -682,7 +799,11 @@ def _target_association(slots: _Slots, used: list[_Used], lin, p: dict[str, floa
 
 
 def _association_weights(
-    slots: _Slots, objects: list, used: list[_Used], lin, p: dict[str, float]
+    slots: _Slots,
+    parents: list[_VirtualParent],
+    objects: list,
+    used: list[_Used],
+    p: dict[str, float],
 ) -> tuple[np.ndarray, np.ndarray]:
     """Step 3: the association weights a [J, U] and missed weights b [J], in log space.
 
@@ -699,7 +820,7 @@ def _association_weights(
     num_objects = 1 + len(objects)
     a = np.full((num_objects, len(used)), -np.inf)
     b = np.zeros(num_objects)
-    a0 = _target_association(slots, used, lin, p)
+    a0 = _target_association(slots, parents, used, p)
     for u, det in enumerate(used):
         a[0, u] = a0[det.slot]
     b[0] = 0.0  # the target's predict-only children, whose weights sum to 1
@@ -773,6 +894,34 @@ def _association_marginals(a: np.ndarray, b: np.ndarray, lam: np.ndarray, nu: np
         [-np.logaddexp(0.0, _logsumexp(nu[:, i])) for i in range(num_dets)], dtype=np.float64
     )
     return log_p, log_p_miss, log_q
+
+
+def _bethe_log_evidence(a: np.ndarray, b: np.ndarray, lam: np.ndarray, nu: np.ndarray) -> float:
+    """The Bethe log partition function of the association (DESIGN, issue 22, "The frame's
+    evidence"): E_t without its clutter term Σ_i log κ_i.
+
+    log z_j = logaddexp(b_j, LSE_i(a_ji + λ_ij)), log z_i = logaddexp(0, LSE_j ν_ji) (= −log q_i),
+    D_ji = logaddexp(b_j, LSE_{i′≠i}(a_ji′ + λ_i′j)), and the result
+    Σ_j log z_j + Σ_i log z_i + Σ_j Σ_i (D_ji − log z_j), at the final messages λ = λ⁽ᴺ⁾,
+    ν = ν⁽ᴺ⁾ of `_belief_propagation`. A pair with no edge (a_ji = −∞) has D_ji = log z_j
+    (its term of LSE_i is exp(−∞) = 0): its term is exactly 0 and is skipped. Exact on trees.
+
+    Args:
+        a: [J, U] association weights; b: [J] missed weights; lam: [U, J]; nu: [J, U].
+    """
+    num_objects, num_dets = a.shape
+    total = 0.0
+    for j in range(num_objects):
+        log_zj = np.logaddexp(b[j], _logsumexp([a[j, i] + lam[i, j] for i in range(num_dets)]))
+        total += log_zj
+        for i in range(num_dets):
+            if a[j, i] == -np.inf:
+                continue  # no edge: D_ji − log z_j = 0
+            rest = _logsumexp([a[j, i2] + lam[i2, j] for i2 in range(num_dets) if i2 != i])
+            total += np.logaddexp(b[j], rest) - log_zj  # D_ji − log z_j = log(1 − p_ji)
+    for i in range(num_dets):
+        total += np.logaddexp(0.0, _logsumexp(nu[:, i]))  # log z_i = −log q_i
+    return float(total)
 
 
 def _context_update(
@@ -856,7 +1005,7 @@ def _context_outputs(ctx: _Context, lin) -> dict:
     boxes = np.full((num, 4), np.nan)
     for j in range(num):
         if ctx.exist[j] > 0.0:
-            boxes[j] = lin.measure(ctx.mean[j])[0]
+            boxes[j] = _floor_box(lin.measure(ctx.mean[j])[0])  # w, h ≥ 1 px (issue 22)
     return dict(
         context_box=boxes,
         context_exist=ctx.exist.copy(),
@@ -870,7 +1019,15 @@ def _context_outputs(ctx: _Context, lin) -> dict:
 # =============================================================================================
 
 
-def _no_track_outputs(capacity: int) -> dict:
+def _floor_box(box: np.ndarray) -> np.ndarray:
+    """A reported box (cx, cy, w, h) with w, h floored at MIN_SIZE = 1 px (DESIGN, issue 22;
+    NaN stays NaN). The state is not changed."""
+    out = np.array(box, dtype=np.float64)
+    out[2:4] = np.maximum(out[2:4], MIN_SIZE)
+    return out
+
+
+def _no_track_outputs(capacity: int, num_regimes: int = 1) -> dict:
     nan4 = np.full(4, np.nan)
     nan44 = np.full((4, 4), np.nan)
     return dict(
@@ -884,15 +1041,23 @@ def _no_track_outputs(capacity: int) -> dict:
         parent=np.full(capacity, -1, dtype=np.int64),
         det_index=np.full(capacity, -1, dtype=np.int64),
         log_evidence=0.0,
+        regime_prob=np.zeros(num_regimes),
     )
 
 
-def _frame_outputs(slots: _Slots, parent, det_index, log_evidence: float, lin) -> dict:
-    """MAP and mixture box of the stored slots (SPEC §3 step 6, §4)."""
+def _frame_outputs(
+    slots: _Slots, parent, det_index, log_evidence: float, lin, num_regimes: int = 1
+) -> dict:
+    """MAP and mixture box of the stored slots (SPEC §3 step 6, §4).
+
+    Reported boxes have w, h floored at 1 px (`_floor_box`): map_box is the floored MAP box,
+    mixture_box the floored Σ α_k b_k of the unfloored boxes; the covariances use the
+    unfloored boxes. regime_prob [R]: the sum of the slots' weights per regime.
+    """
     capacity = len(slots.log_weight)
     live = [k for k in range(capacity) if slots.log_weight[k] > -np.inf]
     if not live:
-        return _no_track_outputs(capacity)
+        return _no_track_outputs(capacity, num_regimes)
     weights = np.zeros(capacity)
     boxes, covs = [], []
     for k in live:
@@ -906,10 +1071,13 @@ def _frame_outputs(slots: _Slots, parent, det_index, log_evidence: float, lin) -
         a * (C + np.outer(b - mix_box, b - mix_box))
         for a, b, C in zip(alpha, boxes, covs, strict=True)
     )
+    regime_prob = np.zeros(num_regimes)
+    for k in live:
+        regime_prob[slots.regime[k]] += weights[k]
     return dict(
-        map_box=boxes[0],
+        map_box=_floor_box(boxes[0]),
         map_cov=covs[0],
-        mixture_box=mix_box,
+        mixture_box=_floor_box(mix_box),
         mixture_cov=mix_cov,
         tracking=True,
         n_active=len(live),
@@ -917,6 +1085,7 @@ def _frame_outputs(slots: _Slots, parent, det_index, log_evidence: float, lin) -
         parent=parent,
         det_index=det_index,
         log_evidence=float(log_evidence),
+        regime_prob=regime_prob,
     )
 
 
@@ -937,6 +1106,7 @@ def track(
     context: int = DEFAULT_CONTEXT,
     context_iters: int = 3,
     target: bool = True,
+    regimes: Sequence[float] = DEFAULT_REGIMES,
 ) -> Track:
     """Run the MHEKF over a sequence in plain NumPy float64 (the oracle of SPEC.md).
 
@@ -944,6 +1114,9 @@ def track(
     branch → normalise → prune; then the outputs of §4 and the ``max_misses`` reset (§7).
     With ``context`` = K > 0 the frame is that of docs/DESIGN.md "Other instances: context
     objects" steps 1–8 (belief propagation between the target and K context objects first).
+    With R = len(``regimes``) > 1 the target's H slots branch as H·R virtual parents (docs/
+    DESIGN.md "Motion regimes, the frame's evidence, lost and found"); the ``max_coast`` and
+    ``max_misses`` resets follow the outputs.
 
     Args:
         dets: the padded `Detections` of one sequence (SPEC §1).
@@ -964,12 +1137,16 @@ def track(
             instance"; needs K ≥ 1 and no ``init_box``): no target is ever born, its slots
             stay empty (its row of the association graph has no edge), and context objects
             may be born on every frame.
+        regimes: the motion regimes' multipliers m_r of the process-noise standard
+            deviations, a non-empty tuple of positive finite floats with exactly one 1.0
+            (the nominal regime); (1.0,) is the filter without regimes.
 
     Returns:
         A `Track` of NumPy arrays with leading axis T (float64, bool, int64). With K > 0 it
         also has ``context_box`` [T, K, 4] and ``context_exist`` [T, K] (fields of `Track`
         when `Track` has them, else attributes of a `Track` subclass); with K = 0 they are
-        None (or absent).
+        None (or absent). Always ``frame_log_evidence`` [T] and ``lost`` [T], and
+        ``regime_prob`` [T, R] (None when R = 1), fields or attributes likewise.
 
     Example:
         >>> d = Detections.from_frames(
@@ -1001,9 +1178,14 @@ def track(
     ):
         raise ValueError(f"context_iters must be a positive integer, got {context_iters!r}")
     context_iters = int(context_iters)
+    regimes, nominal = _check_regimes(regimes)
+    num_regimes = len(regimes)
     if params is None:
         params = _default_params(dets)
     p = _params_dict(params)
+    if not p["regime_switch"] >= 0:
+        raise ValueError(f"regime_switch must be >= 0, got {p['regime_switch']!r}")
+    log_trans = _log_transitions(num_regimes, p)  # log T(r → r′), the same every frame
 
     model = get_model(model)
     lin = _ConstantVelocity(p) if model is constant_velocity() else _JaxModel(model, p)
@@ -1016,18 +1198,21 @@ def track(
     emb = None if dets.embeddings is None else np.asarray(dets.embeddings, dtype=np.float64)
     d_emb = 0 if emb is None else emb.shape[-1]
 
-    slots = _empty_slots(capacity, n, n_scan, d_emb)
+    slots = _empty_slots(capacity, n, n_scan, d_emb, nominal)
     ctx = _empty_context(context, n)
+    lost = False  # reset and not born again since (False before the first track)
     frames = []
     for t in range(T):
         if t == 0 and init_box is not None:
-            # init_box: frame 0 is exactly the initial hypothesis; its detections are unused,
-            # and there are no context objects yet (they are born from frame 1 on).
+            # init_box: frame 0 is exactly the initial hypothesis (nominal regime); its
+            # detections are unused, and there are no context objects yet (they are born from
+            # frame 1 on). E_t = 0.
             mean, cov = lin.birth(np.asarray(init_box, dtype=np.float64).reshape(4))
-            slots = _empty_slots(capacity, n, n_scan, d_emb)  # template 0: set by 1st update
-            slots.mean[0], slots.cov[0], slots.log_weight[0] = mean, cov, 0.0
+            slots = _empty_slots(capacity, n, n_scan, d_emb, nominal)  # template 0 until
+            slots.mean[0], slots.cov[0], slots.log_weight[0] = mean, cov, 0.0  # 1st update
             no_parent = np.full(capacity, -1, dtype=np.int64)
-            out = _frame_outputs(slots, no_parent, no_parent.copy(), 0.0, lin)
+            out = _frame_outputs(slots, no_parent, no_parent.copy(), 0.0, lin, num_regimes)
+            out["frame_log_evidence"] = 0.0
         else:
             used = _used_detections(
                 boxes[t],
@@ -1036,33 +1221,46 @@ def track(
                 p,
                 None if emb is None else emb[t],
             )
+            # Σ_i log((1 − γ_i) κ_i) over the used detections: every one false and clutter
+            sum_log_kappa = sum(det.log_kappa + det.log_1m_gamma for det in used)
+            active = bool(np.any(slots.log_weight > -np.inf))  # at the start of the frame
+            target_born = not active and target
+            # Steps 1–2 of the target: its H·R virtual parents (none without an active slot).
+            parents = _virtual_parents(slots, lin, regimes, log_trans) if active else []
             lam0 = None  # K = 0: no messages, SPEC §3 exactly
             if context:
-                # Context steps 1–2: predict and innovate the context objects (the target's
-                # slots are predicted in _target_association and _branch, identically).
+                # Context steps 1–2: predict and innovate the context objects (nominal regime).
                 objects = _context_predict(ctx, used, lin, p)
                 # Step 3: association weights a [1 + K, U], b [1 + K].
-                a, b = _association_weights(slots, objects, used, lin, p)
+                a, b = _association_weights(slots, parents, objects, used, p)
                 # Step 4: belief propagation, then the marginals.
                 lam, nu = _belief_propagation(a, b, context_iters)
                 log_p, log_p_miss, log_q = _association_marginals(a, b, lam, nu)
                 lam0 = {det.slot: float(lam[u, 0]) for u, det in enumerate(used)}
             # The target (context step 5: λ_i0 added to the children updated with detection
             # i and to the birth child of detection i).
-            target_born = bool(np.all(slots.log_weight == -np.inf)) and target
             if not target:
                 children, log_z = [], 0.0  # no target: the slots stay empty
             elif target_born:
                 # Birth (SPEC §3 "Birth"): Z_t = 0; no used detection -> no track.
-                children, log_z = _birth(used, lin, n_scan, lam0), 0.0
+                children, log_z = _birth(used, lin, n_scan, lam0, nominal), 0.0
             else:
-                children = _branch(slots, used, lin, p, assoc, lam0)
+                children = _branch(slots, parents, used, p, assoc, lam0)
                 # Step 4: normalise, Z_t = logsumexp(c), c̃ = c − Z_t.
                 log_z = _logsumexp([ch.log_weight for ch in children])
                 children = [ch._replace(log_weight=ch.log_weight - log_z) for ch in children]
             children = _n_scan(children, n_scan)
-            slots, parent, det_index = _prune(children, p, capacity, n, n_scan, d_emb)
-            out = _frame_outputs(slots, parent, det_index, log_z, lin)
+            slots, parent, det_index = _prune(children, p, capacity, n, n_scan, d_emb, nominal)
+            out = _frame_outputs(slots, parent, det_index, log_z, lin, num_regimes)
+            # The frame's evidence E_t (DESIGN, issue 22): the Bethe formula with context
+            # objects; with K = 0, Σ log κ_i + Z_t if the target had an active slot, else
+            # Σ log κ_i (Z_t is 0 then anyway).
+            if context:
+                out["frame_log_evidence"] = sum_log_kappa + _bethe_log_evidence(a, b, lam, nu)
+            elif active:
+                out["frame_log_evidence"] = sum_log_kappa + log_z
+            else:
+                out["frame_log_evidence"] = sum_log_kappa
             if context:
                 # Context step 6: hard update, existence, deletion; step 7: births.
                 ctx = _context_update(ctx, objects, used, log_p, log_p_miss, M, p, n)
@@ -1070,31 +1268,42 @@ def track(
                     ctx = _context_births(ctx, used, log_q, lin, p)
         if context:
             out.update(_context_outputs(ctx, lin))  # context step 8, after the births
+        # Reset (SPEC §7; DESIGN, issue 22 "Lost and found"): after the outputs, if the MAP
+        # slot has missed max_misses frames or coasted longer than max_coast (misses·dt >
+        # max_coast). It empties the target's slots only; the context objects carry on.
+        # lost: True on the reset frame and on the following no-track frames until a birth.
+        if out["tracking"] and (
+            slots.misses[0] >= p["max_misses"] or float(slots.misses[0]) * p["dt"] > p["max_coast"]
+        ):
+            slots = _empty_slots(capacity, n, n_scan, d_emb, nominal)
+            lost = True
+        elif out["tracking"]:
+            lost = False
+        out["lost"] = lost
         frames.append(out)
-        # Reset (SPEC §7): after the outputs, if the MAP slot has missed max_misses frames.
-        # It empties the target's slots only; the context objects carry on.
-        if out["tracking"] and slots.misses[0] >= p["max_misses"]:
-            slots = _empty_slots(capacity, n, n_scan, d_emb)
 
-    return _stack(frames, capacity, context)
+    return _stack(frames, capacity, context, num_regimes)
 
 
 class _ContextTrack(Track):
-    """A `Track` with ``context_box`` and ``context_exist`` as attributes.
+    """A `Track` with the outputs `Track` does not have as fields yet as attributes (the
+    context fields of issue 14, ``regime_prob``, ``frame_log_evidence``, ``lost`` of issue
+    22).
 
-    Used only while `mhekf_jax.core.types.Track` does not have those two fields yet.
+    Used only while `mhekf_jax.core.types.Track` does not have those fields yet.
     """
 
     context_box: np.ndarray
     context_exist: np.ndarray
 
 
-def _stack(frames: list[dict], capacity: int, context: int = 0) -> Track:
+def _stack(frames: list[dict], capacity: int, context: int = 0, num_regimes: int = 1) -> Track:
     """Stack per-frame outputs into a `Track` with leading axis T (T may be 0).
 
     With K = ``context`` > 0 also context_box [T, K, 4] and context_exist [T, K]: `Track`
     fields when `Track` has them, else attributes of a `_ContextTrack`. With K = 0 they are
-    None (Track's defaults) or absent.
+    None (Track's defaults) or absent. Always frame_log_evidence [T] and lost [T], and
+    regime_prob [T, R] when R = ``num_regimes`` > 1, else None; fields or attributes alike.
     """
     shapes = dict(
         map_box=((4,), np.float64),
@@ -1107,7 +1316,11 @@ def _stack(frames: list[dict], capacity: int, context: int = 0) -> Track:
         parent=((capacity,), np.int64),
         det_index=((capacity,), np.int64),
         log_evidence=((), np.float64),
+        frame_log_evidence=((), np.float64),
+        lost=((), bool),
     )
+    if num_regimes > 1:
+        shapes.update(regime_prob=((num_regimes,), np.float64))
     if context:
         shapes.update(
             context_box=((context, 4), np.float64),
@@ -1121,9 +1334,11 @@ def _stack(frames: list[dict], capacity: int, context: int = 0) -> Track:
             fields[name] = np.stack([np.asarray(f[name], dtype=dtype) for f in frames])
         else:
             fields[name] = np.zeros((0, *shape), dtype=dtype)
+    if num_regimes == 1:
+        fields["regime_prob"] = None  # R = 1: no regimes
     extra = {k: v for k, v in fields.items() if k not in Track._fields}
     out = Track(**{k: v for k, v in fields.items() if k in Track._fields})
-    if extra:  # Track does not have the context fields yet: attach them
+    if extra:  # Track does not have these fields yet: attach them
         out = _ContextTrack(*out)
         for k, v in extra.items():
             setattr(out, k, v)

@@ -33,6 +33,7 @@ NOTEBOOKS = [
     "04_hindsight_and_tuning",
     "05_open_vocabulary_detectors",
     "06_every_instance",
+    "07_motion_regimes",
 ]
 
 
@@ -124,8 +125,11 @@ def write(name: str, nb) -> Path:
 
     nb.metadata.pop("widgets", None)
     nb.metadata["jupytext"] = {"formats": "ipynb,py:percent"}
-    nb.metadata["kernelspec"] = {"display_name": "Python 3", "language": "python",
-                                 "name": "python3"}
+    nb.metadata["kernelspec"] = {
+        "display_name": "Python 3",
+        "language": "python",
+        "name": "python3",
+    }
     nb.metadata["language_info"] = {"name": "python"}
     for cell in nb.cells:
         cell.metadata.pop("execution", None)
@@ -157,8 +161,10 @@ def main(argv=None) -> int:
             continue
         nb, seconds = execute(name, timeout=args.timeout)
         path = write(name, nb)
-        print(f"{name}: executed in {seconds:.1f} s -> {path.relative_to(ROOT)} "
-              f"({path.stat().st_size / 1e6:.2f} MB)")
+        print(
+            f"{name}: executed in {seconds:.1f} s -> {path.relative_to(ROOT)} "
+            f"({path.stat().st_size / 1e6:.2f} MB)"
+        )
     return rc
 
 

@@ -1,15 +1,27 @@
-"""Shared fixtures: float64 switching and small random detection sets."""
+"""Shared fixtures: float64 switching and small random detection sets.
+
+The suite's own process settings (the library never sets any): unless the caller set
+``XLA_FLAGS``, XLA:CPU compiles with its elemental emitters and LLVM optimisation level 0.
+The suite is compile-bound (hundreds of small distinct configurations), and these settings
+compile about 3x faster while the tests' short runs take longer by less than that
+(``benchmarks/results/bench_suite.md``); the computation itself, what every test checks,
+is the same. Subprocesses the tests start inherit them.
+"""
 
 from __future__ import annotations
 
 import gc
 import os
 
-import jax
-import numpy as np
-import pytest
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
+)
 
-from mhekf_jax.core.detections import Detections
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from mhekf_jax.core.detections import Detections  # noqa: E402
 
 IMAGE = (640, 480)
 

@@ -7,21 +7,18 @@ truth, by Adam (written out below, optax-style ``init``/``update``) on θ = log(
 tuned value stays positive:
 
     loss(θ) = − w_ev · Σ_s Σ_t E_t,s / Σ_s T_s  +  w_gt · mean_s ℓ_s,
-    E_t     = Z_t + Σ_(used i) [log κ_i + log(1 − γ_i)]   (frames that follow a tracking frame),
+    E_t     = Track.frame_log_evidence (docs/DESIGN.md, "The frame's evidence"),
     ℓ_s     = mean over frames with ground truth of  ρ(‖c_t − c*_t‖ / d*_t) + 1 − IoU(b_t, b*_t),
     ρ(x)    = √(x² + ε²) − ε  (ε = 0.01, a smooth |x|).
 
-E_t is the complete log-likelihood of frame t's used detections in the "pda" model (SPEC §3):
-Z_t divides out the factor Π_j (1 − γ_j) κ_j common to all children, with the filter's own
-clutter density κ_i = κ + κ_rel / (w_i h_i)² at detection i (absolute plus box-relative, as in
-`mhekf_jax.core.filter`; the calibrated defaults have κ = 0). That factor does not depend on
-the noise standard deviations (so it changes no gradient of theirs); it makes the reported
-evidence comparable with other models. With context objects (``context`` > 0, the default) the
-filter normalises the target's children against log κ_i − λ_i0, λ_i0 the context objects'
-message for detection i (docs/DESIGN.md "Other instances"), which depends on the parameters
-too; E_t adds back log κ_i only, so it is then the evidence of the target given the context
-messages, not the joint evidence of all objects; ``context=0`` gives SPEC §3's exact E_t.
-Birth and ``init_box`` frames contribute 0. The clutter
+E_t is the log-likelihood of frame t's used detections under every object and clutter: the
+filter's own clutter density κ_i = κ + κ_rel / (w_i h_i)² and score terms (1 − γ_i) of every
+detection as false, plus the association's log partition function. With ``context=0`` that is
+Z_t of SPEC §3 (the "pda" model's exact evidence); with context objects (``context`` > 0, the
+default) it is the Bethe approximation of the joint evidence of the target and the context
+objects at the belief-propagation messages, so a setting that lets the target hop onto
+another person is charged for the person's own worse fit (issue 22).
+The ``init_box`` frame contributes 0. The clutter
 density κ itself cannot be fitted by the evidence: it is the normaliser of the clutter
 distribution (1/V of the box space, SPEC §3), the evidence is unbounded in it (Z_t alone grows
 as κ → 0, E_t as κ → ∞), and `fit` refuses it unless the evidence weight is 0.
@@ -86,7 +83,7 @@ def default_fields(params: Params) -> tuple[str, ...]:
 
 
 _EPS = 0.01
-_OUTPUTS = ("map_box", "mixture_box", "tracking", "log_evidence")
+_OUTPUTS = ("map_box", "mixture_box", "tracking", "frame_log_evidence")
 
 
 # -- Adam --------------------------------------------------------------------------------------
@@ -178,7 +175,7 @@ def _objective(
     has_gt,
     use_map,
 ):
-    from mhekf_jax.core.filter import _log_clutter, track
+    from mhekf_jax.core.filter import track
 
     params = base.replace(**{k: jnp.exp(theta[k]) for k in fields})
     boxes, scores, valid, frame_mask, init_boxes, gt = data
@@ -195,14 +192,8 @@ def _objective(
             context=context,
             init_box=box if has_init else None,
         )
-        used = v & (s >= params.score_threshold)
-        gamma = jnp.clip(s, 1e-6, 1 - 1e-6)
-        # the filter's own log κ_i (absolute + box-relative clutter), so the calibrated defaults
-        # (clutter_density = 0, clutter_rel > 0) give a finite evidence too
-        log_kappa = jax.vmap(_log_clutter, (0, 0, None))(b, used, params)
-        common = jnp.sum(jnp.where(used, log_kappa + jnp.log1p(-gamma), 0.0), -1)
-        prior = jnp.concatenate([jnp.zeros((1,), bool), out.tracking[:-1]])[: m.shape[0]]
-        ev = jnp.sum(jnp.where(m, out.log_evidence + jnp.where(prior, common, 0.0), 0.0))
+        # the frame's evidence E_t: every object counts (docs/DESIGN.md, "The frame's evidence")
+        ev = jnp.sum(jnp.where(m, out.frame_log_evidence, 0.0))
         if has_gt:
             pred = out.map_box if use_map else out.mixture_box
             tl, n = tracking_loss(pred, g, m & out.tracking)
@@ -319,8 +310,8 @@ def fit(
         model: the model or its name (static, as for `mhekf_jax.track`).
         n_scan: N-scan pruning depth (static, as for `mhekf_jax.track`).
         context: context objects K (static, as for `mhekf_jax.track`; None: its default).
-            With K > 0 the evidence is that of the target given the context objects'
-            messages (see the module docstring); K = 0 gives SPEC §3's exact evidence.
+            With K > 0 the evidence is the joint (Bethe) evidence of the target and the
+            context objects (see the module docstring); K = 0 gives SPEC §3's exact one.
         init_box: the init box (cx, cy, w, h), or one per sequence, or None.
         gt: ground truth [T, 4] (NaN where absent), or one per sequence; adds the tracking
             loss (see the module docstring).

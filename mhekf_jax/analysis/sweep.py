@@ -66,6 +66,10 @@ __all__ = ["METRICS", "SweepCase", "SweepResult", "single_target", "sweep"]
 METRICS = ("auc", "precision20", "mean_iou", "frames_lost")
 """The per-setting scores of a `SweepResult` (its fields of the same names)."""
 
+EVIDENCE = "log_evidence"
+"""The label-free score of a `SweepResult`: Σ_t E_t / T of `Track.frame_log_evidence`, the
+evidence of every object (docs/DESIGN.md, "The frame's evidence"); ``best("log_evidence")``."""
+
 
 class SweepCase(NamedTuple):
     """One sequence of a sweep: its detections, ground truth [T, 4] and optional init box."""
@@ -114,7 +118,8 @@ class SweepResult:
         settings: one dict per setting: the swept field -> value.
         params: the batched `Params` [N] that was run.
         auc, precision20, mean_iou, frames_lost: [N] metrics, averaged over the sequences.
-        per_sequence: metric name -> [N, S] array, one column per sequence.
+        per_sequence: metric name -> [N, S] array, one column per sequence (``METRICS`` and
+            ``"log_evidence"``).
         timing: seconds and sizes: ``compile_s`` (0-ish when ``cached_executable``), ``run_s``,
             ``total_s`` (everything, input preparation included), ``num_settings``,
             ``num_sequences``, ``num_frames``, ``max_detections``, ``chunk_size``,
@@ -129,6 +134,7 @@ class SweepResult:
     frames_lost: np.ndarray
     per_sequence: dict[str, np.ndarray]
     timing: dict[str, Any]
+    log_evidence: np.ndarray | None = None  # [N] Σ_t E_t / T, averaged over the sequences
 
     def __len__(self) -> int:
         return len(self.settings)
@@ -139,7 +145,10 @@ class SweepResult:
         return list(self.settings[0]) if self.settings else []
 
     def metric(self, name: str) -> np.ndarray:
-        """The per-setting values of one of `METRICS` (ValueError for another name)."""
+        """The per-setting values of one of `METRICS` or ``"log_evidence"`` (ValueError
+        for another name)."""
+        if name == EVIDENCE and self.log_evidence is not None:
+            return self.log_evidence
         if name not in METRICS:
             raise ValueError(f"unknown metric {name!r}; metrics: {', '.join(METRICS)}")
         return getattr(self, name)
@@ -147,8 +156,9 @@ class SweepResult:
     def best(self, metric: str = "auc") -> dict[str, Any]:
         """The best setting by ``metric`` (lowest for ``frames_lost``, else highest).
 
-        Returns ``{"index", "setting", "auc", "precision20", "mean_iou", "frames_lost"}``;
-        ties go to the first setting.
+        ``metric="log_evidence"`` ranks without labels, by the evidence of every object
+        (`EVIDENCE`). Returns ``{"index", "setting", "auc", "precision20", "mean_iou",
+        "frames_lost"}``; ties go to the first setting.
         """
         values = self.metric(metric)
         score = -values if metric == "frames_lost" else values
@@ -352,8 +362,10 @@ def _chunk_metrics(
     model,
     has_init,
     context,
+    regimes=None,
 ):
-    """Metrics [C, S] of C settings on S padded sequences (one device's share of a chunk)."""
+    """Metrics [C, S] of C settings on S padded sequences (one device's share of a chunk),
+    and the evidence Σ_t E_t / T [C, S]."""
     from mhekf_jax.core.filter import track
 
     image_size = (1, 1)  # unused: params are always given
@@ -368,8 +380,11 @@ def _chunk_metrics(
             model=model,
             init_box=ib if has_init else None,
             context=context,
+            regimes=regimes,
+            outputs=("map_box", "tracking", "frame_log_evidence"),
         )
-        return metrics.compute(out.map_box, g, valid=c, tracking=out.tracking)
+        ev = jnp.sum(out.frame_log_evidence) / max(b.shape[0], 1)
+        return metrics.compute(out.map_box, g, valid=c, tracking=out.tracking), ev
 
     args = (boxes, scores, valid, gt, counted, init) + (() if emb is None else (emb,))
     over_seqs = jax.vmap(one, in_axes=(None,) + (0,) * len(args))
@@ -499,6 +514,7 @@ def sweep(
     devices: Sequence | None = None,
     context: int = DEFAULT_CONTEXT,
     progress: bool | None = None,
+    regimes=None,
 ) -> SweepResult:
     """Filter + metrics for every setting of ``grid`` as one compiled, vmapped computation.
 
@@ -518,6 +534,7 @@ def sweep(
             ``Params.default(first sequence's image_size, fps=its fps)``).
         devices: devices to shard the settings over (default ``jax.devices()``).
         context: context objects K, as for `mhekf_jax.track` (static).
+        regimes: the motion regimes, as for `mhekf_jax.track` (static; None: its default).
         progress: progress on stderr, counted in settings as each chunk's metrics reach the
             host, "compiling" shown first (`mhekf_jax.progress.Bar`): None, a bar only on a
             terminal; True, also a summary line elsewhere; False, nothing.
@@ -546,11 +563,15 @@ def sweep(
     chunk = nd * math.ceil(chunk / nd)
     n_chunks = math.ceil(n / chunk)
     dtype = jnp.result_type(params.dt)
+    from mhekf_jax.core.filter import DEFAULT_REGIMES
+    from mhekf_jax.core.params import check_regimes
+
+    regimes = check_regimes(DEFAULT_REGIMES if regimes is None else regimes)
     need = memory.sweep_memory(
         arrays[0].shape[1], arrays[0].shape[2], settings=chunk // nd, sequences=len(cases),
         capacity=capacity, context=context, has_init=has_init, model=model,
         emb_dim=arrays[6].shape[-1] if len(arrays) > 6 else None,
-        dtype=dtype,
+        dtype=dtype, regimes=len(regimes),
     )  # fmt: skip
     _check_memory(need, devices)  # per device, before anything is allocated
 
@@ -573,8 +594,9 @@ def sweep(
     if len(arrays) > 6:  # appearance embeddings
         data.append(_global_array(arrays[6].astype(fdt), replicated))
     static = dict(
-        capacity=int(capacity), assoc=assoc, model=model, has_init=has_init, context=int(context)
-    )
+        capacity=int(capacity), assoc=assoc, model=model, has_init=has_init,
+        context=int(context), regimes=regimes,
+    )  # fmt: skip
 
     def chunk_params(i):
         sl = slice(i * chunk, (i + 1) * chunk)
@@ -595,9 +617,10 @@ def sweep(
             bar.update(min(chunk, n - i * chunk))
         run_s = time.perf_counter() - t_run
     per_seq = {
-        m: np.concatenate([getattr(h, m) for h in host])[:n].astype(np.float64) for m in METRICS
+        m: np.concatenate([getattr(h[0], m) for h in host])[:n].astype(np.float64) for m in METRICS
     }
-    means = {m: per_seq[m].mean(axis=1) for m in METRICS}
+    per_seq[EVIDENCE] = np.concatenate([h[1] for h in host])[:n].astype(np.float64)
+    means = {m: per_seq[m].mean(axis=1) for m in (*METRICS, EVIDENCE)}
     timing = dict(
         compile_s=compile_s,
         run_s=run_s,
@@ -623,4 +646,5 @@ def sweep(
         means["frames_lost"],
         per_seq,
         timing,
+        means[EVIDENCE],
     )

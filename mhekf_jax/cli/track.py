@@ -119,6 +119,20 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         help="frame size, for MOT det.txt files without seqinfo.ini",
     )
     p.add_argument("--fps", type=positive_float, default=None, help="frame rate (MOT files)")
+    p.add_argument(
+        "--regimes",
+        type=_regimes_arg,
+        default=None,
+        metavar="M1,M2,...",
+        help="motion regimes: multipliers of the process-noise stds, one of them 1 "
+        "(default: the calibrated set; 1 turns them off)",
+    )
+    p.add_argument(
+        "--adapt",
+        action="store_true",
+        help="choose the noise scaling by the sequence's own evidence (a grid of 9 settings "
+        "in one vmapped run; the chosen one is printed and kept in the metadata)",
+    )
     multi = p.add_argument_group("every instance (--all)")
     multi.add_argument(
         "--all",
@@ -200,16 +214,29 @@ def run(args) -> int:
         f"capacity {args.capacity}, context {args.context}, assoc {args.assoc}, "
         f"model {args.model}"
     )
+    kw = dict(
+        capacity=args.capacity,
+        assoc=args.assoc,
+        init_box=init_box,
+        model=MODELS[args.model],
+        context=args.context,
+        regimes=args.regimes,
+    )
+    adaptive = None
     with _refused_if_too_big("--capacity (or --context)"):
-        out = mk.track(
-            dets,
-            params,
-            capacity=args.capacity,
-            assoc=args.assoc,
-            init_box=init_box,
-            model=MODELS[args.model],
-            context=args.context,
-        )
+        if args.adapt:
+            from mhekf_jax.analysis.adapt import track_adaptive
+
+            adaptive = track_adaptive(dets, params, **kw)
+            out, params = adaptive.track, adaptive.params
+            prog.note(
+                f"--adapt: chose process noise x{adaptive.setting['accel']:g}, measurement "
+                f"noise x{adaptive.setting['meas']:g} (posterior "
+                f"{float(adaptive.weights[adaptive.index]):.2f} over "
+                f"{len(adaptive.settings)} settings)"
+            )
+        else:
+            out = mk.track(dets, params, **kw)
     meta = {
         "image_size": list(dets.image_size),
         "fps": dets.fps,
@@ -222,17 +249,42 @@ def run(args) -> int:
         "params": params.to_dict(),
         "init_box": init_box,
         "detections": os.path.abspath(args.dets),
+        "regimes": list(args.regimes or mk.DEFAULT_REGIMES),
     }
+    if adaptive is not None:
+        meta["adapt"] = {
+            "chosen": adaptive.setting,
+            "settings": adaptive.settings,
+            "log_evidence": [float(v) for v in adaptive.log_evidence],
+        }
+    lost = np.asarray(out.lost)
+    meta["lost_frames"] = np.flatnonzero(lost).tolist()
     save_track(out, args.output, metadata=meta)
     tracking = np.asarray(out.tracking)
     n_active = np.asarray(out.n_active)
     live = f"{float(n_active.mean()):.1f}" if n_active.size else "0"
     print(
         f"{args.output}: {dets.num_frames} frames, tracking in {int(tracking.sum())}, "
-        f"mean live hypotheses {live}, "
-        f"log evidence {float(np.sum(np.asarray(out.log_evidence))):.1f}"
+        f"lost in {int(lost.sum())}, mean live hypotheses {live}, "
+        f"log evidence {float(np.sum(np.asarray(out.frame_log_evidence))):.1f}"
     )
     return 0
+
+
+def _regimes_arg(text: str) -> tuple[float, ...]:
+    """``--regimes 0.33,1,3`` -> (0.33, 1.0, 3.0), checked like `FilterConfig.regimes`."""
+    from mhekf_jax.core.params import check_regimes
+
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a comma-separated list of numbers: {text!r}"
+        ) from None
+    try:
+        return check_regimes(values)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _track_all(args, dets, params, init_box) -> int:

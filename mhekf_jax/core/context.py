@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from mhekf_jax.core.hypotheses import logsumexp
+from mhekf_jax.core.models import MIN_SIZE
 
 NEG_INF = -jnp.inf
 _P_MAX = 1 - 1e-6  # P_D and r are clipped below 1, so log(1 − r P_D) stays finite
@@ -115,6 +116,35 @@ def propagate(a, b, iters: int):
     return lam, log_p, log_q
 
 
+def bethe_log_evidence(a, b, lam, log_q, used):
+    """The Bethe log partition function of the association at the messages λ (issue 22).
+
+    docs/DESIGN.md, "The frame's evidence": Σ_j log z_j + Σ_i log z_i + Σ_j Σ_i (D_ji − log z_j)
+    over the used detections i, with log z_j = logaddexp(b_j, LSE_i(a_ji + λ_ij)),
+    log z_i = −log q_i and D_ji = logaddexp(b_j, LSE_{i′≠i}(a_ji′ + λ_i′j)) (so that
+    D_ji − log z_j = log(1 − p_ji) without cancellation). Exact on a tree.
+
+    Args:
+        a: [J, M] log association weights; b: [J] log weights of the missed state.
+        lam: [J, M] the measurement-to-object log-messages of `propagate`.
+        log_q: [M] of `propagate`; used: [M] bool.
+
+    Example:
+        >>> a, b = jnp.array([[1.0]]), jnp.array([0.5])
+        >>> lam, _, log_q = propagate(a, b, iters=3)
+        >>> e = bethe_log_evidence(a, b, lam, log_q, jnp.array([True]))
+        >>> abs(float(e) - float(jnp.logaddexp(1.0, 0.5))) < 1e-6  # exact: e^a + e^b
+        True
+    """
+    if a.shape[1] == 0:
+        return jnp.sum(b)  # every object misses
+    x = a + lam
+    log_zj = jnp.logaddexp(b, logsumexp(x, 1))  # [J]
+    d = jnp.logaddexp(b[:, None], loo_lse(x, 1))  # [J, M]
+    per_edge = jnp.where(used[None, :], d - log_zj[:, None], 0.0)
+    return jnp.sum(log_zj) + jnp.sum(jnp.where(used, -log_q, 0.0)) + jnp.sum(per_edge)
+
+
 def association_weights(ctx: ContextState, log_lik, d2, used, log_odds, log_clutter, params):
     """a_ji and b_j of the context objects (DESIGN "Other instances" step 3).
 
@@ -201,11 +231,19 @@ def outputs(ctx: ContextState, model):
     """Step 8: boxes h(μ_j) [K, 4] (NaN for empty slots), existence r_j [K] (0 if empty),
     age [K] and det [K] (−1 if empty)."""
     boxes, _ = model.observe(ctx.mean, ctx.cov)
+    boxes = floor_size(boxes)
     alive = jnp.isfinite(ctx.log_exist)
     nan = jnp.asarray(jnp.nan, boxes.dtype)
     exist = jnp.where(alive, jnp.exp(ctx.log_exist), 0.0)
     age = jnp.where(alive, ctx.age, -1)
     return jnp.where(alive[:, None], boxes, nan), exist, age, jnp.where(alive, ctx.det, -1)
+
+
+def floor_size(boxes):
+    """Boxes [..., 4] with w, h floored at `mhekf_jax.core.models.MIN_SIZE` (NaN stays NaN):
+    a reported box keeps a positive size (docs/DESIGN.md, "Lost and found")."""
+    wh = jnp.maximum(boxes[..., 2:4], MIN_SIZE)
+    return jnp.concatenate([boxes[..., :2], wh], -1)
 
 
 def _expand(mask, like):

@@ -20,6 +20,7 @@ Example:
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,13 +30,27 @@ from mhekf_jax.core import context as ctx_lib
 from mhekf_jax.core import gaussian, hypotheses, memory
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.models import get_model
-from mhekf_jax.core.params import FilterConfig, Params
+from mhekf_jax.core.params import FilterConfig, Params, default_regimes, nominal_regime
 from mhekf_jax.core.types import FilterState, Frame, Track
 
-__all__ = ["init", "step", "run", "track", "make_config", "state_covariances", "DEFAULT_CONTEXT"]
+__all__ = [
+    "init",
+    "step",
+    "run",
+    "track",
+    "make_config",
+    "state_covariances",
+    "DEFAULT_CONTEXT",
+    "DEFAULT_REGIMES",
+]
 
 DEFAULT_CONTEXT = 16  # context objects of `track` (docs/DESIGN.md, "Other instances")
 """The context objects K of `track` by default (docs/DESIGN.md, "Other instances")."""
+
+DEFAULT_REGIMES = default_regimes()
+"""The motion regimes of `track` by default: multipliers of the process-noise standard
+deviations, one of them 1.0 (docs/DESIGN.md, "Motion regimes"; the calibrated value in
+``mhekf_jax/core/default_params.json``)."""
 
 
 def make_config(
@@ -46,6 +61,7 @@ def make_config(
     topk: str = "auto",
     context: int = 0,
     target: bool = True,
+    regimes=(1.0,),
 ) -> FilterConfig:
     """The static configuration (hashable, so jit caches on it)."""
     return FilterConfig(
@@ -56,6 +72,7 @@ def make_config(
         topk=topk,
         context=context,
         target=target,
+        regimes=tuple(regimes),
     )
 
 
@@ -97,6 +114,9 @@ def init(
     ctx = None
     if config.context > 0:
         ctx = ctx_lib.empty(config.model, config.context, dtype)
+    regime = None
+    if len(config.regimes) > 1:  # every slot, the init one included, in the nominal regime
+        regime = jnp.full((config.capacity,), nominal_regime(config.regimes), jnp.int32)
     return FilterState(
         mean,
         cov,
@@ -105,6 +125,8 @@ def init(
         hypotheses.empty_ancestors(config.capacity, config.n_scan),
         template,
         ctx,
+        regime,
+        jnp.asarray(False),
     )
 
 
@@ -113,8 +135,14 @@ def state_covariances(state: FilterState, config: FilterConfig):
     return config.model.to_dense(state.cov)
 
 
-def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_evidence) -> Track:
-    """SPEC §3 step 6 and §4 for one frame, from the (pruned, sorted) state."""
+def _outputs(
+    state: FilterState, config: FilterConfig, parent, det_index, log_evidence, frame_evidence
+) -> Track:
+    """SPEC §3 step 6 and §4 for one frame, from the (pruned, sorted) state.
+
+    Reported boxes keep a positive size (w, h floored at `MIN_SIZE`; docs/DESIGN.md "Lost
+    and found"); ``lost`` is that of the state (`_finish` updates it after the reset).
+    """
     boxes, box_covs = config.model.observe(state.mean, state.cov)
     alive = jnp.isfinite(state.log_weight)
     tracking = alive[0]
@@ -126,10 +154,15 @@ def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_ev
     ctx_box = ctx_exist = ctx_age = ctx_det = None
     if state.context is not None:
         ctx_box, ctx_exist, ctx_age, ctx_det = ctx_lib.outputs(state.context, config.model)
+    regime_prob = None
+    if state.regime is not None:
+        one_hot = jax.nn.one_hot(state.regime, len(config.regimes), dtype=w.dtype)
+        regime_prob = w @ one_hot
+    lost = jnp.asarray(False) if state.lost is None else state.lost
     return Track(
-        map_box=jnp.where(tracking, boxes[0], nan),
+        map_box=jnp.where(tracking, ctx_lib.floor_size(boxes[0]), nan),
         map_cov=jnp.where(tracking, box_covs[0], nan),
-        mixture_box=jnp.where(tracking, mix, nan),
+        mixture_box=jnp.where(tracking, ctx_lib.floor_size(mix), nan),
         mixture_cov=jnp.where(tracking, gaussian.symmetrize(mix_cov), nan),
         tracking=tracking,
         n_active=jnp.sum(alive).astype(jnp.int32),
@@ -141,35 +174,86 @@ def _outputs(state: FilterState, config: FilterConfig, parent, det_index, log_ev
         context_exist=ctx_exist,
         context_age=ctx_age,
         context_det=ctx_det,
+        regime_prob=regime_prob,
+        frame_log_evidence=frame_evidence.astype(boxes.dtype),
+        lost=lost,
     )
 
 
 def initial_outputs(state: FilterState, config: FilterConfig) -> Track:
-    """Outputs of the ``init_box`` frame: the initial hypothesis, Z = 0 (SPEC §7)."""
+    """Outputs of the ``init_box`` frame: the initial hypothesis, Z = 0 (SPEC §7), E = 0."""
     minus = jnp.full((config.capacity,), -1, jnp.int32)
-    return _outputs(state, config, minus, minus, jnp.zeros((), state.mean.dtype))
+    zero = jnp.zeros((), state.mean.dtype)
+    return _outputs(state, config, minus, minus, zero, zero)
 
 
-def _appearance(state, emb, params):
-    """[H, M] appearance term of the updated children, or None without appearance."""
-    if emb is None or state.template is None:
+def _appearance(template, emb, params):
+    """[V, M] appearance term of the updated children, or None without appearance."""
+    if emb is None or template is None:
         return None
-    return hypotheses.appearance_scores(state.template, emb, params.appearance_weight)
+    return hypotheses.appearance_scores(template, emb, params.appearance_weight)
 
 
-def _branch_and_prune(state, used, scores, log_lik, d2, params, config, log_clutter, app, lam0):
+class _Parents(NamedTuple):
+    """The parents of a frame's children: the H slots, or the H·R virtual parents
+    v = k·R + r (slot k predicted in regime r; docs/DESIGN.md, "Motion regimes")."""
+
+    log_weight: jnp.ndarray  # [V] ℓ_k (+ log T(r_k → r))
+    mean: jnp.ndarray  # [V, n] predicted means μ̄
+    cov: jnp.ndarray  # [V, ...] predicted covariances Σ̄ (model layout)
+    template: jnp.ndarray | None  # [V, D] the slot's appearance template
+    regime: jnp.ndarray | None  # [V] the regime each is predicted in (None: R = 1)
+
+
+def _log_transition(params, config, dtype):
+    """[R, R] log T(r → r′): 1 − p to stay, p / (R − 1) to each other regime, with
+    p = 1 − exp(−regime_switch · dt) (−∞ where p = 0, with zero gradient)."""
+    num_r = len(config.regimes)
+    p = -jnp.expm1(-params.regime_switch * params.dt).astype(dtype)
+    pos = p > 0
+    log_move = jnp.where(pos, jnp.log(jnp.where(pos, p, 1.0)) - np.log(num_r - 1), -jnp.inf)
+    eye = jnp.eye(num_r, dtype=bool)
+    return jnp.where(eye, jnp.log1p(-p), log_move)
+
+
+def _parents(state: FilterState, params: Params, config: FilterConfig) -> _Parents:
+    """Predict every slot (SPEC §3 step 1), in every regime when there are several."""
+    model = config.model
+    num_r = len(config.regimes)
+    if num_r == 1:
+        mean_bar, cov_bar = model.predict(state.mean, state.cov, params)
+        return _Parents(state.log_weight, mean_bar, cov_bar, state.template, None)
+    dtype = state.mean.dtype
+    rep = lambda a: jnp.repeat(a, num_r, axis=0)  # noqa: E731  [H, ...] -> [H·R, ...]
+    num_v = state.log_weight.shape[0] * num_r
+    regime = jnp.tile(jnp.arange(num_r, dtype=jnp.int32), num_v // num_r)
+    scale = jnp.asarray(config.regimes, dtype) ** 2
+    log_t = _log_transition(params, config, dtype)
+    log_w = rep(state.log_weight) + log_t[rep(state.regime), regime]
+    log_w = jnp.where(jnp.isfinite(rep(state.log_weight)), log_w, -jnp.inf)
+    mean_bar, cov_bar = model.predict(rep(state.mean), rep(state.cov), params, scale[regime])
+    template = None if state.template is None else rep(state.template)
+    return _Parents(log_w, mean_bar, cov_bar, template, regime)
+
+
+def _branch_and_prune(
+    parents, ancestors, used, scores, log_lik, d2, params, config, log_clutter, app, lam0
+):
     """SPEC §3 steps 3–5 plus birth: one candidate vector, one top_k.
 
-    With appearance (``app`` [H, M]), every updated child of parent k and detection i gets
+    The parents are the V = H·R (virtual) parents of `_parents`. With appearance (``app``
+    [V, M]), every updated child of parent k and detection i gets
     + appearance_weight · cos(template_k, ê_i). ``lam0`` [M] (context objects only, else
     None) is the target's message λ_i0, added to every child updated with, and every birth
     child of, detection i (docs/DESIGN.md, "Other instances" step 5).
     """
     num_m = used.shape[0]
-    any_active = jnp.any(jnp.isfinite(state.log_weight))
+    num_v = parents.log_weight.shape[0]
+    num_r = num_v // config.capacity
+    any_active = jnp.any(jnp.isfinite(parents.log_weight))
     eff_clutter = log_clutter if lam0 is None else log_clutter - lam0
     c = hypotheses.child_log_weights(
-        state.log_weight,
+        parents.log_weight,
         log_lik,
         d2,
         used,
@@ -186,7 +270,8 @@ def _branch_and_prune(state, used, scores, log_lik, d2, params, config, log_clut
     allowed = None
     if config.n_scan > 0:  # N-scan (paper Fig. 4): keep only the best's family
         b = hypotheses.children_per_parent(num_m, config.assoc)
-        anc = hypotheses.candidate_ancestors(_ancestors(state, config), b, num_m)
+        # the children of slot k (all its regimes) are one contiguous block of R·B
+        anc = hypotheses.candidate_ancestors(ancestors, b * num_r, num_m)
         allowed = hypotheses.n_scan_allowed(cands, anc)
     sel = hypotheses.normalise_and_prune(
         cands,
@@ -196,40 +281,48 @@ def _branch_and_prune(state, used, scores, log_lik, d2, params, config, log_clut
         allowed,
         config.topk,
     )
-    org = hypotheses.decode(sel.index, config.capacity, num_m, config.assoc)
+    org = hypotheses.decode(sel.index, num_v, num_m, config.assoc)
     z = jnp.where(any_active, sel.log_evidence, 0.0)
     return sel, org, z
 
 
-def _survivor_templates(state, org, emb, params):
+def _survivor_templates(template, org, emb, params, num_h):
     """Templates of the survivors: updated → normalise((1−ρ)·T_k + ρ·ê_i), born → ê_i,
     predict-only → T_k (None without appearance)."""
-    if state.template is None:
+    if template is None:
         return None
-    dtype = state.template.dtype
+    dtype = template.dtype
     if emb is None or emb.shape[0] == 0:  # no embeddings this frame: as zero vectors
-        e = jnp.zeros(state.template.shape, dtype)
+        e = jnp.zeros((num_h, template.shape[1]), dtype)
     else:
         e = emb[org.det]
-    parent_t = state.template[org.parent]
+    parent_t = template[org.parent]
     upd = hypotheses.update_template(parent_t, e, params.template_rate.astype(dtype))
     t = jnp.where(org.updated[:, None], upd, parent_t)
     return jnp.where(org.born[:, None], e, t)
 
 
-def _finish(state, sel, org, mean, cov, z, params, config, template=None, ctx=None):
-    """Assemble the pruned state, write the frame's outputs, then apply the reset."""
+def _finish(state, sel, org, mean, cov, z, ev, params, config, template=None, ctx=None, vreg=None):
+    """Assemble the pruned state, write the frame's outputs, then apply the reset.
+
+    ``org.parent`` indexes the (virtual) parents; ``vreg`` [V] is their regimes (None: R = 1).
+    """
     dtype = state.mean.dtype
+    num_r = len(config.regimes)
+    slot = org.parent if num_r == 1 else org.parent // num_r  # the parent's slot k
     fresh = org.updated | org.born
-    misses = jnp.where(fresh, 0, state.misses[org.parent] + 1)
+    misses = jnp.where(fresh, 0, state.misses[slot] + 1)
     empty_mean, empty_cov = config.model.empty(config.capacity, dtype)
     keep = sel.keep
     cov_keep = keep.reshape((-1,) + (1,) * (cov.ndim - 1))
     ancestors = state.ancestors
     if config.n_scan > 0:
-        ancestors = hypotheses.shift_ancestors(
-            _ancestors(state, config), org.parent, org.born, keep
-        )
+        ancestors = hypotheses.shift_ancestors(_ancestors(state, config), slot, org.born, keep)
+    regime = None
+    if vreg is not None:  # a survivor is in its virtual parent's regime, a birth nominal
+        nominal = nominal_regime(config.regimes)
+        regime = jnp.where(keep & ~org.born, vreg[org.parent], nominal).astype(jnp.int32)
+    was_lost = jnp.asarray(False) if state.lost is None else state.lost
     new = FilterState(
         mean=jnp.where(keep[:, None], mean, empty_mean),
         cov=jnp.where(cov_keep, cov, empty_cov),
@@ -238,13 +331,20 @@ def _finish(state, sel, org, mean, cov, z, params, config, template=None, ctx=No
         ancestors=ancestors,
         template=None if template is None else jnp.where(keep[:, None], template, 0.0),
         context=ctx,
+        regime=regime,
+        lost=was_lost,
     )
-    parent = jnp.where(org.born, -1, org.parent)
+    parent = jnp.where(org.born, -1, slot)
     det_index = jnp.where(fresh, org.det, -1)
-    info = _outputs(new, config, parent, det_index, z)
+    info = _outputs(new, config, parent, det_index, z, ev)
 
-    # Reset (SPEC §7): after the outputs are written, empty every slot.
-    reset = info.tracking & (new.misses[0] >= params.max_misses)
+    # Reset (SPEC §7, and "Lost and found"): after the outputs are written, empty every slot.
+    coasted = new.misses[0].astype(dtype) * params.dt > params.max_coast
+    reset = info.tracking & ((new.misses[0] >= params.max_misses) | coasted)
+    lost = reset | (was_lost & ~info.tracking)
+    nominal_all = None
+    if regime is not None:
+        nominal_all = jnp.where(reset, nominal_regime(config.regimes), regime)
     new = FilterState(
         mean=jnp.where(reset, empty_mean, new.mean),
         cov=jnp.where(reset, empty_cov, new.cov),
@@ -253,8 +353,10 @@ def _finish(state, sel, org, mean, cov, z, params, config, template=None, ctx=No
         ancestors=None if ancestors is None else jnp.where(reset, -1, ancestors),
         template=None if new.template is None else jnp.where(reset, 0.0, new.template),
         context=ctx,  # the reset empties the target's slots only
+        regime=nominal_all,
+        lost=lost,
     )
-    return new, info
+    return new, info._replace(lost=lost)
 
 
 def _ancestors(state: FilterState, config: FilterConfig):
@@ -314,30 +416,36 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     model = config.model
     dtype = state.mean.dtype
     used, y, scores = _frame_inputs(frame, params, dtype)
-    if not config.target:  # objects only (docs/DESIGN.md "Every instance")
-        return _objects_only_step(state, used, y, scores, params, config)
-
-    # 1. predict, 2. innovate once per parent, 3. score every (parent, detection) pair
-    mean_bar, cov_bar = model.predict(state.mean, state.cov, params)
-    innov = model.innovate(mean_bar, cov_bar, params)
-    log_lik, d2 = model.log_likelihood(innov, y)  # [H, M]
-
     log_clutter = _log_clutter(y, used, params)
+    clutter_ev = _clutter_evidence(log_clutter, used, scores)
+    if not config.target:  # objects only (docs/DESIGN.md "Every instance")
+        return _objects_only_step(state, used, y, scores, log_clutter, params, config)
+
+    # 1. predict (in every regime), 2. innovate once per parent, 3. score every pair
+    parents = _parents(state, params, config)
+    mean_bar, cov_bar = parents.mean, parents.cov
+    innov = model.innovate(mean_bar, cov_bar, params)
+    log_lik, d2 = model.log_likelihood(innov, y)  # [V, M]
+
     emb = _frame_embeddings(frame, used, dtype)
-    app = _appearance(state, emb, params)
+    app = _appearance(parents.template, emb, params)
 
     # Context objects compete for the detections (docs/DESIGN.md, "Other instances")
     lam0 = ctx = None
     if config.context > 0:
-        lam0, ctx = _context_frame(
-            state, used, y, scores, log_lik, d2, log_clutter, app, params, config
-        )
+        lam0, ctx, bethe = _context_frame(
+            parents.log_weight, state.context, used, y, scores, log_lik, d2, log_clutter,
+            app, params, config,
+        )  # fmt: skip
 
     # 3.–5. branch, normalise, prune (births included)
     sel, org, z = _branch_and_prune(
-        state, used, scores, log_lik, d2, params, config, log_clutter, app, lam0
-    )
-    template = _survivor_templates(state, org, emb, params)
+        parents, _ancestors(state, config), used, scores, log_lik, d2, params, config,
+        log_clutter, app, lam0,
+    )  # fmt: skip
+    template = _survivor_templates(parents.template, org, emb, params, config.capacity)
+    # the frame's evidence (docs/DESIGN.md, "The frame's evidence")
+    ev = clutter_ev + (z if config.context == 0 else bethe)
 
     # The survivors' Gaussians: born, updated with their detection, or predict-only.
     y_sel = _gather_y(y, org, config.capacity, dtype)
@@ -350,24 +458,23 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     cov_upd, cov_born = _expand(org.updated, cov_bar), _expand(org.born, cov_bar)
     mean = jnp.where(born, born_mean, jnp.where(upd, upd_mean, prior_mean))
     cov = jnp.where(cov_born, born_cov, jnp.where(cov_upd, innov_p.cov_post, prior_cov))
-    return _finish(state, sel, org, mean, cov, z, params, config, template, ctx)
+    return _finish(state, sel, org, mean, cov, z, ev, params, config, template, ctx, parents.regime)
 
 
-def _context_frame(state, used, y, scores, log_lik, d2, log_clutter, app, params, config):
-    """Steps 1–4, 6 and 7 of docs/DESIGN.md "Other instances": the target's message λ_i0 [M]
-    and the updated context objects."""
+def _context_frame(log_w, ctx, used, y, scores, log_lik, d2, log_clutter, app, params, config):
+    """Steps 1–4, 6 and 7 of docs/DESIGN.md "Other instances": the target's message λ_i0 [M],
+    the updated context objects and the Bethe evidence, for the (virtual) parents ``log_w``."""
     a_tgt = hypotheses.detection_log_weights(
-        state.log_weight, log_lik, d2, used, scores, params.gate, log_clutter, app
+        log_w, log_lik, d2, used, scores, params.gate, log_clutter, app
     )
-    target_active = jnp.any(jnp.isfinite(state.log_weight))
-    return _context_objects(
-        state.context, used, y, scores, log_clutter, params, config, a_tgt, target_active
-    )
+    target_active = jnp.any(jnp.isfinite(log_w))
+    return _context_objects(ctx, used, y, scores, log_clutter, params, config, a_tgt, target_active)
 
 
 def _context_objects(ctx, used, y, scores, log_clutter, params, config, a_tgt, births):
     """Predict, associate (beside the target's row ``a_tgt`` [M], if any), update and give
-    birth to the context objects. Returns ``(λ_i0 [M] or None, new ContextState)``."""
+    birth to the context objects. Returns ``(λ_i0 [M] or None, new ContextState, the Bethe
+    log evidence of the association)``."""
     model = config.model
     ctx_bar = ctx_lib.predict(ctx, model, params)
     c_innov = model.innovate(ctx_bar.mean, ctx_bar.cov, params)
@@ -380,23 +487,32 @@ def _context_objects(ctx, used, y, scores, log_clutter, params, config, a_tgt, b
         a = jnp.concatenate([a_tgt[None, :], a], 0)
         b = jnp.concatenate([jnp.zeros((1,), b.dtype), b])
     lam, log_p, log_q = ctx_lib.propagate(a, b, config.context_iters)
+    bethe = ctx_lib.bethe_log_evidence(a, b, lam, log_q, used)
     first = 0 if a_tgt is None else 1
     new_ctx = ctx_lib.update(
         ctx_bar, c_innov, y, used, log_p[first:], log_q, model, params, births=births
     )
-    return (None if a_tgt is None else lam[0]), new_ctx
+    return (None if a_tgt is None else lam[0]), new_ctx, bethe
 
 
-def _objects_only_step(state, used, y, scores, params, config):
+def _objects_only_step(state, used, y, scores, log_clutter, params, config):
     """A frame without a target (``config.target`` False): the context objects alone share
     the detections, births on every frame; the hypotheses stay empty (tracking False)."""
-    log_clutter = _log_clutter(y, used, params)
-    _, ctx = _context_objects(
+    _, ctx, bethe = _context_objects(
         state.context, used, y, scores, log_clutter, params, config, None, jnp.asarray(True)
     )
     new = state._replace(context=ctx)
     minus = jnp.full((config.capacity,), -1, jnp.int32)
-    return new, _outputs(new, config, minus, minus, jnp.zeros((), state.mean.dtype))
+    zero = jnp.zeros((), state.mean.dtype)
+    ev = _clutter_evidence(log_clutter, used, scores) + bethe
+    return new, _outputs(new, config, minus, minus, zero, ev)
+
+
+def _clutter_evidence(log_clutter, used, scores):
+    """Σ_i log((1 − γ_i) κ_i) over the used detections: all of them false (docs/DESIGN.md,
+    "The frame's evidence"; the association terms are ratios to this)."""
+    _, log_1mg = hypotheses.score_terms(scores)
+    return jnp.sum(jnp.where(used, log_clutter + log_1mg, 0.0))
 
 
 def _expand(mask, like):
@@ -503,6 +619,7 @@ def track(
     topk: str = "auto",
     context: int = DEFAULT_CONTEXT,
     init_embedding=None,
+    regimes=None,
 ) -> Track:
     """Run the MHEKF over a whole sequence in one jitted `lax.scan`.
 
@@ -530,6 +647,13 @@ def track(
             ``init_box`` and detections that carry embeddings of the same D), e.g.
             `mhekf_jax.appearance.init_embedding` of the first frame's crop: the init
             hypothesis starts with it as its template instead of a zero one.
+        regimes: the motion regimes (static; default `DEFAULT_REGIMES`): R multipliers of
+            the process-noise standard deviations, exactly one of them 1.0. Every hypothesis
+            carries one; each parent is predicted in every regime with the switching
+            probability of ``params.regime_switch``, and ``Track.regime_prob`` [T, R] is
+            their posterior (docs/DESIGN.md, "Motion regimes"). ``(1.0,)`` is the filter
+            without regimes; with ``regime_switch`` = 0 (`Params.spec_default`) only the
+            nominal regime lives whatever R is.
 
     Appearance: when ``dets.embeddings`` is set, each hypothesis carries a unit template and
     an updated child gets + ``params.appearance_weight`` · cos(template, ê_i) in its
@@ -561,7 +685,8 @@ def track(
     """
     if not isinstance(dets, Detections):
         raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
-    config = make_config(capacity, assoc, model, n_scan, topk, context)
+    regimes = DEFAULT_REGIMES if regimes is None else regimes
+    config = make_config(capacity, assoc, model, n_scan, topk, context, regimes=regimes)
     params = _check_params(params, dets)
     init_box = _check_init_box(init_box)
     has_init = init_box is not None
@@ -575,6 +700,7 @@ def track(
             dets.num_frames, dets.max_detections, capacity=config.capacity,
             context=config.context, outputs=outputs, has_init=has_init, model=config.model,
             n_scan=n_scan, emb_dim=emb_dim, dtype=_dtype_of(params),
+            regimes=len(config.regimes),
         )  # fmt: skip
         memory.check_memory(need)  # before anything is allocated or compiled
     return _track_arrays(

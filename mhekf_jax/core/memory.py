@@ -167,7 +167,7 @@ def _context_words(model, num_det: int) -> float:
     return 6 * (n + n * n) + 20 * num_det
 
 
-def _frame_output_bytes(capacity: int, context: int, b: int, outputs) -> int:
+def _frame_output_bytes(capacity: int, context: int, b: int, outputs, regimes: int = 1) -> int:
     sizes = {
         "map_box": 4 * b,
         "map_cov": 16 * b,
@@ -179,7 +179,11 @@ def _frame_output_bytes(capacity: int, context: int, b: int, outputs) -> int:
         "parent": 4 * capacity,
         "det_index": 4 * capacity,
         "log_evidence": b,
+        "frame_log_evidence": b,
+        "lost": 1,
     }
+    if regimes > 1:
+        sizes["regime_prob"] = regimes * b
     if context > 0:
         sizes |= {
             "context_box": 4 * context * b,
@@ -214,6 +218,7 @@ def track_memory(
     n_scan: int = 0,
     emb_dim: int | None = None,
     dtype=None,
+    regimes: int = 1,
 ) -> MemoryEstimate:
     """The memory of one `mhekf_jax.track` call with these sizes.
 
@@ -228,6 +233,7 @@ def track_memory(
         n_scan: N-scan depth.
         emb_dim: D of appearance embeddings, None without.
         dtype: the float dtype (default float32).
+        regimes: R, the number of motion regimes (each slot's working set is R-fold).
 
     Returns:
         A `MemoryEstimate`; its knob is the capacity (the outputs grow as T x H).
@@ -235,13 +241,14 @@ def track_memory(
     Example:
         >>> est = track_memory(100, 10, capacity=64, context=16)
         >>> est.outputs  # 100 frames of every Track field
-        138500
+        139000
     """
     model = get_model(model)
     b = _itemsize(dtype)
     t, m, h, k = int(num_frames), int(max_detections), int(capacity), int(context)
-    outputs_b = t * _frame_output_bytes(h, k, b, outputs)
-    work = h * _slot_words(model, m, n_scan, emb_dim) + k * _context_words(model, m)
+    r = max(int(regimes), 1)
+    outputs_b = t * _frame_output_bytes(h, k, b, outputs, r)
+    work = h * r * _slot_words(model, m, n_scan, emb_dim) + k * _context_words(model, m)
     temp = int(b * work) + (outputs_b if has_init else 0) + _OVERHEAD
     return MemoryEstimate(
         "track",
@@ -322,6 +329,7 @@ def sweep_memory(
     model=None,
     emb_dim: int | None = None,
     dtype=None,
+    regimes: int = 1,
 ) -> MemoryEstimate:
     """The memory of one compiled chunk of `mhekf_jax.sweep` on one device.
 
@@ -329,7 +337,7 @@ def sweep_memory(
         num_frames, max_detections: T and M of the padded sequences.
         settings: the settings one device runs at once (the chunk size / devices).
         sequences: S, the sequences every setting runs on.
-        capacity, context, has_init, model, emb_dim, dtype: as for `track_memory`.
+        capacity, context, has_init, model, emb_dim, dtype, regimes: as for `track_memory`.
 
     Example:
         >>> est = sweep_memory(50, 10, settings=64, capacity=16, context=16)
@@ -340,7 +348,8 @@ def sweep_memory(
     b = _itemsize(dtype)
     t, m, h, k = int(num_frames), int(max_detections), int(capacity), int(context)
     runs = int(settings) * int(sequences)
-    work = h * _slot_words(model, m, 0, emb_dim) + k * _context_words(model, m)
+    work = h * max(int(regimes), 1) * _slot_words(model, m, 0, emb_dim)
+    work += k * _context_words(model, m)
     per_run = b * work + t * (14 * b + 22)  # + the MAP box, tracking and metric arrays
     inputs = int(sequences) * (_input_bytes(t, m, b, emb_dim) + t * (4 * b + 1) + 4 * b)
     inputs += int(settings) * 32 * b  # the Params of the chunk

@@ -105,11 +105,20 @@ class Model:
         mu, p0 = jax.vmap(self.init, in_axes=(0, None))(y, params)
         return mu.astype(y.dtype), p0.astype(y.dtype)
 
-    def predict(self, mean, cov, params):
-        """Predict every slot (SPEC §3 step 1): μ̄ = f(μ), Σ̄ = F Σ Fᵀ + Q."""
+    def predict(self, mean, cov, params, noise_scale=None):
+        """Predict every slot (SPEC §3 step 1): μ̄ = f(μ), Σ̄ = F Σ Fᵀ + Q.
+
+        ``noise_scale`` [H] (optional) multiplies each slot's Q: the variance multiplier
+        m_r² of its motion regime (docs/DESIGN.md, "Motion regimes"); None is Q itself.
+        """
         if self.layout == "blocks":
-            return blocks.predict(mean, cov, params.dt, accel_var(params, mean[..., :4]))
+            var = accel_var(params, mean[..., :4])
+            if noise_scale is not None:
+                var = var * noise_scale[..., None]
+            return blocks.predict(mean, cov, params.dt, var)
         q = jax.vmap(self.process_noise, in_axes=(0, None))(mean, params)
+        if noise_scale is not None:
+            q = q * noise_scale[:, None, None]
         return jax.vmap(gaussian.predict, in_axes=(0, 0, None, 0, None))(
             mean, cov, self.f, q, params.dt
         )

@@ -62,6 +62,15 @@ class Params(NamedTuple):
         context_birth_threshold: a detection starts a context object when the probability
             that it is no object's, q_i, is at least this (and a context slot is free).
         context_death: a context object whose existence falls below this is deleted.
+        regime_switch: rate (per time unit of ``dt``) at which a hypothesis leaves its motion
+            regime: the per-frame switching probability is 1 − exp(−regime_switch · dt),
+            shared equally among the other regimes (issue 22; docs/DESIGN.md, "Motion
+            regimes"). 0 = never: only the nominal regime lives, whatever
+            `FilterConfig.regimes` holds.
+        max_coast: the target is lost, and its slots are emptied after the frame's outputs,
+            when the MAP hypothesis has gone this long (time units of ``dt``) without a
+            detection; it is then born again from the detections (docs/DESIGN.md, "Lost and
+            found"). inf = never.
 
     Example:
         >>> p = Params.default((640, 480)).replace(meas_std_pos=4.0)
@@ -94,6 +103,8 @@ class Params(NamedTuple):
     context_birth: Any
     context_birth_threshold: Any
     context_death: Any
+    regime_switch: Any
+    max_coast: Any
 
     @classmethod
     def default(cls, image_size=(640, 480), dtype=None, fps: float | None = None) -> Params:
@@ -194,6 +205,8 @@ _OPTIONAL_DEFAULTS = {
     "context_birth": 0.5,
     "context_birth_threshold": 0.5,
     "context_death": 0.05,
+    "regime_switch": 0.0,
+    "max_coast": math.inf,
 }
 
 DEFAULTS_FILE = Path(__file__).with_name("default_params.json")
@@ -237,6 +250,14 @@ def _calibrated() -> dict[str, float]:
     if unknown:
         raise ValueError(f"{DEFAULTS_FILE}: unknown Params field(s) {sorted(unknown)}")
     return values
+
+
+@functools.cache
+def default_regimes() -> tuple[float, ...]:
+    """The motion regimes of `mhekf_jax.track` by default (``"regimes"`` of
+    ``default_params.json``, written by the calibration; ``(1.0,)`` where it has none)."""
+    data = json.loads(DEFAULTS_FILE.read_text())
+    return check_regimes(data.get("regimes", [1.0]))
 
 
 def grid_params(base: Params, grid: Mapping[str, Sequence[float]]) -> tuple[Params, list[dict]]:
@@ -298,6 +319,12 @@ class FilterConfig:
         context_iters: iterations of the belief propagation among them (default 3: on the
             training sequences of ``benchmarks/calibrate_defaults.py`` 3 gave the AUC of 10
             within 0.001 at a third of the cost; 1 lost 0.12 on PETS09).
+        regimes: the motion regimes (issue 22; docs/DESIGN.md, "Motion regimes"): a tuple of
+            R positive multipliers of the process-noise standard deviations, exactly one of
+            them 1.0 (the nominal regime, where births start). Every hypothesis carries one
+            regime; each parent is predicted in every regime, weighted by the switching
+            probability of `Params.regime_switch`, and the joint set is pruned by the one
+            top-k. ``(1.0,)`` (this dataclass's default) is the filter without regimes.
         target: whether there is a target (default True). False (multi-object tracking
             without a queried object, `mhekf_jax.track_objects`): the hypotheses stay empty,
             no target is ever born, and every detection is shared among the K context objects
@@ -316,6 +343,7 @@ class FilterConfig:
     context: int = 0
     context_iters: int = 3
     target: bool = True
+    regimes: tuple = (1.0,)
 
     def __post_init__(self):
         if not isinstance(self.capacity, int | np.integer) or self.capacity < 1:
@@ -340,12 +368,31 @@ class FilterConfig:
         object.__setattr__(self, "target", bool(self.target))
         if not self.target and self.context < 1:
             raise ValueError("a filter without a target needs context objects (context >= 1)")
+        object.__setattr__(self, "regimes", check_regimes(self.regimes))
         from mhekf_jax.core.models import get_model
 
         object.__setattr__(self, "model", get_model(self.model))
         object.__setattr__(self, "capacity", int(self.capacity))
         object.__setattr__(self, "n_scan", int(self.n_scan))
         object.__setattr__(self, "topk", resolve_topk(self.topk))
+
+
+def check_regimes(regimes) -> tuple[float, ...]:
+    """The regimes as a tuple of floats: non-empty, positive, finite, exactly one 1.0."""
+    try:
+        out = tuple(float(m) for m in regimes)
+    except TypeError:
+        raise ValueError(f"regimes must be a sequence of numbers, got {regimes!r}") from None
+    if not out or not all(math.isfinite(m) and m > 0 for m in out):
+        raise ValueError(f"regimes must be positive finite multipliers, got {regimes!r}")
+    if out.count(1.0) != 1:
+        raise ValueError(f"regimes must hold exactly one 1.0 (the nominal regime), got {regimes!r}")
+    return out
+
+
+def nominal_regime(regimes) -> int:
+    """Index of the nominal regime (the multiplier 1.0) of checked ``regimes``."""
+    return tuple(regimes).index(1.0)
 
 
 def resolve_topk(topk: str | None) -> str:

@@ -33,6 +33,8 @@ class FilterState(NamedTuple):
     ancestors: Int[Array, "H N"] | None = None  # N-scan history, newest first
     template: Float[Array, "H D"] | None = None  # appearance templates (unit norm or zero)
     context: Any = None  # `mhekf_jax.core.context.ContextState` of K > 0 context objects
+    regime: Int[Array, " H"] | None = None  # each slot's motion regime (None: R = 1)
+    lost: Bool[Array, ""] | None = None  # the target was lost and is not yet born again
 
 
 class Frame(NamedTuple):
@@ -70,6 +72,15 @@ class Track(NamedTuple):
             ``age == 0`` marks every new object (`mhekf_jax.track_objects` numbers them).
         context_det: [T, K] the detection slot each context object took that frame (its
             update, or the detection it was born from; −1: missed or empty), or None.
+        regime_prob: [T, R] posterior probability of each motion regime (the summed weights
+            of the slots in it; 0 on frames with no track), None with one regime
+            (docs/DESIGN.md, "Motion regimes").
+        frame_log_evidence: [T] E_t, the log-likelihood of the frame's used detections under
+            the target, the context objects and clutter (the Bethe approximation at the
+            belief-propagation messages; docs/DESIGN.md, "The frame's evidence"); its sum is
+            what settings are compared by.
+        lost: [T] the target is lost: the frame of a ``max_coast`` or ``max_misses`` reset and
+            the frames without track after it, until the target is born again.
     """
 
     map_box: Float[Array, "T 4"]
@@ -86,6 +97,9 @@ class Track(NamedTuple):
     context_exist: Float[Array, "T K"] | None = None
     context_age: Int[Array, "T K"] | None = None
     context_det: Int[Array, "T K"] | None = None
+    regime_prob: Float[Array, "T R"] | None = None
+    frame_log_evidence: Float[Array, " T"] | None = None
+    lost: Bool[Array, " T"] | None = None
 
 
 OBJECT_FIELDS = (

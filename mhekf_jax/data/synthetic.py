@@ -28,6 +28,16 @@ World model, per frame t (all units pixels and frames):
   the target at a random frame (simulated forward and backward from there).
 * **Clutter.** ``Poisson(clutter_rate)`` boxes per frame, centres uniform over the image,
   log-uniform widths in ``clutter_size_range``, Beta scores of mean ``clutter_score_mean``.
+* **Jumps** (off by default). In each frame, with probability ``jump_prob``, an object's
+  centre jumps by ``N(0, jump_std²)`` per axis (a teleport: its velocity is kept).
+* **Moving camera** (off by default). A shift common to every object, the occluder and the
+  clutter (wrapped into the image): its velocity is an Ornstein–Uhlenbeck process (std
+  ``camera_speed_std``, correlation time ``camera_tau``) with a spring ``camera_pull`` back to
+  no shift, so the view pans and shakes but stays around the scene.
+
+The detector (misses, box-size-relative noise, scores, clutter, the M best kept and shuffled)
+is also available on its own: `detect_trajectories` applies it to given true boxes (e.g. real
+ground-truth tracks), with the same code as `simulate`.
 
 A frame's detections are shuffled; if more than ``max_detections`` exist, the highest-scoring
 ones are kept. Lengths in a `ScenarioConfig` (sizes, speeds, margins) are in pixels of a
@@ -64,6 +74,8 @@ __all__ = [
     "SOURCE_TARGET",
     "ScenarioConfig",
     "World",
+    "MOTION_PRESETS",
+    "detect_trajectories",
     "get_config",
     "make_scenario",
     "make_world",
@@ -122,6 +134,12 @@ class ScenarioConfig:
         clutter_score_concentration: a + b of that Beta.
         clutter_size_range: (min, max) clutter width (log-uniform).
         clutter_aspect_std: std of the log of a clutter box's h / w ratio around the target's.
+        jump_prob: per-frame probability that an object's centre jumps (0: no jumps).
+        jump_std: std of a jump per axis.
+        camera_speed_std: stationary std of each component of the camera shift's velocity
+            (px / frame; 0: static camera).
+        camera_tau: correlation time of that velocity (frames).
+        camera_pull: spring constant pulling the shift back to zero (1 / frame²).
 
     Example:
         >>> cfg = ScenarioConfig(num_frames=10)
@@ -167,6 +185,12 @@ class ScenarioConfig:
     clutter_score_concentration: float = 10.0
     clutter_size_range: tuple[float, float] = (20.0, 200.0)
     clutter_aspect_std: float = 0.4
+    # motion classes beyond the smooth walker (off by default: MOTION_PRESETS use them)
+    jump_prob: float = 0.0
+    jump_std: float = 0.0
+    camera_speed_std: float = 0.0
+    camera_tau: float = 10.0
+    camera_pull: float = 0.01
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # normalise list-like values to tuples
@@ -207,6 +231,7 @@ class ScenarioConfig:
             "fps",
             "velocity_tau",
             "size_tau",
+            "camera_tau",
             "target_score_concentration",
             "clutter_score_concentration",
         ):
@@ -225,10 +250,13 @@ class ScenarioConfig:
             "distractor_size_spread",
             "clutter_rate",
             "clutter_aspect_std",
+            "jump_std",
+            "camera_speed_std",
+            "camera_pull",
         ):
             if not getattr(self, field) >= 0:
                 fail(field, "must be non-negative")
-        for field in ("miss_prob", "distractor_cross_prob"):
+        for field in ("miss_prob", "distractor_cross_prob", "jump_prob"):
             if not 0 <= getattr(self, field) <= 1:
                 fail(field, "must be a probability in [0, 1]")
         for field in ("target_score_mean", "clutter_score_mean"):
@@ -307,6 +335,51 @@ PRESETS: Mapping[str, ScenarioConfig] = types.MappingProxyType(
     }
 )
 """The named configurations: ``easy``, ``clutter``, ``occlusion``, ``distractors``, ``hard``."""
+
+_MOTION_DETECTOR = {  # the detector of "distractors" (moderate noise, misses and clutter)
+    "pos_noise": 0.05,
+    "size_noise": 0.08,
+    "miss_prob": 0.05,
+    "target_score_mean": 0.6,
+    "clutter_rate": 1.0,
+}
+
+MOTION_PRESETS: Mapping[str, ScenarioConfig] = types.MappingProxyType(
+    {
+        # a fast vehicle: high speed, long velocity correlation
+        "fast": _BASE.replace(
+            name="fast",
+            **_MOTION_DETECTOR,
+            speed_std=9.0,
+            velocity_tau=60.0,
+            max_speed=24.0,
+            boundary_pull=0.05,
+        ),
+        # sudden turns and stops: the velocity decorrelates within a few frames
+        "turns": _BASE.replace(
+            name="turns", **_MOTION_DETECTOR, speed_std=7.0, velocity_tau=3.0, max_speed=16.0
+        ),
+        # abrupt jumps of the position (about one every 25 frames, ~60 px per axis)
+        "jumps": _BASE.replace(name="jumps", **_MOTION_DETECTOR, jump_prob=0.04, jump_std=60.0),
+        # growing and shrinking quickly: a large, fast scale process
+        "zoom": _BASE.replace(
+            name="zoom", **_MOTION_DETECTOR, scale_std=0.6, size_tau=6.0, size_bounds=(12.0, 360.0)
+        ),
+        # a moving camera: one panning / shaking shift of everything in the image
+        "camera": _BASE.replace(
+            name="camera", **_MOTION_DETECTOR, camera_speed_std=6.0, camera_tau=8.0
+        ),
+    }
+)
+"""Motion classes the smooth walker of `PRESETS` does not cover: ``fast``, ``turns``,
+``jumps``, ``zoom``, ``camera`` (each with the detector of ``distractors`` and one clutter
+box per frame on average, no distractors). They are kept apart from `PRESETS` because they
+break its smooth-motion invariants on purpose; `get_config` and `make_scenario` take their
+names as well."""
+
+
+def _preset_names() -> list[str]:
+    return [*PRESETS, *MOTION_PRESETS]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -421,7 +494,7 @@ def get_config(
     """The preset's `ScenarioConfig` with fields replaced.
 
     Args:
-        preset: a name in `PRESETS` or a `ScenarioConfig`.
+        preset: a name in `PRESETS` or `MOTION_PRESETS`, or a `ScenarioConfig`.
         num_frames: T (None keeps the preset's).
         image_size: (W, H) (None keeps the preset's).
         max_detections: M (None keeps the preset's).
@@ -438,8 +511,10 @@ def get_config(
         config = preset
     elif isinstance(preset, str) and preset in PRESETS:
         config = PRESETS[preset]
+    elif isinstance(preset, str) and preset in MOTION_PRESETS:
+        config = MOTION_PRESETS[preset]
     else:
-        raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
+        raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(_preset_names())}")
     named = {"num_frames": num_frames, "image_size": image_size, "max_detections": max_detections}
     overrides.update({k: v for k, v in named.items() if v is not None})
     return config.replace(**overrides) if overrides else config
@@ -485,7 +560,8 @@ def make_scenario(
 
     Args:
         preset: a name in `PRESETS` ("easy", "clutter", "occlusion", "distractors", "hard") or
-            a `ScenarioConfig`.
+            `MOTION_PRESETS` ("fast", "turns", "jumps", "zoom", "camera"), or a
+            `ScenarioConfig`.
         seed: seed of ``np.random.default_rng``; the same seed gives identical output.
         num_frames: T (None keeps the preset's, 150).
         image_size: (W, H) (None keeps the preset's, 640 x 480).
@@ -507,7 +583,7 @@ def make_scenario(
         >>> make_scenario("nope")
         Traceback (most recent call last):
         ...
-        ValueError: unknown preset 'nope'; presets: easy, clutter, occlusion, distractors, hard
+        ValueError: unknown preset 'nope'; presets: easy, clutter, occlusion, distractors, hard, ...
     """
     world = make_world(
         preset,
@@ -534,7 +610,11 @@ def _beta(rng: np.random.Generator, mean: float, concentration: float, size) -> 
 def _simulate_centres(
     rng: np.random.Generator, p0: np.ndarray, v0: np.ndarray, steps: int, cfg: ScenarioConfig
 ) -> np.ndarray:
-    """Centres [steps + 1, N, 2] of N objects from p0, v0 [N, 2] (scaled pixels)."""
+    """Centres [steps + 1, N, 2] of N objects from p0, v0 [N, 2] (scaled pixels).
+
+    With ``jump_prob`` > 0 each step may add a jump to the position (drawn after the motion
+    noise, so a config without jumps draws exactly what it always did).
+    """
     s = cfg.length_scale
     w, h = cfg.image_size
     margin = np.minimum(cfg.boundary_margin * s, 0.5 * np.array([w, h], dtype=np.float64))
@@ -543,6 +623,10 @@ def _simulate_centres(
     kick = math.sqrt(1.0 - a * a) * cfg.speed_std * s
     max_speed = cfg.max_speed * s
     noise = rng.standard_normal((steps, *p0.shape))
+    jumps = None
+    if cfg.jump_prob > 0:
+        jump_at = rng.random((steps, *p0.shape[:-1], 1)) < cfg.jump_prob
+        jumps = np.where(jump_at, rng.standard_normal((steps, *p0.shape)) * cfg.jump_std * s, 0.0)
     out = np.empty((steps + 1, *p0.shape))
     p, v = p0.astype(np.float64), v0.astype(np.float64)
     out[0] = p
@@ -552,7 +636,25 @@ def _simulate_centres(
         speed = np.linalg.norm(v, axis=-1, keepdims=True)
         v = v * np.minimum(1.0, max_speed / np.maximum(speed, 1e-12))
         p = p + v
+        if jumps is not None:
+            p = p + jumps[k]
         out[k + 1] = p
+    return out
+
+
+def _camera_shift(rng: np.random.Generator, t_len: int, cfg: ScenarioConfig) -> np.ndarray:
+    """[T, 2] image shift of a moving camera: OU velocity, a spring back to zero, shift 0 at 0."""
+    s = cfg.length_scale
+    a = math.exp(-1.0 / cfg.camera_tau)
+    kick = math.sqrt(1.0 - a * a) * cfg.camera_speed_std * s
+    noise = rng.standard_normal((t_len, 2))
+    out = np.zeros((t_len, 2))
+    if t_len == 0:
+        return out
+    u = noise[0] * cfg.camera_speed_std * s
+    for k in range(1, t_len):
+        u = a * u + kick * noise[k] - cfg.camera_pull * out[k - 1]
+        out[k] = out[k - 1] + u
     return out
 
 
@@ -618,6 +720,99 @@ def _noisy_boxes(rng: np.random.Generator, boxes: np.ndarray, cfg: ScenarioConfi
     return np.concatenate([centre, size], axis=-1)
 
 
+def _detect_objects(
+    rng: np.random.Generator, objects: np.ndarray, hidden: np.ndarray, cfg: ScenarioConfig
+):
+    """The detector on true boxes [T, N, 4]: (detected [T, N], noisy boxes, scores [T, N]).
+
+    An object is detected where it is not ``hidden`` and not missed (``miss_prob``); every
+    object (target or look-alike) has the same noise model and score distribution.
+    """
+    detected = ~hidden & (rng.random(hidden.shape) >= cfg.miss_prob)
+    boxes = _noisy_boxes(rng, objects, cfg)
+    scores = _beta(rng, cfg.target_score_mean, cfg.target_score_concentration, hidden.shape)
+    return detected, boxes, scores
+
+
+def _clutter(
+    rng: np.random.Generator,
+    t_len: int,
+    cfg: ScenarioConfig,
+    aspect: float,
+    shift: np.ndarray | None = None,
+):
+    """Poisson clutter: (counts [T], boxes [sum(counts), 4], scores), frames in order.
+
+    Centres uniform over the image (moved by ``shift`` [T, 2] of their frame and wrapped back
+    into the image when given), log-uniform widths, heights ``aspect`` times the width with a
+    log-normal spread.
+    """
+    s = cfg.length_scale
+    counts = rng.poisson(cfg.clutter_rate, size=t_len)
+    n_clutter = int(counts.sum())
+    wh = np.array(cfg.image_size, dtype=np.float64)
+    c_centre = rng.random((n_clutter, 2)) * wh
+    lo, hi = (math.log(v * s) for v in cfg.clutter_size_range)
+    c_w = np.exp(lo + (hi - lo) * rng.random(n_clutter))
+    c_h = c_w * aspect * np.exp(cfg.clutter_aspect_std * rng.standard_normal(n_clutter))
+    c_scores = _beta(rng, cfg.clutter_score_mean, cfg.clutter_score_concentration, n_clutter)
+    if shift is not None:
+        c_centre = np.mod(c_centre + np.repeat(shift, counts, axis=0), wh)
+    c_boxes = np.concatenate([c_centre, c_w[:, None], c_h[:, None]], axis=-1)
+    return counts, c_boxes, c_scores
+
+
+def _assemble_frames(
+    rng: np.random.Generator,
+    detected: np.ndarray,
+    obj_boxes: np.ndarray,
+    obj_scores: np.ndarray,
+    counts: np.ndarray,
+    c_boxes: np.ndarray,
+    c_scores: np.ndarray,
+    m: int,
+):
+    """Per frame: the detected objects and the clutter, the ``m`` best kept, shuffled.
+
+    Returns (boxes [T, m, 4], scores [T, m], valid [T, m], source [T, m]) with source 0 for
+    object 0 (the target), 1 + d for object 1 + d, `SOURCE_CLUTTER`, `SOURCE_PADDING`.
+    """
+    t_len, n_obj = detected.shape
+    boxes = np.zeros((t_len, m, 4))
+    scores = np.zeros((t_len, m))
+    valid = np.zeros((t_len, m), dtype=bool)
+    source = np.full((t_len, m), SOURCE_PADDING, dtype=np.int64)
+    obj_source = np.arange(n_obj)  # 0 = target, 1 + d = distractor d
+    c_start = np.concatenate([[0], np.cumsum(counts)])
+    for t in range(t_len):
+        seen = detected[t]
+        clutter = slice(c_start[t], c_start[t + 1])
+        f_boxes = np.concatenate([obj_boxes[t, seen], c_boxes[clutter]])
+        f_scores = np.concatenate([obj_scores[t, seen], c_scores[clutter]])
+        f_source = np.concatenate(
+            [obj_source[seen], np.full(counts[t], SOURCE_CLUTTER, dtype=np.int64)]
+        )
+        keep = np.argsort(-f_scores, kind="stable")[:m]
+        keep = keep[rng.permutation(keep.size)]
+        n = keep.size
+        boxes[t, :n], scores[t, :n], source[t, :n] = f_boxes[keep], f_scores[keep], f_source[keep]
+        valid[t, :n] = True
+    return boxes, scores, valid, source
+
+
+def _detections(boxes, scores, valid, cfg: ScenarioConfig) -> Detections:
+    return Detections.from_arrays(
+        boxes,
+        scores,
+        valid,
+        image_size=cfg.image_size,
+        box_format="cxcywh",
+        fps=cfg.fps,
+        query="target",
+        detector="synthetic",
+    )
+
+
 def simulate(config: ScenarioConfig, seed: int = 0) -> World:
     """Simulate one sequence of ``config`` with ``np.random.default_rng(seed)``.
 
@@ -630,9 +825,9 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> World:
     cfg = config
     t_len, d_num, m = cfg.num_frames, cfg.num_distractors, cfg.max_detections
     s = cfg.length_scale
-    r_target, r_size, r_occ, r_dist, r_det, r_clutter, r_order = np.random.default_rng(seed).spawn(
-        7
-    )
+    # the 8th stream (camera) leaves the first seven as they were with spawn(7)
+    streams = np.random.default_rng(seed).spawn(8)
+    r_target, r_size, r_occ, r_dist, r_det, r_clutter, r_order, r_camera = streams
 
     # -- target -----------------------------------------------------------------------------
     base = np.array(cfg.target_size, dtype=np.float64) * s
@@ -675,6 +870,13 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> World:
     d_sizes = _simulate_sizes(r_dist, d_base, t_len, cfg)
     distractors = np.concatenate([d_centres, d_sizes], axis=-1).reshape(t_len, d_num, 4)
 
+    # -- moving camera: the scene above is in world coordinates, shift it into the image ------
+    shift = None
+    if cfg.camera_speed_std > 0:
+        shift = _camera_shift(r_camera, t_len, cfg)
+        move = np.concatenate([shift, np.zeros_like(shift)], axis=-1)  # [T, 4]: centres only
+        target, distractors, occluder = target + move, distractors + move[:, None], occluder + move
+
     # -- detector: target and distractors share the model --------------------------------------
     objects = np.concatenate([target[:, None], distractors], axis=1)  # [T, 1 + D, 4]
     behind = np.zeros((t_len, 1 + d_num), dtype=bool)
@@ -683,61 +885,23 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> World:
         half = occluder[:, None, 2:] / 2
         inside = (np.abs(objects[..., :2] - occluder[:, None, :2]) <= half).all(-1)
     behind[:, 1:] = inside[:, 1:]
-    detected = ~behind & (r_det.random((t_len, 1 + d_num)) >= cfg.miss_prob)
-    obj_boxes = _noisy_boxes(r_det, objects, cfg)
-    obj_scores = _beta(
-        r_det, cfg.target_score_mean, cfg.target_score_concentration, (t_len, 1 + d_num)
-    )
+    detected, obj_boxes, obj_scores = _detect_objects(r_det, objects, behind, cfg)
 
     # -- clutter ------------------------------------------------------------------------------
-    counts = r_clutter.poisson(cfg.clutter_rate, size=t_len)
-    n_clutter = int(counts.sum())
-    wh = np.array(cfg.image_size, dtype=np.float64)
-    c_centre = r_clutter.random((n_clutter, 2)) * wh
-    lo, hi = (math.log(v * s) for v in cfg.clutter_size_range)
-    c_w = np.exp(lo + (hi - lo) * r_clutter.random(n_clutter))
     aspect = cfg.target_size[1] / cfg.target_size[0]
-    c_h = c_w * aspect * np.exp(cfg.clutter_aspect_std * r_clutter.standard_normal(n_clutter))
-    c_boxes = np.concatenate([c_centre, c_w[:, None], c_h[:, None]], axis=-1)
-    c_scores = _beta(r_clutter, cfg.clutter_score_mean, cfg.clutter_score_concentration, n_clutter)
+    counts, c_boxes, c_scores = _clutter(r_clutter, t_len, cfg, aspect, shift)
 
     # -- assemble frames: keep the M best, shuffle -------------------------------------------
-    boxes = np.zeros((t_len, m, 4))
-    scores = np.zeros((t_len, m))
-    valid = np.zeros((t_len, m), dtype=bool)
-    source = np.full((t_len, m), SOURCE_PADDING, dtype=np.int64)
-    obj_source = np.arange(1 + d_num)  # 0 = target, 1 + d = distractor d
-    c_start = np.concatenate([[0], np.cumsum(counts)])
-    for t in range(t_len):
-        seen = detected[t]
-        clutter = slice(c_start[t], c_start[t + 1])
-        f_boxes = np.concatenate([obj_boxes[t, seen], c_boxes[clutter]])
-        f_scores = np.concatenate([obj_scores[t, seen], c_scores[clutter]])
-        f_source = np.concatenate(
-            [obj_source[seen], np.full(counts[t], SOURCE_CLUTTER, dtype=np.int64)]
-        )
-        keep = np.argsort(-f_scores, kind="stable")[:m]
-        keep = keep[r_order.permutation(keep.size)]
-        n = keep.size
-        boxes[t, :n], scores[t, :n], source[t, :n] = f_boxes[keep], f_scores[keep], f_source[keep]
-        valid[t, :n] = True
+    boxes, scores, valid, source = _assemble_frames(
+        r_order, detected, obj_boxes, obj_scores, counts, c_boxes, c_scores, m
+    )
 
     target_slot = _slot_of(source, SOURCE_TARGET)
     distractor_slots = np.array([_slot_of(source, 1 + d) for d in range(d_num)], dtype=np.int64)
-    detections = Detections.from_arrays(
-        boxes,
-        scores,
-        valid,
-        image_size=cfg.image_size,
-        box_format="cxcywh",
-        fps=cfg.fps,
-        query="target",
-        detector="synthetic",
-    )
     return World(
         config=cfg,
         seed=seed,
-        detections=detections,
+        detections=_detections(boxes, scores, valid, cfg),
         target_boxes=target,
         distractor_boxes=distractors,
         occluded=occluded,
@@ -746,6 +910,87 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> World:
         distractor_slots=distractor_slots.T.reshape(t_len, d_num),
         det_source=source,
     )
+
+
+def detect_trajectories(
+    target_boxes,
+    others=None,
+    *,
+    image_size: tuple[int, int],
+    fps: float = 30.0,
+    config: ScenarioConfig | None = None,
+    seed: int = 0,
+    max_detections: int | None = None,
+    return_source: bool = False,
+):
+    """The simulated detector of `simulate` applied to given true boxes (e.g. real tracks).
+
+    The target and each look-alike in ``others`` are detected exactly as in `simulate`:
+    missed with probability ``miss_prob``, centre noise ``N(0, (pos_noise · size)²)``,
+    log-size noise ``N(0, size_noise²)``, Beta scores of mean ``target_score_mean``; plus
+    ``Poisson(clutter_rate)`` clutter boxes per frame (their h / w around the target's median
+    aspect); then the ``max_detections`` best of a frame are kept and shuffled. The motion,
+    occlusion and distractor knobs of ``config`` are not used: the boxes given are the world.
+
+    Args:
+        target_boxes: [T, 4] true (cx, cy, w, h) of the target; a row with a NaN (or w or
+            h <= 0) is a frame where it is absent or occluded: no detection of it.
+        others: optional [N, T, 4] true boxes of look-alikes (NaN rows: absent).
+        image_size: (W, H) pixels (sets the clutter area and the length scale of the
+            clutter sizes; replaces the config's).
+        fps: frame rate of the returned `Detections` (metadata).
+        config: the detector knobs (a `ScenarioConfig`; default ``ScenarioConfig()``).
+        seed: seed of ``np.random.default_rng``; the same seed gives identical output.
+        max_detections: M, slots per frame (the best kept); None (default): as many as the
+            busiest frame needs, so nothing is dropped (the config's M is not used).
+        return_source: also return the [T, M] source code of each slot (0 target, 1 + n
+            look-alike n, `SOURCE_CLUTTER`, `SOURCE_PADDING`).
+
+    Returns:
+        A `Detections` (query "target", detector "synthetic"), or ``(detections, source)``.
+
+    Example:
+        >>> gt = np.tile([[100.0, 100.0, 40.0, 80.0]], (5, 1))
+        >>> gt[2] = np.nan
+        >>> d, src = detect_trajectories(gt, image_size=(320, 240), seed=1, return_source=True)
+        >>> d.num_frames, bool((src[2] == SOURCE_TARGET).any())
+        (5, False)
+    """
+    target = np.asarray(target_boxes, dtype=np.float64)
+    if target.ndim != 2 or target.shape[1] != 4:
+        raise ValueError(f"target_boxes must be [T, 4], got {list(target.shape)}")
+    t_len = target.shape[0]
+    if others is None:
+        others = np.zeros((0, t_len, 4))
+    others = np.asarray(others, dtype=np.float64)
+    if others.ndim != 3 or others.shape[1:] != (t_len, 4):
+        raise ValueError(f"others must be [N, T, 4] with T = {t_len}, got {list(others.shape)}")
+    cfg = (config if config is not None else ScenarioConfig()).replace(
+        image_size=tuple(int(v) for v in image_size), fps=float(fps), num_frames=t_len
+    )
+    r_det, r_clutter, r_order = np.random.default_rng(seed).spawn(3)
+
+    objects = np.concatenate([target[:, None], others.transpose(1, 0, 2)], axis=1)
+    with np.errstate(invalid="ignore"):
+        present = np.isfinite(objects).all(-1) & (objects[..., 2:] > 0).all(-1)
+    safe = np.where(present[..., None], objects, np.array([0.0, 0.0, 1.0, 1.0]))
+    detected, obj_boxes, obj_scores = _detect_objects(r_det, safe, ~present, cfg)
+
+    shown = present[:, 0]
+    aspect = (
+        float(np.median(target[shown, 3] / target[shown, 2]))
+        if shown.any()
+        else cfg.target_size[1] / cfg.target_size[0]
+    )
+    counts, c_boxes, c_scores = _clutter(r_clutter, t_len, cfg, aspect)
+    m = max_detections
+    if m is None:
+        m = max(int((detected.sum(1) + counts).max(initial=0)), 1)
+    boxes, scores, valid, source = _assemble_frames(
+        r_order, detected, obj_boxes, obj_scores, counts, c_boxes, c_scores, int(m)
+    )
+    dets = _detections(boxes, scores, valid, cfg.replace(max_detections=int(m)))
+    return (dets, source) if return_source else dets
 
 
 def _slot_of(source: np.ndarray, code: int) -> np.ndarray:

@@ -82,9 +82,11 @@ def test_evidence_with_the_calibrated_defaults_is_finite_and_uses_box_relative_c
     dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=6)
     p = mk.Params.default(dets.image_size, fps=dets.fps)
     assert float(p.clutter_density) == 0.0 and float(p.clutter_rel) > 0.0
-    res = fit(dets, p, steps=0, capacity=4, init_box=gt[0], progress=False)  # forward only
+    res = fit(dets, p, steps=0, capacity=4, init_box=gt[0], progress=False, context=0)
     assert np.isfinite(res.loss).all() and np.isfinite(res.log_evidence).all()
-    out = mk.track(dets, p, capacity=4, init_box=gt[0], outputs=("tracking", "log_evidence"))
+    out = mk.track(
+        dets, p, capacity=4, init_box=gt[0], outputs=("tracking", "log_evidence"), context=0
+    )
     b, s, v = (np.asarray(a, np.float64) for a in (dets.boxes, dets.scores, dets.valid))
     used = (v > 0) & (s >= float(p.score_threshold))
     wh = np.maximum(b[..., 2:4], 1.0)

@@ -4,8 +4,8 @@ float64 throughout. The sequences are short with few detections and a large capa
 discrete choices (which hypotheses survive, what they were updated with) do not change under
 the perturbation; each check asserts that (``parent`` / ``det_index`` equal at ±eps), so a
 mismatch is a gradient error, not a jump of the selection. The filter runs with
-``context=0`` here (SPEC §3's gradients); the context objects' gradients, against finite
-differences too, are in ``tests/core/test_context.py``.
+``context=0, regimes=(1.0,)`` here (SPEC §3's gradients); the context objects' gradients,
+against finite differences too, are in ``tests/core/test_context.py``.
 """
 
 from __future__ import annotations
@@ -105,7 +105,14 @@ def _evidence_fn(dets, gt, layout, assoc, capacity=64):
 
     def fn(p):
         out = mk.track(
-            dets, p, capacity=capacity, assoc=assoc, init_box=gt[0], model=model, context=0
+            dets,
+            p,
+            capacity=capacity,
+            assoc=assoc,
+            init_box=gt[0],
+            model=model,
+            context=0,
+            regimes=(1.0,),
         )
         return out.log_evidence.sum(), (out.parent, out.det_index)
 
@@ -129,7 +136,7 @@ def test_log_evidence_gradients_with_births(x64, layout):
     model = _model(layout)
 
     def fn(p):
-        out = mk.track(dets, p, capacity=64, model=model, context=0)
+        out = mk.track(dets, p, capacity=64, model=model, context=0, regimes=(1.0,))
         return out.log_evidence.sum(), (out.parent, out.det_index)
 
     _fd_check(fn, _params(), SMOOTH_FIELDS)
@@ -147,7 +154,7 @@ def test_smooth_gradient(x64):
     dets, gt = _sequence(6)
 
     def fn(p):
-        out = mk.track(dets, p, capacity=64, init_box=gt[0], context=0)
+        out = mk.track(dets, p, capacity=64, init_box=gt[0], context=0, regimes=(1.0,))
         res = mk.smooth(out, dets, p, init_box=gt[0])
         ok = res.tracking[:, None]
         return jnp.sum(jnp.where(ok, res.box, 0.0)), (out.parent, out.det_index, res.det_index)
@@ -159,7 +166,7 @@ def test_smooth_fixed_lag_gradient(x64):
     dets, gt = _sequence(6)
 
     def fn(p):
-        out = mk.track(dets, p, capacity=64, init_box=gt[0], context=0)
+        out = mk.track(dets, p, capacity=64, init_box=gt[0], context=0, regimes=(1.0,))
         res = mk.smooth(out, dets, p, init_box=gt[0], lag=2)
         return jnp.sum(res.box**2) / 1e4, (out.parent, out.det_index, res.det_index)
 
@@ -171,7 +178,7 @@ def test_tracking_loss_gradient(x64):
     gt_noisy = gt + np.array([1.5, -2.0, 1.0, 0.5])
 
     def fn(p):
-        out = mk.track(dets, p, capacity=64, init_box=gt[0], context=0)
+        out = mk.track(dets, p, capacity=64, init_box=gt[0], context=0, regimes=(1.0,))
         loss, n = fit_mod.tracking_loss(out.mixture_box, jnp.asarray(gt_noisy))
         return loss, (out.parent, out.det_index, n)
 

@@ -61,12 +61,16 @@ def test_survivors_share_the_best_ancestor_n_frames_back(assoc, n_scan):
 
 def test_n_scan_deeper_than_the_sequence_changes_nothing():
     dets, gt = random_dets(80, num_frames=15, num_det=5)
-    off = mk.track(dets, capacity=8, init_box=gt[0])
-    deep = mk.track(dets, capacity=8, init_box=gt[0], n_scan=15)
+    off = mk.track(dets, capacity=8, init_box=gt[0], regimes=(1.0,))
+    deep = mk.track(dets, capacity=8, init_box=gt[0], n_scan=15, regimes=(1.0,))
     for name in off._fields:
-        np.testing.assert_array_equal(
-            np.asarray(getattr(deep, name)), np.asarray(getattr(off, name)), err_msg=name
-        )
+        if getattr(off, name) is None:
+            continue
+        a, b = np.asarray(getattr(deep, name)), np.asarray(getattr(off, name))
+        if np.issubdtype(a.dtype, np.floating):  # two programs: equal up to rounding
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-3, equal_nan=True, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 def test_n_scan_state_carries_ancestors_and_rejects_bad_depth():

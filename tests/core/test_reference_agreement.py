@@ -17,6 +17,10 @@ from mhekf_jax import reference
 
 
 def compare(dets, params, **kw):
+    # One regime: the SPEC machinery. With several, (slot, regime) histories that commute
+    # (switch then stay, stay then switch) tie exactly in arithmetic and their order at the
+    # prune boundary is decided by rounding; tests/core/test_regimes.py holds the regimes.
+    kw.setdefault("regimes", (1.0,))
     got = mk.track(dets, params, **kw)
     want = reference.track(dets, params, **kw)
     np.testing.assert_array_equal(np.asarray(got.tracking), want.tracking)
@@ -92,11 +96,14 @@ def test_general_path_matches_reference(x64, assoc, capacity, num_det):
 def test_separable_and_general_paths_agree(x64, assoc):
     dets, gt = random_dets(40, num_frames=25, num_det=6)
     p = mk.Params.default(IMAGE).replace(prune_threshold=1e-4, gate=30.0)
-    fast = mk.track(dets, p, capacity=16, assoc=assoc)
+    fast = mk.track(dets, p, capacity=16, assoc=assoc, regimes=(1.0,))
     slow = mk.track(
-        dets, p, capacity=16, assoc=assoc, model=mk.models.constant_velocity(separable=False)
-    )
+        dets, p, capacity=16, assoc=assoc, model=mk.models.constant_velocity(separable=False),
+        regimes=(1.0,),
+    )  # fmt: skip
     for name in fast._fields:
+        if getattr(fast, name) is None:
+            continue
         np.testing.assert_allclose(
             np.asarray(getattr(fast, name)),
             np.asarray(getattr(slow, name)),

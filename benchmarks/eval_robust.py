@@ -1,0 +1,321 @@
+"""Candidate filter configurations and peers under leave-one-sequence-out cross-validation.
+
+The split, the cases and the scores are those of `benchmarks/robust.py` (22 sequences in three
+groups: real MOT15 detections, real trajectories through the simulated detector, synthetic
+motion classes; every sequence one vote). Each candidate of `candidates()` runs on every case;
+the LOSO table picks, for each sequence, the candidate with the best mean over the other
+sequences and reports its score on the one left out (the honest held-out number). The peers
+of `benchmarks/eval_peers.py` that are installed run on the same cases (the others are listed
+as skipped).
+
+Writes ``benchmarks/results/eval_robust.md`` and ``.json`` (``_quick`` with ``--quick``):
+the split, every number, the command, the machine and the timings.
+
+Run from the repository root::
+
+    python benchmarks/eval_robust.py            # everything
+    python benchmarks/eval_robust.py --quick    # smoke run on a subset (writes *_quick files)
+
+``--only default,spec`` runs some candidates, ``--no-peers`` leaves the peers out, ``--out DIR``
+writes elsewhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+T_START = time.perf_counter()
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+for _p in (str(ROOT), str(HERE)):
+    if _p not in sys.path:
+        sys.path.insert(0, _p)
+
+import robust  # noqa: E402
+
+import mhekf_jax as mk  # noqa: E402
+
+RESULTS = HERE / "results"
+METRICS = ("mean_iou", "auc")
+
+
+def _regimes(regimes, switch, coast=math.inf, **scale):
+    """A candidate: `Params.default` with regime switching (per second), max_coast (s) and
+    optional multipliers of its noise fields, run with ``regimes``."""
+
+    def params_fn(size, fps):
+        p = mk.Params.default(size, fps=fps)
+        extra = {k: getattr(p, k) * v for k, v in scale.items()}
+        return p.replace(regime_switch=switch, max_coast=coast, **extra)
+
+    return params_fn, {"capacity": 16, "context": 16, "regimes": tuple(regimes)}
+
+
+def candidates() -> dict:
+    """name -> (params_fn(image_size, fps) -> Params, static keywords of `mhekf_jax.track`).
+
+    Edit this list to add configurations; candidates that share static keywords share
+    their compiled code (only the Params values differ). The list was fixed before the run
+    that chose the defaults (issue 22): regime sets around the nominal noise, two switching
+    rates, the lost rule, and the calibrated and SPEC defaults without regimes.
+    """
+    return {
+        "default": (
+            lambda size, fps: mk.Params.default(size, fps=fps),
+            {"capacity": 16, "context": 16},  # track's own default regimes
+        ),
+        "default cap64": (
+            lambda size, fps: mk.Params.default(size, fps=fps),
+            {"capacity": 64, "context": 16},  # `mhekf_jax.track`'s own capacity
+        ),
+        "issue-14 default": (
+            lambda size, fps: mk.Params.default(size, fps=fps).replace(
+                regime_switch=0.0, max_coast=math.inf
+            ),
+            {"capacity": 16, "context": 16, "regimes": (1.0,)},
+        ),
+        "spec": (
+            lambda size, fps: mk.Params.spec_default(size),
+            {"capacity": 16, "context": 0, "regimes": (1.0,)},
+        ),
+        "r(.5 1 2)/1": _regimes((0.5, 1.0, 2.0), 1.0),
+        "r(.33 1 3)/1": _regimes((1 / 3, 1.0, 3.0), 1.0),
+        "r(.33 1 3)/.2": _regimes((1 / 3, 1.0, 3.0), 0.2),
+        "r(.33 1 3)/5": _regimes((1 / 3, 1.0, 3.0), 5.0),
+        "r(.25 1 4)/1": _regimes((0.25, 1.0, 4.0), 1.0),
+        "r(1 3 9)/1": _regimes((1.0, 3.0, 9.0), 1.0),
+        "r(.33 1 3 9)/1": _regimes((1 / 3, 1.0, 3.0, 9.0), 1.0),
+        "r(1 4)/1": _regimes((1.0, 4.0), 1.0),
+        "r(.33 1 3)/1 coast2": _regimes((1 / 3, 1.0, 3.0), 1.0, 2.0),
+        "r(.33 1 3)/1 coast5": _regimes((1 / 3, 1.0, 3.0), 1.0, 5.0),
+        "r(.33 1 3)/1 meas2": _regimes((1 / 3, 1.0, 3.0), 1.0, meas_rel_pos=2.0, meas_rel_size=2.0),
+        "r(1 3 9)/1 meas2": _regimes((1.0, 3.0, 9.0), 1.0, meas_rel_pos=2.0, meas_rel_size=2.0),
+        # second round (after the first table): the lost rule at the first round's best rate
+        "r(.33 1 3)/.2 coast2": _regimes((1 / 3, 1.0, 3.0), 0.2, 2.0),
+        "r(.33 1 3)/.2 coast5": _regimes((1 / 3, 1.0, 3.0), 0.2, 5.0),
+    }
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def fmt(v, nd=3) -> str:
+    return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def summarise(matrix: dict, seqs: list[str]) -> dict:
+    """Per column: group means and the overall mean (each sequence one vote)."""
+    out = {}
+    for name, col in matrix.items():
+        row = {
+            g: robust.mean_over(col, [s for s in members if s in seqs])
+            for g, members in robust.GROUPS.items()
+        }
+        row["overall"] = robust.mean_over(col, seqs)
+        out[name] = row
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="smoke subset, writes *_quick files")
+    ap.add_argument("--only", help="comma-separated candidate names to run")
+    ap.add_argument("--no-peers", action="store_true", help="leave the peers out")
+    ap.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    args = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    seq_cases = robust.sequences(quick=args.quick)
+    seqs = list(seq_cases)
+    build_s = time.perf_counter() - t0
+    n_cases = sum(len(c) for c in seq_cases.values())
+    log(f"{len(seqs)} sequences, {n_cases} cases, built in {build_s:.1f} s")
+
+    cands = candidates()
+    if args.only:
+        keep = [c.strip() for c in args.only.split(",")]
+        cands = {k: v for k, v in cands.items() if k in keep}
+    results, timing = {}, {}
+    for name, (params_fn, kwargs) in cands.items():
+        res = robust.run_candidate(seq_cases, params_fn, kwargs, per_case=True)
+        timing[name] = res.pop("_timing")
+        results[name] = res
+        log(
+            f"{name}: overall mean IoU "
+            f"{robust.mean_over({s: r['mean_iou'] for s, r in res.items()}, seqs):.3f} "
+            f"({timing[name]['seconds']:.1f} s, {timing[name]['calls']} calls)"
+        )
+    peers, skipped = ({}, {}) if args.no_peers else robust.run_peers(seq_cases, log=log)
+    for name, res in peers.items():
+        timing[name] = res.pop("_timing")
+
+    matrices = {
+        m: {c: {s: r[s][m] for s in seqs} for c, r in {**results, **peers}.items()} for m in METRICS
+    }
+    loso = {
+        m: robust.loso({c: matrices[m][c] for c in results}) if results else {} for m in METRICS
+    }
+    held_out = {m: robust.mean_over({s: v[1] for s, v in loso[m].items()}, seqs) for m in METRICS}
+    report = {
+        "title": "LOSO evaluation of candidate configurations (benchmarks/eval_robust.py)",
+        "command": "python "
+        + " ".join(["benchmarks/eval_robust.py", *(argv if argv is not None else sys.argv[1:])]),
+        "quick": args.quick,
+        "split": robust.split(),
+        "sequences": {
+            s: {
+                "group": robust.group_of(s),
+                "cases": len(cs),
+                "frames": int(sum(c.dets.num_frames for c in cs)),
+                "image_size": list(cs[0].dets.image_size) if cs else None,
+                "fps": float(cs[0].dets.fps) if cs else None,
+                "labels": [c.label for c in cs],
+            }
+            for s, cs in seq_cases.items()
+        },
+        "candidates": {
+            name: {"track_kwargs": kw, "per_sequence": results[name]}
+            for name, (_, kw) in cands.items()
+        },
+        "peers": {name: {"per_sequence": res} for name, res in peers.items()},
+        "peers_skipped": skipped,
+        "matrix": matrices,
+        "summary": {m: summarise(matrices[m], seqs) for m in METRICS},
+        "loso": {
+            m: {s: {"chosen": c, "held_out": v} for s, (c, v) in loso[m].items()} for m in METRICS
+        },
+        "loso_overall": held_out,
+        "timing": {
+            "build_cases_s": build_s,
+            "per_column": timing,
+            "total_s": time.perf_counter() - T_START,
+        },
+        "machine": _machine(),
+    }
+    suffix = "_quick" if args.quick else ""
+    args.out.mkdir(parents=True, exist_ok=True)
+    from mhekf_jax.io import atomic_write_text
+
+    atomic_write_text(args.out / f"eval_robust{suffix}.json", json.dumps(report, indent=1))
+    atomic_write_text(args.out / f"eval_robust{suffix}.md", markdown(report, seqs))
+    log(f"wrote {args.out / f'eval_robust{suffix}.md'} in {report['timing']['total_s']:.1f} s")
+    return 0
+
+
+def _machine() -> dict:
+    try:
+        from harness import machine_info
+
+        info = machine_info()
+    except Exception as e:  # noqa: BLE001 - the report still says what it can
+        import os
+        import platform
+
+        info = {"platform": platform.platform(), "cores": os.cpu_count(), "error": str(e)}
+    try:
+        import jax
+
+        info["backend"] = jax.default_backend()
+        info["devices"] = [str(d) for d in jax.devices()]
+    except Exception:  # noqa: BLE001
+        pass
+    return info
+
+
+def markdown(rep: dict, seqs: list[str]) -> str:
+    cols = list(rep["matrix"]["mean_iou"])
+    cands = list(rep["candidates"])
+    lines = [f"# {rep['title']}", "", f"Command: `{rep['command']}`", ""]
+    m = rep["machine"]
+    lines += [
+        f"Machine: {m.get('cpu', '?')}, {m.get('cores', '?')} cores "
+        f"(affinity {m.get('affinity', '?')}), backend {m.get('backend', '?')}, "
+        f"JAX {m.get('jax', '?')}, {m.get('date', '')}; "
+        f"total wall time {rep['timing']['total_s']:.1f} s.",
+        "",
+        "## Split (fixed)",
+        "",
+    ]
+    sp = rep["split"]
+    for g, members in sp["groups"].items():
+        lines.append(f"- **{g}**: {', '.join(members)}")
+    det = sp["sim_detector"]
+    later = ", ".join(f"{f:.2f}" for f in sp["start_fractions"][1:])
+    lines += [
+        "",
+        f"Starts: first ground-truth frame, and {later} "
+        f"of the span when >= {sp['min_frames']} frames remain (real and sim-real); synthetic: "
+        f"seeds {sp['synthetic_seeds']}, one case each from frame 0. OTB fps assumed "
+        f"{sp['otb_fps_assumed']:g}, DAVIS fps assumed {sp['davis_fps_assumed']:g}. "
+        f"Simulated detector of sim-real: pos_noise {det['pos_noise']}, size_noise "
+        f"{det['size_noise']}, miss_prob {det['miss_prob']}, target score mean "
+        f"{det['target_score_mean']}, clutter {det['clutter_rate']}/frame (score mean "
+        f"{det['clutter_score_mean']}), seed {sp['sim_seed']} (+ target index on MOT).",
+        "",
+        "Score of a case: mean IoU over frames with ground truth (no box / not tracking = 0); "
+        "success AUC alongside. Sequence = mean over its cases; overall = mean over sequences.",
+        "",
+    ]
+    cand_desc = ", ".join(f"**{c}** `{rep['candidates'][c]['track_kwargs']}`" for c in cands)
+    lines += [
+        f"Candidates: {cand_desc}. Not every number of `Params.default` is held out: its values "
+        "were calibrated (benchmarks/calibrate_defaults.py) on TUD-Campus, PETS09-S2L1 and the "
+        "synthetic presets clutter, occlusion and distractors (seeds 0-3; the seeds here differ).",
+        "",
+        "Peers: those of benchmarks/eval_peers.py that import here, run as it runs them. "
+        "**oracle** is a ceiling, not a tracker: each frame the detection of best IoU with the "
+        "ground truth (it holds the last box when none overlaps), so a filter that smooths "
+        "noisy boxes can beat it.",
+        "",
+    ]
+    if rep["peers_skipped"]:
+        lines.append(
+            "Peers skipped: "
+            + "; ".join(f"{k} ({v})" for k, v in rep["peers_skipped"].items())
+            + "."
+        )
+        lines.append("")
+    for metric, label in (("mean_iou", "Mean IoU"), ("auc", "Success AUC")):
+        mat = rep["matrix"][metric]
+        lo = rep["loso"][metric]
+        lines += [f"## {label}", ""]
+        head = ["sequence", "group", "cases", *cols]
+        if lo:
+            head += ["LOSO choice", "held-out"]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for s in seqs:
+            info = rep["sequences"][s]
+            row = [s, info["group"], str(info["cases"]), *(fmt(mat[c][s]) for c in cols)]
+            if lo:
+                row += [lo[s]["chosen"], fmt(lo[s]["held_out"])]
+            lines.append("| " + " | ".join(row) + " |")
+        summ = rep["summary"][metric]
+        for g in (*robust.GROUPS, "overall"):
+            row = [f"**{g} mean**", "", "", *(fmt(summ[c][g]) for c in cols)]
+            if lo:
+                members = seqs if g == "overall" else [s for s in robust.GROUPS[g] if s in seqs]
+                held = robust.mean_over({s: lo[s]["held_out"] for s in lo}, members)
+                row += ["", fmt(held)]
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+    tim = rep["timing"]["per_column"]
+    lines += ["## Timing", "", f"Building the cases: {rep['timing']['build_cases_s']:.1f} s.", ""]
+    for c, t in tim.items():
+        extra = (
+            f" including compiles, {t['calls']} compiled calls, buckets (T, M) {t['buckets']}"
+            if "calls" in t
+            else ""
+        )
+        lines.append(f"- {c}: {t['seconds']:.1f} s{extra}")
+    lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,183 @@
+"""Sequence-level choice of the noise: a grid of scalings in one vmapped scan, the best kept.
+
+One fixed noise cannot fit cars, animals and walkers at 7 to 30 fps, but the sequence's own
+evidence knows what it needs (issue 22). `track_adaptive` runs the filter once per setting of
+a small grid of scalings of the process noise (``accel``: every ``accel_*`` standard
+deviation times a) and of the measurement noise (``meas``: every ``meas_*`` one times m), all
+settings in one `jax.vmap` of `mhekf_jax.track` (one compilation, one scan), and keeps the
+track of the setting with the largest sequence evidence Σ_t E_t, `Track.frame_log_evidence`:
+the evidence of the target, the context objects and clutter together (docs/DESIGN.md, "The
+frame's evidence"), so a setting agile enough to hop onto another person is charged for that
+person's worse fit. ``mode="weighted"`` instead reports the evidence-weighted average of the
+settings' MAP boxes (the posterior over settings under a uniform prior, which is usually all
+but one-hot: evidences differ by tens of nats).
+
+It needs no labels: it is a filter option, not a fit to ground truth. `mhekf track --adapt`
+is the same call.
+
+Example:
+    >>> import mhekf_jax as mk
+    >>> dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=40)
+    >>> res = track_adaptive(dets, capacity=8, init_box=gt[0], accel=(0.5, 2.0), meas=(1.0,))
+    >>> len(res.settings), res.track.map_box.shape
+    (2, (40, 4))
+    >>> sorted(res.setting)
+    ['accel', 'meas']
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mhekf_jax.core import memory
+from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.filter import DEFAULT_REGIMES, track
+from mhekf_jax.core.params import Params, check_regimes
+from mhekf_jax.core.types import Track
+
+__all__ = ["ACCEL", "MEAS", "Adaptive", "scale_noise", "track_adaptive"]
+
+ACCEL_FIELDS = ("accel_std_pos", "accel_std_size", "accel_rel_pos", "accel_rel_size")
+"""The `Params` fields the ``accel`` multiplier scales (the process-noise stds)."""
+MEAS_FIELDS = ("meas_std_pos", "meas_std_size", "meas_rel_pos", "meas_rel_size")
+"""The `Params` fields the ``meas`` multiplier scales (the measurement-noise stds)."""
+
+ACCEL = (0.25, 1.0, 4.0)
+"""Default multipliers of the process-noise standard deviations in `track_adaptive`."""
+MEAS = (0.5, 1.0, 2.0)
+"""Default multipliers of the measurement-noise standard deviations in `track_adaptive`."""
+
+MODES = ("best", "weighted")
+"""The choices of ``track_adaptive(mode=...)``."""
+
+
+class Adaptive(NamedTuple):
+    """What `track_adaptive` returns.
+
+    Attributes:
+        track: the `Track` of the chosen setting (``mode="weighted"``: its ``map_box`` is the
+            evidence-weighted average of the settings' MAP boxes on frames where all track).
+        setting: the chosen setting, ``{"accel": a, "meas": m}``.
+        index: its index in ``settings``.
+        settings: every setting of the grid, in order.
+        log_evidence: [S] Σ_t E_t of each setting.
+        weights: [S] the posterior over settings, softmax of ``log_evidence``.
+        params: the chosen `Params`.
+    """
+
+    track: Track
+    setting: dict
+    index: int
+    settings: list[dict]
+    log_evidence: np.ndarray
+    weights: np.ndarray
+    params: Params
+
+
+def scale_noise(params: Params, accel, meas) -> Params:
+    """``params`` with every process-noise std times ``accel`` and every measurement-noise std
+    times ``meas`` (absolute and box-relative parts alike; scalars or arrays that broadcast).
+
+    Example:
+        >>> p = scale_noise(Params.default(), 2.0, 0.5)
+        >>> float(p.accel_rel_pos / Params.default().accel_rel_pos)
+        2.0
+    """
+    accel, meas = jnp.asarray(accel), jnp.asarray(meas)
+    return params._replace(
+        **{f: getattr(params, f) * accel.astype(getattr(params, f).dtype) for f in ACCEL_FIELDS},
+        **{f: getattr(params, f) * meas.astype(getattr(params, f).dtype) for f in MEAS_FIELDS},
+    )
+
+
+def _grid(accel: Sequence[float], meas: Sequence[float]) -> list[dict]:
+    for name, values in (("accel", accel), ("meas", meas)):
+        vals = [float(v) for v in values]
+        if not vals or not all(np.isfinite(v) and v > 0 for v in vals):
+            raise ValueError(
+                f"{name} must be a non-empty list of positive multipliers, got {values!r}"
+            )
+    return [{"accel": float(a), "meas": float(m)} for a, m in itertools.product(accel, meas)]
+
+
+def track_adaptive(
+    dets: Detections,
+    params: Params | None = None,
+    *,
+    accel: Sequence[float] = ACCEL,
+    meas: Sequence[float] = MEAS,
+    mode: str = "best",
+    **track_kwargs,
+) -> Adaptive:
+    """Track with the noise scaling the sequence's own evidence prefers (see the module).
+
+    Args:
+        dets: the sequence's `Detections`.
+        params: the base `Params` (default ``Params.default(dets.image_size, fps=dets.fps)``);
+            unbatched.
+        accel: multipliers of the process-noise stds (``accel_std_*``, ``accel_rel_*``).
+        meas: multipliers of the measurement-noise stds (``meas_std_*``, ``meas_rel_*``); the
+            grid is their full product, ``len(accel) * len(meas)`` settings in one vmap.
+        mode: "best" (the track of the setting with the largest evidence) or "weighted".
+        **track_kwargs: passed to `mhekf_jax.track` (``capacity``, ``init_box``,
+            ``context``, ``regimes``, ``outputs``, ...).
+
+    Returns:
+        An `Adaptive`: the track, the chosen setting and every setting's evidence.
+
+    Raises:
+        mhekf_jax.core.memory.InsufficientMemoryError: the S settings together would not fit.
+    """
+    if not isinstance(dets, Detections):
+        raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if params is None:
+        params = Params.default(dets.image_size, fps=dets.fps)
+    if params.batch_shape != ():
+        raise ValueError("track_adaptive needs an unbatched Params")
+    settings = _grid(accel, meas)
+    n = len(settings)
+    outputs = track_kwargs.pop("outputs", None)
+    if outputs is not None:
+        outputs = tuple([outputs] if isinstance(outputs, str) else outputs)
+        outputs = tuple(dict.fromkeys((*outputs, "frame_log_evidence", "map_box", "tracking")))
+    a = np.array([s["accel"] for s in settings])
+    m = np.array([s["meas"] for s in settings])
+    batch = scale_noise(params.stack(n), a, m)
+    regimes = check_regimes(track_kwargs.pop("regimes", None) or DEFAULT_REGIMES)
+    if not memory.is_traced(dets.boxes, params):
+        need = memory.track_memory(
+            dets.num_frames, dets.max_detections,
+            capacity=track_kwargs.get("capacity", 64),
+            context=track_kwargs.get("context", 16), outputs=outputs,
+            has_init=track_kwargs.get("init_box") is not None, regimes=len(regimes),
+            dtype=jnp.result_type(params.dt),
+        )  # fmt: skip
+        need = memory.scaled(need, n, "track_adaptive", f"{n} noise settings")
+        memory.check_memory(need)
+
+    def one(p):
+        return track(dets, p, outputs=outputs, regimes=regimes, **track_kwargs)
+
+    outs = jax.vmap(one)(batch)
+    ev = np.asarray(jnp.sum(outs.frame_log_evidence, axis=1), np.float64)
+    ev_ok = np.where(np.isfinite(ev), ev, -np.inf)
+    i = int(np.argmax(ev_ok))
+    w = np.exp(ev_ok - ev_ok[i])
+    w = w / w.sum()
+    best = jax.tree.map(lambda x: x[i], outs)
+    if mode == "weighted":
+        boxes = np.asarray(outs.map_box, np.float64)  # [S, T, 4]
+        all_track = np.asarray(outs.tracking).all(0)
+        avg = np.einsum("s,std->td", w, np.where(np.isfinite(boxes), boxes, 0.0))
+        mixed = np.where(all_track[:, None], avg, np.asarray(best.map_box, np.float64))
+        best = best._replace(map_box=jnp.asarray(mixed, best.map_box.dtype))
+    chosen = jax.tree.map(lambda x: x[i], batch)
+    return Adaptive(best, dict(settings[i]), i, settings, ev, w, chosen)
