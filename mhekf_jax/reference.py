@@ -1042,6 +1042,7 @@ def _no_track_outputs(capacity: int, num_regimes: int = 1) -> dict:
         det_index=np.full(capacity, -1, dtype=np.int64),
         log_evidence=0.0,
         regime_prob=np.zeros(num_regimes),
+        regime=np.full(capacity, -1, dtype=np.int64),
     )
 
 
@@ -1052,7 +1053,8 @@ def _frame_outputs(
 
     Reported boxes have w, h floored at 1 px (`_floor_box`): map_box is the floored MAP box,
     mixture_box the floored Σ α_k b_k of the unfloored boxes; the covariances use the
-    unfloored boxes. regime_prob [R]: the sum of the slots' weights per regime.
+    unfloored boxes. regime_prob [R]: the sum of the slots' weights per regime; regime [H]:
+    each live slot's regime (−1 for empty slots).
     """
     capacity = len(slots.log_weight)
     live = [k for k in range(capacity) if slots.log_weight[k] > -np.inf]
@@ -1072,8 +1074,10 @@ def _frame_outputs(
         for a, b, C in zip(alpha, boxes, covs, strict=True)
     )
     regime_prob = np.zeros(num_regimes)
+    regime = np.full(capacity, -1, dtype=np.int64)
     for k in live:
         regime_prob[slots.regime[k]] += weights[k]
+        regime[k] = slots.regime[k]
     return dict(
         map_box=_floor_box(boxes[0]),
         map_cov=covs[0],
@@ -1086,6 +1090,7 @@ def _frame_outputs(
         det_index=det_index,
         log_evidence=float(log_evidence),
         regime_prob=regime_prob,
+        regime=regime,
     )
 
 
@@ -1146,7 +1151,8 @@ def track(
         also has ``context_box`` [T, K, 4] and ``context_exist`` [T, K] (fields of `Track`
         when `Track` has them, else attributes of a `Track` subclass); with K = 0 they are
         None (or absent). Always ``frame_log_evidence`` [T] and ``lost`` [T], and
-        ``regime_prob`` [T, R] (None when R = 1), fields or attributes likewise.
+        ``regime_prob`` [T, R] and ``regime`` [T, H] (each live slot's regime, −1 for empty
+        slots; both None when R = 1), fields or attributes likewise.
 
     Example:
         >>> d = Detections.from_frames(
@@ -1287,8 +1293,8 @@ def track(
 
 class _ContextTrack(Track):
     """A `Track` with the outputs `Track` does not have as fields yet as attributes (the
-    context fields of issue 14, ``regime_prob``, ``frame_log_evidence``, ``lost`` of issue
-    22).
+    context fields of issue 14, ``regime_prob``, ``regime``, ``frame_log_evidence``, ``lost``
+    of issue 22).
 
     Used only while `mhekf_jax.core.types.Track` does not have those fields yet.
     """
@@ -1303,7 +1309,8 @@ def _stack(frames: list[dict], capacity: int, context: int = 0, num_regimes: int
     With K = ``context`` > 0 also context_box [T, K, 4] and context_exist [T, K]: `Track`
     fields when `Track` has them, else attributes of a `_ContextTrack`. With K = 0 they are
     None (Track's defaults) or absent. Always frame_log_evidence [T] and lost [T], and
-    regime_prob [T, R] when R = ``num_regimes`` > 1, else None; fields or attributes alike.
+    regime_prob [T, R] and regime [T, H] when R = ``num_regimes`` > 1, else None; fields or
+    attributes alike.
     """
     shapes = dict(
         map_box=((4,), np.float64),
@@ -1320,7 +1327,7 @@ def _stack(frames: list[dict], capacity: int, context: int = 0, num_regimes: int
         lost=((), bool),
     )
     if num_regimes > 1:
-        shapes.update(regime_prob=((num_regimes,), np.float64))
+        shapes.update(regime_prob=((num_regimes,), np.float64), regime=((capacity,), np.int64))
     if context:
         shapes.update(
             context_box=((context, 4), np.float64),
@@ -1335,7 +1342,7 @@ def _stack(frames: list[dict], capacity: int, context: int = 0, num_regimes: int
         else:
             fields[name] = np.zeros((0, *shape), dtype=dtype)
     if num_regimes == 1:
-        fields["regime_prob"] = None  # R = 1: no regimes
+        fields["regime_prob"] = fields["regime"] = None  # R = 1: no regimes
     extra = {k: v for k, v in fields.items() if k not in Track._fields}
     out = Track(**{k: v for k, v in fields.items() if k in Track._fields})
     if extra:  # Track does not have these fields yet: attach them

@@ -68,13 +68,8 @@ print(
     f"ETH-Sunnyday, {info['fps']} fps, {info['image_size']}: person {target_id}, "
     f"{dets.num_frames} frames, up to {dets.max_detections} detections a frame"
 )
-print(
-    "default regimes:",
-    [round(m, 3) for m in mk.DEFAULT_REGIMES],
-    "| switching rate",
-    float(mk.Params.default(dets.image_size, fps=dets.fps).regime_switch),
-    "/ s",
-)
+rate = float(mk.Params.default(dets.image_size, fps=dets.fps).regime_switch)
+print("default regimes:", [round(m, 3) for m in mk.DEFAULT_REGIMES], f"| switching {rate:.3g} / s")
 
 # %% [markdown]
 # ## 1. The regime posterior over a real sequence
@@ -145,9 +140,10 @@ for regimes, rate, iou, z, e in rows:
 # ## 3. Choosing without labels: the frame's evidence
 #
 # Which row would a user pick who has no ground truth? The target's own evidence $\sum Z_t$
-# rewards a filter agile enough to jump to whichever detection fits best, another person
-# included; the frame's evidence $\sum E_t$ charges every object's fit. Below, the mean IoU
-# of the row each score picks, against the best row in hindsight.
+# can reward a filter agile enough to jump to whichever detection fits best, another person
+# included; the frame's evidence $\sum E_t$ also charges every other object's fit. Below, the
+# row each score picks and its mean IoU, beside the best row in hindsight (on one person the
+# three often agree; `benchmarks/eval_robust.py` compares settings over 22 sequences).
 
 # %%
 best = max(rows, key=lambda r: r[2])

@@ -37,7 +37,7 @@ import numpy as np
 
 from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections
-from mhekf_jax.core.filter import DEFAULT_REGIMES, track
+from mhekf_jax.core.filter import DEFAULT_CONTEXT, DEFAULT_REGIMES, track
 from mhekf_jax.core.params import Params, check_regimes
 from mhekf_jax.core.types import Track
 
@@ -151,12 +151,15 @@ def track_adaptive(
     a = np.array([s["accel"] for s in settings])
     m = np.array([s["meas"] for s in settings])
     batch = scale_noise(params.stack(n), a, m)
-    regimes = check_regimes(track_kwargs.pop("regimes", None) or DEFAULT_REGIMES)
+    regimes = track_kwargs.pop("regimes", None)
+    regimes = check_regimes(DEFAULT_REGIMES if regimes is None else regimes)
     if not memory.is_traced(dets.boxes, params):
         need = memory.track_memory(
             dets.num_frames, dets.max_detections,
             capacity=track_kwargs.get("capacity", 64),
-            context=track_kwargs.get("context", 16), outputs=outputs,
+            context=track_kwargs.get("context", DEFAULT_CONTEXT), outputs=outputs,
+            model=track_kwargs.get("model"), n_scan=track_kwargs.get("n_scan", 0),
+            emb_dim=None if dets.embeddings is None else dets.embeddings.shape[-1],
             has_init=track_kwargs.get("init_box") is not None, regimes=len(regimes),
             dtype=jnp.result_type(params.dt),
         )  # fmt: skip
@@ -170,8 +173,11 @@ def track_adaptive(
     ev = np.asarray(jnp.sum(outs.frame_log_evidence, axis=1), np.float64)
     ev_ok = np.where(np.isfinite(ev), ev, -np.inf)
     i = int(np.argmax(ev_ok))
-    w = np.exp(ev_ok - ev_ok[i])
-    w = w / w.sum()
+    if np.isfinite(ev_ok[i]):
+        w = np.exp(ev_ok - ev_ok[i])
+        w = w / w.sum()
+    else:  # no setting has a finite evidence: the first, and a uniform posterior
+        w = np.full(n, 1.0 / n)
     best = jax.tree.map(lambda x: x[i], outs)
     if mode == "weighted":
         boxes = np.asarray(outs.map_box, np.float64)  # [S, T, 4]

@@ -49,9 +49,9 @@ import numpy as np
 
 from mhekf_jax.analysis.multi import pad_arrays
 from mhekf_jax.core.detections import Detections
-from mhekf_jax.core.filter import DEFAULT_CONTEXT
+from mhekf_jax.core.filter import DEFAULT_CONTEXT, DEFAULT_REGIMES
 from mhekf_jax.core.models import get_model
-from mhekf_jax.core.params import Params
+from mhekf_jax.core.params import Params, check_regimes
 from mhekf_jax.eval.metrics import iou
 from mhekf_jax.progress import Bar
 
@@ -171,6 +171,7 @@ def _objective(
     model,
     n_scan,
     context,
+    regimes,
     has_init,
     has_gt,
     use_map,
@@ -190,6 +191,7 @@ def _objective(
             outputs=_OUTPUTS,
             n_scan=n_scan,
             context=context,
+            regimes=regimes,
             init_box=box if has_init else None,
         )
         # the frame's evidence E_t: every object counts (docs/DESIGN.md, "The frame's evidence")
@@ -217,6 +219,7 @@ _STATIC = (
     "model",
     "n_scan",
     "context",
+    "regimes",
     "has_init",
     "has_gt",
     "use_map",
@@ -291,6 +294,7 @@ def fit(
     model=None,
     n_scan: int = 0,
     context: int | None = None,
+    regimes=None,
     evidence_weight: float | None = None,
     gt_weight: float = 1.0,
     box: str = "mixture",
@@ -312,6 +316,7 @@ def fit(
         context: context objects K (static, as for `mhekf_jax.track`; None: its default).
             With K > 0 the evidence is the joint (Bethe) evidence of the target and the
             context objects (see the module docstring); K = 0 gives SPEC §3's exact one.
+        regimes: the motion regimes, as for `mhekf_jax.track` (static; None: its default).
         init_box: the init box (cx, cy, w, h), or one per sequence, or None.
         gt: ground truth [T, 4] (NaN where absent), or one per sequence; adds the tracking
             loss (see the module docstring).
@@ -413,6 +418,7 @@ def fit(
         model=get_model(model),
         n_scan=int(n_scan),
         context=DEFAULT_CONTEXT if context is None else int(context),
+        regimes=check_regimes(DEFAULT_REGIMES if regimes is None else regimes),
         has_init=inits is not None,
         has_gt=gts is not None,
         use_map=box == "map",

@@ -230,6 +230,7 @@ def stack_detections(
         "params_axis",
         "has_init",
         "context",
+        "regimes",
     ),
 )
 def _track_many(
@@ -248,6 +249,7 @@ def _track_many(
     params_axis,
     has_init,
     context,
+    regimes=None,
 ):
     from mhekf_jax.core.filter import track
 
@@ -263,6 +265,7 @@ def _track_many(
             n_scan=n_scan,
             init_box=box if has_init else None,
             context=context,
+            regimes=regimes,
         )
 
     return jax.vmap(one, in_axes=(0, 0, 0, params_axis, 0))(
@@ -311,6 +314,7 @@ def track_many(
     outputs=None,
     n_scan: int = 0,
     context: int | None = None,
+    regimes=None,
 ) -> Track:
     """Track every query of a `MultiDetections` in one vmapped, jitted call.
 
@@ -324,6 +328,7 @@ def track_many(
         outputs: as for `mhekf_jax.track` (static).
         n_scan: as for `mhekf_jax.track` (static).
         context: as for `mhekf_jax.track` (static; None = `mhekf_jax.track`'s default).
+        regimes: as for `mhekf_jax.track` (static; None = `mhekf_jax.DEFAULT_REGIMES`).
         init_boxes: None, or [Q, 4] (cx, cy, w, h) boxes, one per query, at frame 0.
 
     Returns:
@@ -342,16 +347,19 @@ def track_many(
         raise TypeError(f"stacked must be a MultiDetections, got {type(stacked).__name__}")
     params, params_axis, has_init, boxes0 = query_inputs(stacked, params, init_boxes)
     from mhekf_jax.core import memory
-    from mhekf_jax.core.filter import DEFAULT_CONTEXT, _check_outputs
+    from mhekf_jax.core.filter import DEFAULT_CONTEXT, DEFAULT_REGIMES, _check_outputs
     from mhekf_jax.core.models import get_model
+    from mhekf_jax.core.params import check_regimes
 
     context = DEFAULT_CONTEXT if context is None else int(context)
+    regimes = check_regimes(DEFAULT_REGIMES if regimes is None else regimes)
     outputs = _check_outputs(outputs)
     if not memory.is_traced(stacked.boxes, stacked.scores, params, boxes0):
         q, t, m = stacked.boxes.shape[:3]
         one = memory.track_memory(
             t, m, capacity=int(capacity), context=context, outputs=outputs, has_init=has_init,
             model=get_model(model), n_scan=int(n_scan), dtype=jnp.result_type(params.dt),
+            regimes=len(regimes),
         )  # fmt: skip
         memory.check_memory(memory.scaled(one, q, "track_many", f"{q} queries"))
     return _track_many(
@@ -369,6 +377,7 @@ def track_many(
         params_axis=params_axis,
         has_init=has_init,
         context=context,
+        regimes=regimes,
     )
 
 

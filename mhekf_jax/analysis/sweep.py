@@ -67,8 +67,9 @@ METRICS = ("auc", "precision20", "mean_iou", "frames_lost")
 """The per-setting scores of a `SweepResult` (its fields of the same names)."""
 
 EVIDENCE = "log_evidence"
-"""The label-free score of a `SweepResult`: Σ_t E_t / T of `Track.frame_log_evidence`, the
-evidence of every object (docs/DESIGN.md, "The frame's evidence"); ``best("log_evidence")``."""
+"""The label-free score of a `SweepResult`: the mean over the counted frames (those with
+ground truth) of `Track.frame_log_evidence` E_t, the evidence of every object (docs/DESIGN.md,
+"The frame's evidence"); ``best("log_evidence")``."""
 
 
 class SweepCase(NamedTuple):
@@ -383,7 +384,8 @@ def _chunk_metrics(
             regimes=regimes,
             outputs=("map_box", "tracking", "frame_log_evidence"),
         )
-        ev = jnp.sum(out.frame_log_evidence) / max(b.shape[0], 1)
+        # over the counted frames only (padding frames would add the context objects' misses)
+        ev = jnp.sum(jnp.where(c, out.frame_log_evidence, 0.0)) / jnp.maximum(jnp.sum(c), 1)
         return metrics.compute(out.map_box, g, valid=c, tracking=out.tracking), ev
 
     args = (boxes, scores, valid, gt, counted, init) + (() if emb is None else (emb,))

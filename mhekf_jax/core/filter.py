@@ -20,6 +20,7 @@ Example:
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -154,10 +155,11 @@ def _outputs(
     ctx_box = ctx_exist = ctx_age = ctx_det = None
     if state.context is not None:
         ctx_box, ctx_exist, ctx_age, ctx_det = ctx_lib.outputs(state.context, config.model)
-    regime_prob = None
+    regime_prob = regime = None
     if state.regime is not None:
         one_hot = jax.nn.one_hot(state.regime, len(config.regimes), dtype=w.dtype)
         regime_prob = w @ one_hot
+        regime = jnp.where(alive, state.regime, -1).astype(jnp.int32)
     lost = jnp.asarray(False) if state.lost is None else state.lost
     return Track(
         map_box=jnp.where(tracking, ctx_lib.floor_size(boxes[0]), nan),
@@ -177,6 +179,7 @@ def _outputs(
         regime_prob=regime_prob,
         frame_log_evidence=frame_evidence.astype(boxes.dtype),
         lost=lost,
+        regime=regime,
     )
 
 
@@ -209,11 +212,12 @@ def _log_transition(params, config, dtype):
     """[R, R] log T(r → r′): 1 − p to stay, p / (R − 1) to each other regime, with
     p = 1 − exp(−regime_switch · dt) (−∞ where p = 0, with zero gradient)."""
     num_r = len(config.regimes)
-    p = -jnp.expm1(-params.regime_switch * params.dt).astype(dtype)
+    rate_dt = (params.regime_switch * params.dt).astype(dtype)
+    p = -jnp.expm1(-rate_dt)
     pos = p > 0
-    log_move = jnp.where(pos, jnp.log(jnp.where(pos, p, 1.0)) - np.log(num_r - 1), -jnp.inf)
+    log_move = jnp.where(pos, jnp.log(jnp.where(pos, p, 1.0)) - math.log(num_r - 1), -jnp.inf)
     eye = jnp.eye(num_r, dtype=bool)
-    return jnp.where(eye, jnp.log1p(-p), log_move)
+    return jnp.where(eye, -rate_dt, log_move).astype(dtype)  # log(1 − p) = −rate·dt exactly
 
 
 def _parents(state: FilterState, params: Params, config: FilterConfig) -> _Parents:

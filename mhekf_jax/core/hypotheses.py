@@ -1,8 +1,9 @@
 """Hypothesis bookkeeping in fixed-size arrays (SPEC §3 steps 3–5, birth; §7 ordering).
 
 Knows log-weights, flat child indices and slots; knows nothing of Gaussians, files or video.
-Children are flattened parent-major. Birth children (one per detection, only when no slot is
-active) are appended after the H·B regular children; the two sets are never alive together,
+Children are flattened parent-major (the parents are the H slots, or with R motion regimes
+the H·R virtual parents of `mhekf_jax.core.filter`). Birth children (one per detection, only
+when no slot is active) are appended after the regular children; the two sets are never alive together,
 so one `top_k` serves both and each keeps its SPEC order.
 
 N-scan pruning (paper Fig. 4; off unless ``FilterConfig.n_scan`` = N > 0): every slot carries
@@ -171,7 +172,7 @@ def normalise_and_prune(
 
 
 class Origin(NamedTuple):
-    parent: jnp.ndarray  # [H] parent slot (clipped to a valid slot for gathers)
+    parent: jnp.ndarray  # [H] parent (slot, or virtual parent k·R + r with regimes; clipped)
     det: jnp.ndarray  # [H] detection slot (clipped to [0, M−1] for gathers)
     updated: jnp.ndarray  # [H] child absorbed detection `det` (a regular child)
     born: jnp.ndarray  # [H] birth child of detection `det`

@@ -184,6 +184,7 @@ def _frame_output_bytes(capacity: int, context: int, b: int, outputs, regimes: i
     }
     if regimes > 1:
         sizes["regime_prob"] = regimes * b
+        sizes["regime"] = 4 * capacity
     if context > 0:
         sizes |= {
             "context_box": 4 * context * b,
@@ -350,7 +351,7 @@ def sweep_memory(
     runs = int(settings) * int(sequences)
     work = h * max(int(regimes), 1) * _slot_words(model, m, 0, emb_dim)
     work += k * _context_words(model, m)
-    per_run = b * work + t * (14 * b + 22)  # + the MAP box, tracking and metric arrays
+    per_run = b * work + t * (15 * b + 22)  # + the MAP box, tracking, evidence, metric arrays
     inputs = int(sequences) * (_input_bytes(t, m, b, emb_dim) + t * (4 * b + 1) + 4 * b)
     inputs += int(settings) * 32 * b  # the Params of the chunk
     extra = f", {settings} settings x {sequences} sequences"

@@ -81,6 +81,9 @@ class Track(NamedTuple):
             what settings are compared by.
         lost: [T] the target is lost: the frame of a ``max_coast`` or ``max_misses`` reset and
             the frames without track after it, until the target is born again.
+        regime: [T, H] each surviving slot's motion regime (an index into the filter's
+            regimes; −1 for empty slots), None with one regime (docs/DESIGN.md, "Motion
+            regimes"). `mhekf_jax.analysis.smooth` predicts the traced hypothesis with it.
     """
 
     map_box: Float[Array, "T 4"]
@@ -100,6 +103,7 @@ class Track(NamedTuple):
     regime_prob: Float[Array, "T R"] | None = None
     frame_log_evidence: Float[Array, " T"] | None = None
     lost: Bool[Array, " T"] | None = None
+    regime: Int[Array, "T H"] | None = None
 
 
 OBJECT_FIELDS = (

@@ -168,7 +168,9 @@ def test_many_queries_are_checked_for_all_queries_before_compiling(small, monkey
     monkeypatch.setattr(objects_lib, "_objects_arrays", reached)
     dets, _ = small
     stacked = mk.stack_detections([dets, dets, dets])
-    one = memory.track_memory(dets.num_frames, dets.max_detections, capacity=10**9)
+    # track_many runs (and sizes) the default regimes, as mk.track
+    regimes = len(filter_lib.DEFAULT_REGIMES)
+    one = memory.track_memory(dets.num_frames, dets.max_detections, capacity=10**9, regimes=regimes)
     with pytest.raises(memory.InsufficientMemoryError, match=r"^track_many needs .*3 queries x "):
         mk.track_many(stacked, capacity=10**9)
     # three queries need three times one query's memory, refused when only one would fit
