@@ -171,7 +171,7 @@ def _objective(
     model,
     n_scan,
     context,
-    regimes,
+    regimes=None,
     has_init,
     has_gt,
     use_map,

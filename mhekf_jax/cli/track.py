@@ -177,7 +177,7 @@ def run(args) -> int:
     from mhekf_jax.io.tracks import save_track
 
     if (args.all or _is_multi_query(args.dets)) and (args.adapt or args.regimes is not None):
-        raise CLIError("--regimes and --adapt are for a single-query, single-target run (not --all)")
+        raise CLIError("--regimes and --adapt are for a single-query run without --all")
     multi_only = (args.objects, args.confirm, args.max_gap, args.online or None)
     if not args.all and any(v is not None for v in multi_only):
         raise CLIError("--objects, --confirm, --online and --max-gap need --all")

@@ -1,10 +1,10 @@
 """Hypothesis bookkeeping in fixed-size arrays (SPEC §3 steps 3–5, birth; §7 ordering).
 
 Knows log-weights, flat child indices and slots; knows nothing of Gaussians, files or video.
-Children are flattened parent-major (the parents are the H slots, or with R motion regimes
-the H·R virtual parents of `mhekf_jax.core.filter`). Birth children (one per detection, only
-when no slot is active) are appended after the regular children; the two sets are never alive together,
-so one `top_k` serves both and each keeps its SPEC order.
+Children are flattened parent-major (the parents are the H slots, or with R motion
+regimes the H·R virtual parents of `mhekf_jax.core.filter`). Birth children (one per
+detection, only when no slot is active) are appended after the regular children; the two
+sets are never alive together, so one `top_k` serves both and each keeps its SPEC order.
 
 N-scan pruning (paper Fig. 4; off unless ``FilterConfig.n_scan`` = N > 0): every slot carries
 its ancestor slot ids for the last N frames, ``ancestors`` [H, N] (newest first, -1 before its

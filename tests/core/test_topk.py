@@ -122,8 +122,15 @@ def test_filter_with_either_backend_equals_the_xla_backend(backend):
     p = mk.Params.default(dets.image_size)
     want = mk.track(dets, p, capacity=16, topk="xla")
     got = mk.track(dets, p, capacity=16, topk=backend)
-    for a, b in zip(got, want, strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for name, a, b in zip(got._fields, got, want, strict=True):
+        if a is None and b is None:
+            continue
+        a, b = np.asarray(a), np.asarray(b)
+        if np.issubdtype(a.dtype, np.floating):  # two programs: the same selection, and the
+            # arithmetic around it equal up to XLA's rounding of each program
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-5, equal_nan=True, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 def test_backend_is_static_config_and_resolved(monkeypatch):
