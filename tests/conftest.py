@@ -5,7 +5,8 @@ The suite's own process settings (the library never sets any): unless the caller
 The suite is compile-bound (hundreds of small distinct configurations), and these settings
 compile about 3x faster while the tests' short runs take longer by less than that
 (``benchmarks/results/bench_suite.md``); the computation itself, what every test checks,
-is the same. Subprocesses the tests start inherit them.
+is the same. Subprocesses the tests start inherit them, except the notebook kernels, whose
+runs are long enough that the emitters alone are faster (tests/test_notebooks.py).
 """
 
 from __future__ import annotations
@@ -13,9 +14,9 @@ from __future__ import annotations
 import gc
 import os
 
-os.environ.setdefault(
-    "XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=0"
-)
+EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+SUITE_XLA_FLAGS = f"{EMITTERS} --xla_backend_optimization_level=0"
+os.environ.setdefault("XLA_FLAGS", SUITE_XLA_FLAGS)
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
