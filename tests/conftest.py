@@ -5,8 +5,7 @@ The suite's own process settings (the library never sets any): unless the caller
 The suite is compile-bound (hundreds of small distinct configurations), and these settings
 compile about 3x faster while the tests' short runs take longer by less than that
 (``benchmarks/results/bench_suite.md``); the computation itself, what every test checks,
-is the same. Subprocesses the tests start inherit them, except the notebook kernels, whose
-runs are long enough that the emitters alone are faster (tests/test_notebooks.py).
+is the same. Subprocesses the tests start (CLI runs, notebook kernels) inherit them.
 """
 
 from __future__ import annotations

@@ -23,7 +23,6 @@ NOTEBOOKS = ROOT / "notebooks"
 sys.path.insert(0, str(NOTEBOOKS))
 
 import run_notebooks  # noqa: E402
-from conftest import EMITTERS, SUITE_XLA_FLAGS  # noqa: E402
 
 MISSING = [
     m
@@ -57,8 +56,6 @@ def test_notebook_executes_without_error(name, tmp_path):
         "MHEKF_DATA": str(run_notebooks.data_dir()),
         "MHEKF_NB_SMOKE": "1",
     }
-    if os.environ.get("XLA_FLAGS") == SUITE_XLA_FLAGS:  # the suite's own: the kernel runs long
-        env["XLA_FLAGS"] = EMITTERS
     nb, seconds = run_notebooks.execute(name, timeout=CELL_TIMEOUT_S, env=env, inline=False)
     errors = [
         o
