@@ -153,11 +153,10 @@ def main():
         )
     lines += [
         "",
-        "Of the seeds within 0.002 of the median, the demo uses 11: its occlusion (frames "
-        "80-91) falls in the middle of the sequence, where the MAP box takes two clutter boxes "
-        "and drifts off the hidden target (IoU down to 0.19), and when the target reappears "
-        "another hypothesis kept in the set wins again. `mhekf demo` prints its world's rank "
-        "among seeds 0-29 on every run (`--spread N`).",
+        "The demo's seed 11 was chosen (issue 16) as a seed within 0.002 of the median of "
+        "that day's defaults, whose occlusion (frames 80-91) falls in the middle of the "
+        "sequence; the lines above say where it stands at today's. `mhekf demo` prints its "
+        "world's rank among seeds 0-29 on every run (`--spread N`).",
         "",
         "| seed | filter AUC | precision@20px | mean IoU | frames lost | raw AUC (top score) |",
         "|---|---|---|---|---|---|",

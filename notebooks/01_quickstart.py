@@ -23,7 +23,7 @@
 # target, two look-alikes, an occluder and about four clutter boxes per frame — and looks at
 # what comes out: the MAP box against the raw detections, the mixture box, and the
 # hypotheses themselves. The world is `DEMO_SEED` (11), a typical one rather than a
-# hand-picked one: the filter's success AUC in it is at the median of seeds 0–49
+# hand-picked one: the filter's success AUC in it is near the median of seeds 0–49
 # (`benchmarks/results/demo_seeds.md`).
 
 # %%

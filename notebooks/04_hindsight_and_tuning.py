@@ -54,7 +54,7 @@ SMOKE = os.environ.get("MHEKF_NB_SMOKE") == "1"  # set by tests/test_notebooks.p
 # %% [markdown]
 # ## 1 · Hindsight on the quickstart's scene
 #
-# The quickstart's world is `DEMO_SEED` (11), a typical one (at the median of seeds 0–49),
+# The quickstart's world is `DEMO_SEED` (11), a typical one (near the median of seeds 0–49),
 # not one picked for this section. In `01_quickstart` the MAP box took two clutter boxes
 # inside the occlusion and drifted off the hidden target (IoU down to 0.19) until it
 # reappeared. The hindsight trajectory replays the history of the hypothesis that is best at
@@ -105,14 +105,13 @@ print("inside the occlusion, the traced hypothesis took: " + (", ".join(
     for t, d in absorbed) or "nothing (it only predicted)"))
 
 # %% [markdown]
-# The best final hypothesis is not the one the MAP followed through the occlusion: it took
-# neither clutter box, it only predicted there, and it took over when the target reappeared.
-# The smoother also sees where the target reappears and bends the predicted stretch toward
-# it: inside the occlusion the centre error stays under 8 px, where the filter's grows to
-# about 30 px by the occlusion's end. In this world the filter loses no frame either, so
+# The best final hypothesis took two clutter boxes inside the occlusion (frames 83 and 86),
+# but the smoother also sees where the target reappears and bends the stretch toward it:
+# inside the occlusion the centre error stays under about 15 px, where the filter's grows to
+# about 40 px by the occlusion's end. In this world the filter loses no frame either, so
 # hindsight turns a drift into a close track rather than repairing a loss. The fixed-lag
 # version (online, ten frames late) is as close inside the occlusion, and over the whole
-# sequence it scores higher than the full smoother here (AUC 0.871 against 0.833).
+# sequence it scores higher than the full smoother here (AUC 0.868 against 0.847).
 #
 # Does hindsight help in general? The same scene type over 20 seeds, one vmapped call per
 # estimator (the filter and the smoother run inside one `jit`, batched over the seeds):
@@ -152,17 +151,12 @@ ax.set(xlabel="success AUC, filter (MAP)", ylabel="success AUC, hindsight",
 plt.show()
 
 # %% [markdown]
-# Hindsight moves up every point where the filter holds the target, by 0.02 to 0.09
-# (smoother boxes, and drifts inside the occlusion bent back, as in seed 11). It moves most,
-# by about 0.09, three worlds where the filter drifted far off the hidden target inside the
-# occlusion: seeds 5, 16 and 17, the points furthest above the diagonal. In 17 the MAP box
-# leaves the target altogether at the end of the occlusion and for a few frames after it,
-# taking clutter; run section 1 with seed 17 in place of `DEMO_SEED` to watch the smoother
-# repair that. Hindsight cannot repair a loss (seeds 0, 9 and 10). Where the filter ends on
-# a look-alike, the best final hypothesis's history is the look-alike's from the switch on:
-# smoothing it changes nothing in seed 9, and in seeds 0 and 10 only the frames before the
-# switch, so they stay near the bottom left. A better tracker, not a better smoother, moves
-# those points.
+# Hindsight moves up every point where the filter holds the target, by 0.01 to 0.10 (smoother
+# boxes, and drifts inside the occlusion bent back, as in seed 11); most, by 0.08 to 0.10, in
+# seeds 16, 0 and 10. It cannot repair a loss: in seed 9 the filter ends on a look-alike, the
+# best final hypothesis's history is the look-alike's from the switch on, and smoothing it
+# changes nothing. A better tracker, not a better smoother, moves that point (with one motion
+# regime, the defaults before issue 22, seeds 0 and 10 were such losses too).
 #
 # ## 2 · Gradient tuning against the sweep (MOT15 TUD)
 #
@@ -202,8 +196,8 @@ print(f"grid sweep: {len(grid_res)} settings x {len(campus)} targets in "
 # Two objectives for `fit`, both by Adam on log-parameters (the same four fields the grid
 # spans, plus the size noise and the birth velocity spread):
 #
-# * **evidence**: maximise Σ_t Z_t, the log likelihood of the detections under the filter's
-#   own model — needs no ground truth. The clutter density κ stays out of it: κ is the
+# * **evidence**: maximise Σ_t E_t (`Track.frame_log_evidence`), the log likelihood of the
+#   detections under the filter's own model of every object — needs no ground truth. The clutter density κ stays out of it: κ is the
 #   normaliser of the clutter distribution, and the evidence is unbounded in it;
 # * **tracking loss**: a smooth distance of the mixture box to the ground truth (centre
 #   distance + 1 − IoU) — supervised, like the grid search's AUC.
@@ -300,12 +294,11 @@ print("grid in random order (median): " + (
       f"; all {runs[-1]} runs of the grid took {grid_res.timing['run_s']:.1f} s batched")
 
 # %% [markdown]
-# What the plots say. Maximising the evidence fits the detections as a generative model,
-# which is not the same as following one person through crossings: it does not buy AUC.
-# The supervised fit climbs, even though the discrete choices (which child survives) give no
-# gradient: the gradient through the Kalman recursions is informative. But on this
-# four-to-six-parameter problem it is no cheaper than sampling the grid at random, and a
-# sweep's runs are batched into one compiled program while a fit's steps are sequential —
-# gradients pay when there are more parameters than a grid can cover. Neither the grid
-# optimum nor the fit carries its Campus gain over to Stadtmitte: held-out numbers are the
-# ones to report.
+# What the plots say. Maximising the evidence, which counts every object since issue 22
+# (`Track.frame_log_evidence`: the target, the context objects and clutter), buys AUC here
+# without a label: on Campus 0.58, above the defaults, and on Stadtmitte, untouched, 0.43
+# from 0.34, more than the grid optimum carries over (0.39). The supervised fit climbs on
+# Campus, even though the discrete choices (which child survives) give no gradient, but on
+# this four-to-six-parameter problem it is no cheaper than sampling the grid at random (a
+# sweep's runs are batched into one compiled program, a fit's steps are sequential), and its
+# setting does not carry over to Stadtmitte (0.18). Held-out numbers are the ones to report.
