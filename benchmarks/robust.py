@@ -102,17 +102,10 @@ SIM_REAL_SOURCES = {
 }
 SIM_REAL = tuple(SIM_REAL_SOURCES)
 SIM_SEED = 0  # seed of the simulated detector (the target's index is added for MOT)
-#: the simulated detector of the sim-real group: that of the "distractors" preset (and of the
-#: motion presets): 5 % / 8 % box-relative centre / log-size noise, 5 % misses, one clutter box
-#: per frame on average (the score distributions of `ScenarioConfig`'s defaults otherwise)
-SIM_DETECTOR = synthetic.ScenarioConfig(
-    name="sim-real detector",
-    pos_noise=0.05,
-    size_noise=0.08,
-    miss_prob=0.05,
-    target_score_mean=0.6,
-    clutter_rate=1.0,
-)
+#: the simulated detector of the sim-real group: that of the motion presets,
+#: `synthetic.MOTION_DETECTOR` (5 % / 8 % box-relative centre / log-size noise, 5 % misses,
+#: one clutter box per frame on average; `ScenarioConfig`'s defaults otherwise)
+SIM_DETECTOR = synthetic.ScenarioConfig(name="sim-real detector", **synthetic.MOTION_DETECTOR)
 SYNTHETIC = ("fast", "turns", "jumps", "zoom", "camera", "clutter", "occlusion", "distractors")
 SYNTHETIC_SEEDS = (100, 101, 102, 103)
 GROUPS = {"real": REAL, "sim-real": SIM_REAL, "synthetic": SYNTHETIC}

@@ -37,8 +37,8 @@ import numpy as np
 
 from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections
-from mhekf_jax.core.filter import DEFAULT_CONTEXT, DEFAULT_REGIMES, track
-from mhekf_jax.core.params import Params, check_regimes
+from mhekf_jax.core.filter import DEFAULT_CONTEXT, track
+from mhekf_jax.core.params import Params, resolve_regimes
 from mhekf_jax.core.types import Track
 
 __all__ = ["ACCEL", "MEAS", "Adaptive", "scale_noise", "track_adaptive"]
@@ -151,8 +151,7 @@ def track_adaptive(
     a = np.array([s["accel"] for s in settings])
     m = np.array([s["meas"] for s in settings])
     batch = scale_noise(params.stack(n), a, m)
-    regimes = track_kwargs.pop("regimes", None)
-    regimes = check_regimes(DEFAULT_REGIMES if regimes is None else regimes)
+    regimes = resolve_regimes(track_kwargs.pop("regimes", None))
     if not memory.is_traced(dets.boxes, params):
         need = memory.track_memory(
             dets.num_frames, dets.max_detections,

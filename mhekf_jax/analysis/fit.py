@@ -49,9 +49,9 @@ import numpy as np
 
 from mhekf_jax.analysis.multi import pad_arrays
 from mhekf_jax.core.detections import Detections
-from mhekf_jax.core.filter import DEFAULT_CONTEXT, DEFAULT_REGIMES
+from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.models import get_model
-from mhekf_jax.core.params import Params, check_regimes
+from mhekf_jax.core.params import Params, resolve_regimes
 from mhekf_jax.eval.metrics import iou
 from mhekf_jax.progress import Bar
 
@@ -418,7 +418,7 @@ def fit(
         model=get_model(model),
         n_scan=int(n_scan),
         context=DEFAULT_CONTEXT if context is None else int(context),
-        regimes=check_regimes(DEFAULT_REGIMES if regimes is None else regimes),
+        regimes=resolve_regimes(regimes),
         has_init=inits is not None,
         has_gt=gts is not None,
         use_map=box == "map",

@@ -347,12 +347,12 @@ def track_many(
         raise TypeError(f"stacked must be a MultiDetections, got {type(stacked).__name__}")
     params, params_axis, has_init, boxes0 = query_inputs(stacked, params, init_boxes)
     from mhekf_jax.core import memory
-    from mhekf_jax.core.filter import DEFAULT_CONTEXT, DEFAULT_REGIMES, _check_outputs
+    from mhekf_jax.core.filter import DEFAULT_CONTEXT, _check_outputs
     from mhekf_jax.core.models import get_model
-    from mhekf_jax.core.params import check_regimes
+    from mhekf_jax.core.params import resolve_regimes
 
     context = DEFAULT_CONTEXT if context is None else int(context)
-    regimes = check_regimes(DEFAULT_REGIMES if regimes is None else regimes)
+    regimes = resolve_regimes(regimes)
     outputs = _check_outputs(outputs)
     if not memory.is_traced(stacked.boxes, stacked.scores, params, boxes0):
         q, t, m = stacked.boxes.shape[:3]

@@ -57,9 +57,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from mhekf_jax.core import gaussian
 from mhekf_jax.core.detections import Detections
-from mhekf_jax.core.filter import DEFAULT_REGIMES
 from mhekf_jax.core.models import Model, get_model
-from mhekf_jax.core.params import Params, check_regimes
+from mhekf_jax.core.params import Params, resolve_regimes
 from mhekf_jax.core.types import Track
 
 __all__ = ["Backtrace", "SmoothResult", "backtrace", "smooth"]
@@ -471,7 +470,7 @@ def smooth(
         isinstance(lag, bool) or not isinstance(lag, int | np.integer) or lag < 0
     ):
         raise ValueError(f"lag must be None or a non-negative integer, got {lag!r}")
-    regimes = check_regimes(DEFAULT_REGIMES if regimes is None else regimes)
+    regimes = resolve_regimes(regimes)
     regime = getattr(track, "regime", None)
     prob = getattr(track, "regime_prob", None)
     if regime is not None and prob is not None and np.shape(prob)[-1] != len(regimes):

@@ -57,7 +57,7 @@ from jax.sharding import PartitionSpec as P
 from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
-from mhekf_jax.core.params import Params, grid_params
+from mhekf_jax.core.params import Params, grid_params, resolve_regimes
 from mhekf_jax.eval import metrics
 from mhekf_jax.progress import Bar
 
@@ -565,10 +565,7 @@ def sweep(
     chunk = nd * math.ceil(chunk / nd)
     n_chunks = math.ceil(n / chunk)
     dtype = jnp.result_type(params.dt)
-    from mhekf_jax.core.filter import DEFAULT_REGIMES
-    from mhekf_jax.core.params import check_regimes
-
-    regimes = check_regimes(DEFAULT_REGIMES if regimes is None else regimes)
+    regimes = resolve_regimes(regimes)
     need = memory.sweep_memory(
         arrays[0].shape[1], arrays[0].shape[2], settings=chunk // nd, sequences=len(cases),
         capacity=capacity, context=context, has_init=has_init, model=model,

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from mhekf_jax.core.hypotheses import logsumexp
-from mhekf_jax.core.models import MIN_SIZE
+from mhekf_jax.core.models import floor_size
 
 NEG_INF = -jnp.inf
 _P_MAX = 1 - 1e-6  # P_D and r are clipped below 1, so log(1 − r P_D) stays finite
@@ -231,19 +231,12 @@ def outputs(ctx: ContextState, model):
     """Step 8: boxes h(μ_j) [K, 4] (NaN for empty slots), existence r_j [K] (0 if empty),
     age [K] and det [K] (−1 if empty)."""
     boxes, _ = model.observe(ctx.mean, ctx.cov)
-    boxes = floor_size(boxes)
+    boxes = floor_size(boxes)  # a reported box keeps a positive size
     alive = jnp.isfinite(ctx.log_exist)
     nan = jnp.asarray(jnp.nan, boxes.dtype)
     exist = jnp.where(alive, jnp.exp(ctx.log_exist), 0.0)
     age = jnp.where(alive, ctx.age, -1)
     return jnp.where(alive[:, None], boxes, nan), exist, age, jnp.where(alive, ctx.det, -1)
-
-
-def floor_size(boxes):
-    """Boxes [..., 4] with w, h floored at `mhekf_jax.core.models.MIN_SIZE` (NaN stays NaN):
-    a reported box keeps a positive size (docs/DESIGN.md, "Lost and found")."""
-    wh = jnp.maximum(boxes[..., 2:4], MIN_SIZE)
-    return jnp.concatenate([boxes[..., :2], wh], -1)
 
 
 def _expand(mask, like):

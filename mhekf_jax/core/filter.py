@@ -30,8 +30,14 @@ import numpy as np
 from mhekf_jax.core import context as ctx_lib
 from mhekf_jax.core import gaussian, hypotheses, memory
 from mhekf_jax.core.detections import Detections
-from mhekf_jax.core.models import get_model
-from mhekf_jax.core.params import FilterConfig, Params, default_regimes, nominal_regime
+from mhekf_jax.core.models import floor_size, get_model
+from mhekf_jax.core.params import (
+    FilterConfig,
+    Params,
+    default_regimes,
+    nominal_regime,
+    resolve_regimes,
+)
 from mhekf_jax.core.types import FilterState, Frame, Track
 
 __all__ = [
@@ -141,8 +147,9 @@ def _outputs(
 ) -> Track:
     """SPEC §3 step 6 and §4 for one frame, from the (pruned, sorted) state.
 
-    Reported boxes keep a positive size (w, h floored at `MIN_SIZE`; docs/DESIGN.md "Lost
-    and found"); ``lost`` is that of the state (`_finish` updates it after the reset).
+    Reported boxes keep a positive size (`mhekf_jax.core.models.floor_size`; docs/DESIGN.md
+    "Lost and found"); ``lost`` is that of the state (`_finish` decides it, with the frame's
+    reset, before the outputs).
     """
     boxes, box_covs = config.model.observe(state.mean, state.cov)
     alive = jnp.isfinite(state.log_weight)
@@ -162,9 +169,9 @@ def _outputs(
         regime = jnp.where(alive, state.regime, -1).astype(jnp.int32)
     lost = jnp.asarray(False) if state.lost is None else state.lost
     return Track(
-        map_box=jnp.where(tracking, ctx_lib.floor_size(boxes[0]), nan),
+        map_box=jnp.where(tracking, floor_size(boxes[0]), nan),
         map_cov=jnp.where(tracking, box_covs[0], nan),
-        mixture_box=jnp.where(tracking, ctx_lib.floor_size(mix), nan),
+        mixture_box=jnp.where(tracking, floor_size(mix), nan),
         mixture_cov=jnp.where(tracking, gaussian.symmetrize(mix_cov), nan),
         tracking=tracking,
         n_active=jnp.sum(alive).astype(jnp.int32),
@@ -315,7 +322,6 @@ def _finish(state, sel, org, mean, cov, z, ev, params, config, template=None, ct
     num_r = len(config.regimes)
     slot = org.parent if num_r == 1 else org.parent // num_r  # the parent's slot k
     fresh = org.updated | org.born
-    misses = jnp.where(fresh, 0, state.misses[slot] + 1)
     empty_mean, empty_cov = config.model.empty(config.capacity, dtype)
     keep = sel.keep
     cov_keep = keep.reshape((-1,) + (1,) * (cov.ndim - 1))
@@ -326,29 +332,32 @@ def _finish(state, sel, org, mean, cov, z, ev, params, config, template=None, ct
     if vreg is not None:  # a survivor is in its virtual parent's regime, a birth nominal
         nominal = nominal_regime(config.regimes)
         regime = jnp.where(keep & ~org.born, vreg[org.parent], nominal).astype(jnp.int32)
+    misses = jnp.where(keep, jnp.where(fresh, 0, state.misses[slot] + 1), 0).astype(jnp.int32)
+    # Reset (SPEC §7, and "Lost and found"), decided now, applied after the outputs: the MAP
+    # slot (slot 0, tracking iff kept) has missed max_misses frames or coasted max_coast.
+    tracking = keep[0]
+    coasted = misses[0].astype(dtype) * params.dt > params.max_coast
+    reset = tracking & ((misses[0] >= params.max_misses) | coasted)
     was_lost = jnp.asarray(False) if state.lost is None else state.lost
+    lost = reset | (was_lost & ~tracking)
     new = FilterState(
         mean=jnp.where(keep[:, None], mean, empty_mean),
         cov=jnp.where(cov_keep, cov, empty_cov),
         log_weight=sel.log_weight,
-        misses=jnp.where(keep, misses, 0).astype(jnp.int32),
+        misses=misses,
         ancestors=ancestors,
         template=None if template is None else jnp.where(keep[:, None], template, 0.0),
         context=ctx,
         regime=regime,
-        lost=was_lost,
+        lost=lost,
     )
     parent = jnp.where(org.born, -1, slot)
     det_index = jnp.where(fresh, org.det, -1)
     info = _outputs(new, config, parent, det_index, z, ev)
 
-    # Reset (SPEC §7, and "Lost and found"): after the outputs are written, empty every slot.
-    coasted = new.misses[0].astype(dtype) * params.dt > params.max_coast
-    reset = info.tracking & ((new.misses[0] >= params.max_misses) | coasted)
-    lost = reset | (was_lost & ~info.tracking)
-    nominal_all = None
+    # The reset: after the outputs are written, empty every slot.
     if regime is not None:
-        nominal_all = jnp.where(reset, nominal_regime(config.regimes), regime)
+        regime = jnp.where(reset, nominal_regime(config.regimes), regime)
     new = FilterState(
         mean=jnp.where(reset, empty_mean, new.mean),
         cov=jnp.where(reset, empty_cov, new.cov),
@@ -357,10 +366,10 @@ def _finish(state, sel, org, mean, cov, z, ev, params, config, template=None, ct
         ancestors=None if ancestors is None else jnp.where(reset, -1, ancestors),
         template=None if new.template is None else jnp.where(reset, 0.0, new.template),
         context=ctx,  # the reset empties the target's slots only
-        regime=nominal_all,
+        regime=regime,
         lost=lost,
     )
-    return new, info._replace(lost=lost)
+    return new, info
 
 
 def _ancestors(state: FilterState, config: FilterConfig):
@@ -689,7 +698,7 @@ def track(
     """
     if not isinstance(dets, Detections):
         raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
-    regimes = DEFAULT_REGIMES if regimes is None else regimes
+    regimes = resolve_regimes(regimes)
     config = make_config(capacity, assoc, model, n_scan, topk, context, regimes=regimes)
     params = _check_params(params, dets)
     init_box = _check_init_box(init_box)

@@ -197,6 +197,12 @@ def white_noise_accel_q_var(dt, var):
 MIN_SIZE = 1.0  # px: box sizes are floored at this where noise scales with them (and for logs)
 
 
+def floor_size(boxes):
+    """Boxes [..., 4] (cx, cy, w, h) with w, h floored at `MIN_SIZE` (NaN stays NaN): what
+    the filter reports keeps a positive size (docs/DESIGN.md, "Lost and found")."""
+    return jnp.concatenate([boxes[..., :2], jnp.maximum(boxes[..., 2:4], MIN_SIZE)], -1)
+
+
 def box_scale(box):
     """Per-coordinate size (w, h, w, h) of boxes [..., 4] (cx, cy, w, h), floored at 1 px.
 

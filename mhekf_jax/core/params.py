@@ -390,6 +390,12 @@ def check_regimes(regimes) -> tuple[float, ...]:
     return out
 
 
+def resolve_regimes(regimes) -> tuple[float, ...]:
+    """The checked regimes for a requested one: None takes `default_regimes` (the
+    ``DEFAULT_REGIMES`` of `mhekf_jax.track`), anything else goes through `check_regimes`."""
+    return default_regimes() if regimes is None else check_regimes(regimes)
+
+
 def nominal_regime(regimes) -> int:
     """Index of the nominal regime (the multiplier 1.0) of checked ``regimes``."""
     return tuple(regimes).index(1.0)

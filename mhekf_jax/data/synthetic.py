@@ -74,6 +74,7 @@ __all__ = [
     "SOURCE_TARGET",
     "ScenarioConfig",
     "World",
+    "MOTION_DETECTOR",
     "MOTION_PRESETS",
     "detect_trajectories",
     "get_config",
@@ -336,20 +337,25 @@ PRESETS: Mapping[str, ScenarioConfig] = types.MappingProxyType(
 )
 """The named configurations: ``easy``, ``clutter``, ``occlusion``, ``distractors``, ``hard``."""
 
-_MOTION_DETECTOR = {  # the detector of "distractors" (moderate noise, misses and clutter)
-    "pos_noise": 0.05,
-    "size_noise": 0.08,
-    "miss_prob": 0.05,
-    "target_score_mean": 0.6,
-    "clutter_rate": 1.0,
-}
+MOTION_DETECTOR = types.MappingProxyType(
+    {
+        "pos_noise": 0.05,
+        "size_noise": 0.08,
+        "miss_prob": 0.05,
+        "target_score_mean": 0.6,
+        "clutter_rate": 1.0,
+    }
+)
+"""The simulated detector of `MOTION_PRESETS` (the `ScenarioConfig` fields it sets: the noise,
+misses and scores of "distractors", one clutter box a frame), also the detector that
+``benchmarks/robust.py`` runs on real trajectories with `detect_trajectories`."""
 
 MOTION_PRESETS: Mapping[str, ScenarioConfig] = types.MappingProxyType(
     {
         # a fast vehicle: high speed, long velocity correlation
         "fast": _BASE.replace(
             name="fast",
-            **_MOTION_DETECTOR,
+            **MOTION_DETECTOR,
             speed_std=9.0,
             velocity_tau=60.0,
             max_speed=24.0,
@@ -357,17 +363,17 @@ MOTION_PRESETS: Mapping[str, ScenarioConfig] = types.MappingProxyType(
         ),
         # sudden turns and stops: the velocity decorrelates within a few frames
         "turns": _BASE.replace(
-            name="turns", **_MOTION_DETECTOR, speed_std=7.0, velocity_tau=3.0, max_speed=16.0
+            name="turns", **MOTION_DETECTOR, speed_std=7.0, velocity_tau=3.0, max_speed=16.0
         ),
         # abrupt jumps of the position (about one every 25 frames, ~60 px per axis)
-        "jumps": _BASE.replace(name="jumps", **_MOTION_DETECTOR, jump_prob=0.04, jump_std=60.0),
+        "jumps": _BASE.replace(name="jumps", **MOTION_DETECTOR, jump_prob=0.04, jump_std=60.0),
         # growing and shrinking quickly: a large, fast scale process
         "zoom": _BASE.replace(
-            name="zoom", **_MOTION_DETECTOR, scale_std=0.6, size_tau=6.0, size_bounds=(12.0, 360.0)
+            name="zoom", **MOTION_DETECTOR, scale_std=0.6, size_tau=6.0, size_bounds=(12.0, 360.0)
         ),
         # a moving camera: one panning / shaking shift of everything in the image
         "camera": _BASE.replace(
-            name="camera", **_MOTION_DETECTOR, camera_speed_std=6.0, camera_tau=8.0
+            name="camera", **MOTION_DETECTOR, camera_speed_std=6.0, camera_tau=8.0
         ),
     }
 )
