@@ -1,6 +1,6 @@
 # The documentation site: `mkdocs build --strict` -> site/ (the `docs` extra installs the tools).
-# It builds offline; MathJax (the formulas of "The filter") loads from a CDN when a page with
-# formulas is viewed, never at build time.
+# It builds and reads offline: the formulas become MathML at build time (docs/hooks.py), and no
+# page loads anything from the network.
 site_name: mhekf-jax
 site_description: >-
   A Multi-Hypothesis Extended Kalman Filter in JAX: one smooth track from noisy
@@ -50,7 +50,7 @@ validation:
 
 theme:
   name: material
-  font: false  # no Google Fonts: the site needs no network to read, except MathJax for formulas
+  font: false  # no Google Fonts: the site needs no network to read
   features:
     - navigation.sections
     - navigation.top
@@ -76,8 +76,8 @@ markdown_extensions:
       base_path: ["."]
       check_paths: true
 
-extra_javascript:
-  - javascripts/mathjax.js
+extra_css:
+  - stylesheets/math.css
 
 plugins:
   - search

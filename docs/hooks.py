@@ -9,16 +9,26 @@ from what they show:
 - ``notebooks/``: the committed, executed notebooks of the repository's ``notebooks/`` folder
   (rendered by mkdocs-jupyter, which never executes them here) and that folder's README as
   the section's index page. They stay where they are; the build reads them from there.
+
+And the site needs no network to be read (`on_page_content`, `on_post_page`): every formula is
+MathML, written while the site is built (latex2mathml, from the LaTeX that
+``pymdownx.arithmatex`` leaves in the pages and the ``$...$`` of the notebooks' text), which
+browsers draw without a script; the notebook pages lose the loaders nbconvert puts in for a
+MathJax and a Mermaid from a CDN (no notebook has a diagram, and none needs MathJax now).
 """
 
 from __future__ import annotations
 
 import contextlib
+import html
 import importlib
 import io
 import os
+import re
 import sys
 from pathlib import Path
+
+from latex2mathml.converter import convert as latex_to_mathml
 
 from mkdocs.plugins import event_priority
 from mkdocs.structure.files import File
@@ -106,3 +116,84 @@ def on_files(files, config):
             )
         )
     return files
+
+
+_ARITHMATEX = re.compile(r'<(span|div) class="arithmatex">(.*?)</\1>', re.S)
+_DELIMITERS = {"\\(": ("\\)", "inline"), "\\[": ("\\]", "block")}
+_NOT_TEXT = re.compile(r"(<(pre|code|script|style)\b.*?</\2>)", re.S)  # parts left as they are
+_DOLLARS = re.compile(r"(?<![\\$])\$([^$<>\n]+?)\$")
+_NOTEBOOK_LOADERS = (
+    re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax configuration -->", re.S),
+    re.compile(r'<script type="module">(?:(?!</script>).)*?mermaid.*?</script>', re.S),
+)
+
+
+def mathml(latex: str, display: str, where: str) -> str:
+    """MathML of one formula; a formula latex2mathml cannot read fails the build, naming it."""
+    try:
+        return latex_to_mathml(latex.strip(), display=display)
+    except Exception as e:  # any parse failure: stop the build with the formula and the page
+        raise RuntimeError(f"{where}: formula {latex.strip()[:80]!r}: {e}") from e
+
+
+def arithmatex_to_mathml(text: str, where: str) -> str:
+    """Replace pymdownx.arithmatex's ``\\(...\\)`` spans and ``\\[...\\]`` blocks by MathML."""
+
+    def one(match):
+        tag, body = match.group(1), html.unescape(match.group(2)).strip()
+        close, display = _DELIMITERS.get(body[:2], (None, None))
+        if close is None or not body.endswith(close):
+            raise RuntimeError(f"{where}: unexpected arithmatex content {body[:80]!r}")
+        return f'<{tag} class="arithmatex">{mathml(body[2:-2], display, where)}</{tag}>'
+
+    return _ARITHMATEX.sub(one, text)
+
+
+def dollars_to_mathml(text: str, where: str) -> str:
+    """Replace the ``$...$`` formulas of a notebook's text (not code, outputs or scripts)."""
+    parts = _NOT_TEXT.split(text)
+    out = []
+    i = 0
+    while i < len(parts):
+        out.append(
+            _DOLLARS.sub(
+                lambda m: mathml(html.unescape(m.group(1)), "inline", where), parts[i]
+            )
+        )
+        if i + 1 < len(parts):
+            out.append(parts[i + 1])  # the whole <pre>/<code>/<script>/<style> element
+        i += 3  # split yields text, element, its tag name
+    return "".join(out)
+
+
+def notebook_title(path: Path) -> str | None:
+    """The notebook's first ``# `` heading as plain text, inline code kept as its text
+    (mkdocs-jupyter's own title drops it: "Parameter sweeps with : ...")."""
+    import json
+
+    for cell in json.loads(path.read_text(encoding="utf-8"))["cells"]:
+        if cell["cell_type"] != "markdown":
+            continue
+        for line in "".join(cell["source"]).splitlines():
+            if line.startswith("# "):
+                return re.sub(r"`([^`]*)`", r"\1", line[2:]).strip()
+    return None
+
+
+def on_page_content(html_text, page, config, files):
+    """Every formula of the page as MathML (the module docstring says why); a notebook's
+    title (the navigation's and the window's) from its first heading."""
+    where = page.file.src_uri
+    html_text = arithmatex_to_mathml(html_text, where)
+    if where.endswith(".ipynb"):
+        html_text = dollars_to_mathml(html_text, where)
+        page.title = notebook_title(Path(page.file.abs_src_path)) or page.title
+    return html_text
+
+
+def on_post_page(output, page, config):
+    """Drop nbconvert's CDN loaders (MathJax, Mermaid) from a notebook page."""
+    if page.file.src_uri.endswith(".ipynb"):
+        for loader in _NOTEBOOK_LOADERS:
+            output = loader.sub("", output)
+    return output

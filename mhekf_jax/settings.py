@@ -11,6 +11,10 @@ part of the jit cache key.
 - ``MHEKF_MEMORY_CHECK``: ``0`` turns off the memory check of `mhekf_jax.core.memory`
   (``track``, ``track_objects``, ``track_many`` and ``sweep`` then never refuse, for an
   estimate that is too cautious on some backend); on by default.
+- ``MHEKF_COMPILE_CACHE``: where the ``mhekf`` command keeps its compiled programs
+  (`mhekf_jax.cli.process.configure_compile_cache`): empty or unset for the user's cache
+  directory (``$XDG_CACHE_HOME/mhekf-jax/jax``, else ``~/.cache/mhekf-jax/jax``), a path for
+  that folder, ``0``/``off``/``no`` for no cache. The library itself never turns a cache on.
 """
 
 from __future__ import annotations
@@ -19,4 +23,5 @@ import os
 
 TOPK: str = os.environ.get("MHEKF_TOPK", "auto").strip().lower() or "auto"
 TRACEBACK: bool = os.environ.get("MHEKF_TRACEBACK", "").strip() not in ("", "0")
+COMPILE_CACHE: str = os.environ.get("MHEKF_COMPILE_CACHE", "").strip()
 MEMORY_CHECK: bool = os.environ.get("MHEKF_MEMORY_CHECK", "1").strip() not in ("0", "off", "no")

@@ -6,6 +6,9 @@ The suite is compile-bound (hundreds of small distinct configurations), and thes
 compile about 3x faster while the tests' short runs take longer by less than that
 (``benchmarks/results/bench_suite.md``); the computation itself, what every test checks,
 is the same. Subprocesses the tests start (CLI runs, notebook kernels) inherit them.
+``MHEKF_COMPILE_CACHE=0`` (unless set): the ``mhekf`` runs of the tests, in-process or not,
+keep no compilation cache in the user's home (``tests/cli/test_compile_cache.py`` turns it on
+in folders of its own).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import os
 EMITTERS = "--xla_cpu_use_fusion_emitters=false"
 SUITE_XLA_FLAGS = f"{EMITTERS} --xla_backend_optimization_level=0"
 os.environ.setdefault("XLA_FLAGS", SUITE_XLA_FLAGS)
+os.environ.setdefault("MHEKF_COMPILE_CACHE", "0")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402

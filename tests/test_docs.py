@@ -6,7 +6,8 @@
 - ``mkdocs build --strict`` (warnings are errors) builds the site offline into a temporary
   folder, and the site holds what it promises: every public name in the API reference, every
   sub-command's ``--help`` as the parser prints it, the README's set-up and quickstart, the
-  notebooks with their committed outputs, the anchor the README links to.
+  notebooks with their committed outputs, the anchor the README links to; and it reads offline:
+  no page fetches anything from another host, every formula is MathML.
 
 The build needs the ``docs`` extra; without it the build tests skip, except on CI (CI=true),
 where that is a failure.
@@ -52,6 +53,7 @@ DOC_TOOLS = (
     "mkdocstrings_handlers.python",
     "mkdocs_jupyter",
     "pymdownx",
+    "latex2mathml",
 )
 ON_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
@@ -270,3 +272,39 @@ def test_pages_the_readme_and_the_nav_promise(site):
     filter_page = page(site, "filter")
     assert 'class="arithmatex"' in filter_page and "SPEC §3" in filter_page
     assert (site / "index.html").is_file()
+
+
+# What a page fetches by itself (not the links a reader may follow): a script, a stylesheet,
+# an image, a frame or a module import from another host.
+_FETCHES = re.compile(
+    r"<(?:script|link|img|iframe|source|video|audio|embed)\b[^>]*?\b(?:src|href)\s*=\s*"
+    r"[\"']?\s*(?:https?:)?//"
+    r"|\bimport\s*\(\s*[\"'](?:https?:)?//"
+    r"|@import\s+(?:url\()?[\"']?(?:https?:)?//"
+    r"|url\(\s*[\"']?(?:https?:)?//",
+    re.I,
+)
+
+
+def test_the_built_pages_need_nothing_from_the_network(site):
+    pages = sorted(site.rglob("*.html")) + sorted((site / "stylesheets").glob("*.css"))
+    assert len(pages) > 20
+    fetching = {}
+    for path in pages:
+        found = _FETCHES.findall(path.read_text(encoding="utf-8"))
+        if found:
+            fetching[str(path.relative_to(site))] = found[:3]
+    assert not fetching, fetching
+
+
+def test_every_formula_is_mathml_and_the_notebook_titles_keep_their_code(site):
+    filter_page = page(site, "filter")
+    formulas = re.findall(r'class="arithmatex">(.*?)</(?:span|div)>', filter_page, re.S)
+    assert len(formulas) > 50
+    raw = [f[:60] for f in formulas if not f.startswith("<math")]
+    assert not raw, raw  # each is MathML, none the LaTeX a script would have to typeset
+    assert "\\[" not in filter_page and "\\(" not in filter_page
+    regimes = page(site, "notebooks/07_motion_regimes")
+    assert "<math" in regimes and "$\\sum" not in regimes
+    nav = html.unescape((site / "index.html").read_text(encoding="utf-8"))
+    assert "03 · Parameter sweeps with vmap: thousands of settings" in nav

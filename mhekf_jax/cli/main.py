@@ -85,6 +85,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    common.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="compile everything afresh and keep nothing (demo, track and sweep otherwise keep "
+        "their compiled programs in ~/.cache/mhekf-jax; MHEKF_COMPILE_CACHE=0 does the same, "
+        "MHEKF_COMPILE_CACHE=DIR moves it)",
+    )
     for command in COMMANDS:
         command.add_parser(sub, common)
     return parser
@@ -104,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     prog = f"mhekf {args.command}"
     process.quiet_ffmpeg()
     process.configure_process(args.command)  # before any JAX computation: see its docstring
+    process.configure_compile_cache(args.command, not args.no_compile_cache)
     try:
         return int(args.func(args) or 0)
     except CLIError as e:

@@ -16,6 +16,11 @@ client has not read its settings yet:
   fusions it compiles about twice as fast and runs a little faster
   (``benchmarks/results/bench_step.md``, the fusion-emitter ablation). The library itself
   compiles with XLA's defaults.
+- ``demo``, ``track`` and ``sweep`` keep what they compile in JAX's persistent compilation
+  cache (`configure_compile_cache`), in the user's cache directory, so a second run of the
+  same shape bucket loads its programs instead of compiling them. ``--no-compile-cache`` or
+  ``MHEKF_COMPILE_CACHE=0`` turns it off; ``MHEKF_COMPILE_CACHE=DIR`` moves it; a cache the
+  user configured for JAX (``JAX_COMPILATION_CACHE_DIR``) is used as it is.
 - Every other command is left as it is.
 
 These settings are process-wide (they hold for everything JAX does in the process, and only
@@ -42,13 +47,16 @@ Example:
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 __all__ = [
     "EMITTER_FLAG",
     "FILTERING",
     "SINGLE_SEQUENCE",
     "THREADS_ENV",
+    "configure_compile_cache",
     "configure_process",
+    "default_cache_dir",
     "quiet_ffmpeg",
     "usable_cores",
 ]
@@ -124,3 +132,50 @@ def configure_process(command: str) -> dict[str, object]:
             return changed
         changed["jax_num_cpu_devices"] = n
     return changed
+
+
+CACHE_OFF = ("0", "off", "no", "false")
+"""Values of ``MHEKF_COMPILE_CACHE`` that turn the command's compilation cache off."""
+
+
+def default_cache_dir() -> Path:
+    """The command's compilation cache: ``$XDG_CACHE_HOME/mhekf-jax/jax``, else
+    ``~/.cache/mhekf-jax/jax``."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mhekf-jax" / "jax"
+
+
+def configure_compile_cache(command: str, enabled: bool = True) -> str | None:
+    """Turn on JAX's persistent compilation cache for the ``mhekf`` sub-command ``command``.
+
+    Only the commands that compile the filter (`FILTERING`) use it, and only when ``enabled``
+    (``--no-compile-cache`` passes ``False``) and ``MHEKF_COMPILE_CACHE`` (read once by
+    `mhekf_jax.settings`) is not one of `CACHE_OFF`. The folder is ``MHEKF_COMPILE_CACHE``
+    when that names one, else `default_cache_dir`; a cache folder the user gave JAX
+    (``JAX_COMPILATION_CACHE_DIR`` or ``jax.config``) is kept as it is. Every program is kept
+    however short its compile (``jax_persistent_cache_min_compile_time_secs`` 0, unless the
+    user set ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS``). JAX keys each entry on the
+    program, the compile options and flags, the backend and JAX's version, so a program that
+    changed is compiled again, never loaded stale.
+
+    A folder that cannot be created leaves the command without a cache (it still runs).
+    Returns the folder in use, or None when there is none.
+    """
+    from mhekf_jax import settings
+
+    if command not in FILTERING or not enabled or settings.COMPILE_CACHE.lower() in CACHE_OFF:
+        return None
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:  # the user's own cache
+        return str(jax.config.jax_compilation_cache_dir)
+    folder = Path(settings.COMPILE_CACHE).expanduser() if settings.COMPILE_CACHE else None
+    folder = folder or default_cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    return str(folder)

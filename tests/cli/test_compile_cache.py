@@ -1,0 +1,74 @@
+"""The ``mhekf`` command's persistent compilation cache (`mhekf_jax.cli.process`).
+
+Each run is a fresh process, as a user's second ``mhekf track`` is: the first fills the cache
+folder, the second finds every program there (it adds and rewrites nothing) and writes the same
+track; ``--no-compile-cache`` and ``MHEKF_COMPILE_CACHE=0`` keep nothing.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mhekf_jax as mk
+from mhekf_jax.cli import process
+from mhekf_jax.io import save_detections
+from mhekf_jax.io.tracks import load_track
+
+CACHE_SETTINGS = ("MHEKF_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR", "XDG_CACHE_HOME")
+
+
+@pytest.fixture(scope="module")
+def dets(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cache") / "dets.npz"
+    dets, _ = mk.synthetic.make_scenario("clutter", seed=2, num_frames=20, max_detections=5)
+    save_detections(dets, path)
+    return path
+
+
+def mhekf(dets, out, home, *flags, **env):
+    """``mhekf track`` in a fresh process with ``home`` as XDG_CACHE_HOME; the track."""
+    full = {k: v for k, v in os.environ.items() if k not in CACHE_SETTINGS}
+    full.update(env, XDG_CACHE_HOME=str(home), JAX_PLATFORMS="cpu")
+    cmd = [sys.executable, "-m", "mhekf_jax", "track", str(dets), "-o", str(out), "-q"]
+    cmd += ["--capacity", "4", "--context", "2", *flags]
+    done = subprocess.run(cmd, env=full, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return load_track(out)
+
+
+def entries(folder):
+    """{file name: (size, mtime_ns)} of a cache folder."""
+    return {p.name: (p.stat().st_size, p.stat().st_mtime_ns) for p in folder.iterdir()}
+
+
+def test_a_second_run_compiles_nothing_and_writes_the_same_track(dets, tmp_path):
+    first = mhekf(dets, tmp_path / "a.json", tmp_path)
+    folder = process.default_cache_dir().relative_to(process.default_cache_dir().parents[1])
+    folder = tmp_path / folder  # XDG_CACHE_HOME/mhekf-jax/jax
+    assert folder.is_dir()
+    kept = entries(folder)
+    assert any(name.startswith("jit__track_arrays") for name in kept), sorted(kept)
+    second = mhekf(dets, tmp_path / "b.json", tmp_path)
+    assert entries(folder) == kept  # every program found: nothing compiled, nothing rewritten
+    for name in ("map_box", "tracking", "n_active", "det_index"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(second, name), err_msg=name)
+
+
+@pytest.mark.parametrize(
+    ("flags", "env"), [(("--no-compile-cache",), {}), ((), {"MHEKF_COMPILE_CACHE": "0"})]
+)
+def test_the_flag_and_the_environment_turn_it_off(dets, tmp_path, flags, env):
+    mhekf(dets, tmp_path / "a.json", tmp_path, *flags, **env)
+    assert not (tmp_path / "mhekf-jax").exists()
+
+
+def test_the_environment_moves_it_and_other_commands_keep_none(dets, tmp_path):
+    mhekf(dets, tmp_path / "a.json", tmp_path, MHEKF_COMPILE_CACHE=str(tmp_path / "mine"))
+    assert any((tmp_path / "mine").iterdir()) and not (tmp_path / "mhekf-jax").exists()
+    assert process.configure_compile_cache("eval") is None
+    assert process.configure_compile_cache("track", enabled=False) is None
