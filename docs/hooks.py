@@ -29,7 +29,6 @@ import sys
 from pathlib import Path
 
 from latex2mathml.converter import convert as latex_to_mathml
-
 from mkdocs.plugins import event_priority
 from mkdocs.structure.files import File
 
@@ -156,9 +155,7 @@ def dollars_to_mathml(text: str, where: str) -> str:
     i = 0
     while i < len(parts):
         out.append(
-            _DOLLARS.sub(
-                lambda m: mathml(html.unescape(m.group(1)), "inline", where), parts[i]
-            )
+            _DOLLARS.sub(lambda m: mathml(html.unescape(m.group(1)), "inline", where), parts[i])
         )
         if i + 1 < len(parts):
             out.append(parts[i + 1])  # the whole <pre>/<code>/<script>/<style> element
