@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mhekf_jax.core import memory
-from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.detections import Detections, bucket_size
 from mhekf_jax.core.filter import DEFAULT_CONTEXT, track
 from mhekf_jax.core.params import Params, resolve_regimes
 from mhekf_jax.core.types import Track
@@ -154,7 +154,7 @@ def track_adaptive(
     regimes = resolve_regimes(track_kwargs.pop("regimes", None))
     if not memory.is_traced(dets.boxes, params):
         need = memory.track_memory(
-            dets.num_frames, dets.max_detections,
+            dets.num_frames, bucket_size(dets.max_detections),
             capacity=track_kwargs.get("capacity", 64),
             context=track_kwargs.get("context", DEFAULT_CONTEXT), outputs=outputs,
             model=track_kwargs.get("model"), n_scan=track_kwargs.get("n_scan", 0),

@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.detections import Detections, bucket_size
 from mhekf_jax.core.params import Params
 from mhekf_jax.core.types import Track
 
@@ -357,7 +357,8 @@ def track_many(
     if not memory.is_traced(stacked.boxes, stacked.scores, params, boxes0):
         q, t, m = stacked.boxes.shape[:3]
         one = memory.track_memory(
-            t, m, capacity=int(capacity), context=context, outputs=outputs, has_init=has_init,
+            t, bucket_size(m), capacity=int(capacity), context=context, outputs=outputs,
+            has_init=has_init,
             model=get_model(model), n_scan=int(n_scan), dtype=jnp.result_type(params.dt),
             regimes=len(regimes),
         )  # fmt: skip

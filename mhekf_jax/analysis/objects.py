@@ -242,6 +242,7 @@ def track_objects(
             f"dets must be a mhekf_jax.Detections or MultiDetections, got {type(dets).__name__}"
         )
     params = _check_params(params, dets)
+    dets = dets.padded()  # M to its bucket (`mhekf_jax.core.detections.bucket_size`)
     init_box = _check_init_box(init_box)
     has_init = init_box is not None and dets.num_frames > 0
     if init_box is not None and objects < 2:

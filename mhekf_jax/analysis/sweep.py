@@ -55,7 +55,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from mhekf_jax.core import memory
-from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.detections import Detections, bucket_size
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.params import Params, grid_params, resolve_regimes
 from mhekf_jax.eval import metrics
@@ -292,7 +292,7 @@ def _padded(cases: list[SweepCase]):
     if len(has_init) > 1:
         raise ValueError("either every sequence has an init_box or none has")
     t_max = max(c.dets.num_frames for c in cases)
-    m_max = max(max(c.dets.max_detections for c in cases), 1)
+    m_max = bucket_size(max(max(c.dets.max_detections for c in cases), 1))
     s = len(cases)
     boxes = np.zeros((s, t_max, m_max, 4))
     scores = np.zeros((s, t_max, m_max))

@@ -17,6 +17,28 @@ import numpy as np
 
 BOX_FORMATS = ("cxcywh", "xyxy", "xywh")
 
+DETECTION_BUCKET = 8
+"""The filter's detection axis is padded to a multiple of this many slots (`bucket_size`)."""
+
+
+def bucket_size(m: int) -> int:
+    """The detection slots the filter runs with for M slots: M itself up to `DETECTION_BUCKET`,
+    else the next multiple of it.
+
+    XLA:CPU's code for some sizes is much slower than for the next multiple of 8 (M = 13 cost
+    twice M = 16, ``benchmarks/results/bench_buckets.md``), so `mhekf_jax.track`,
+    `mhekf_jax.track_objects`, `mhekf_jax.sweep` and `mhekf_jax.track_many` pad M to this
+    (`Detections.padded`): the cost grows with M, sequences of nearby M share one compiled
+    program, and the outputs are the same (padding slots are invalid, so they never branch).
+
+    >>> [bucket_size(m) for m in (1, 8, 9, 13, 16, 17)]
+    [1, 8, 16, 16, 16, 24]
+    """
+    m = int(m)
+    if m <= DETECTION_BUCKET:
+        return m
+    return -(-m // DETECTION_BUCKET) * DETECTION_BUCKET
+
 
 def convert_boxes(boxes, src: str, dst: str) -> np.ndarray:
     """Convert boxes [..., 4] between "cxcywh", "xyxy" and "xywh" (float64 NumPy).
@@ -361,6 +383,38 @@ class Detections:
         if embeddings is not None:
             embeddings = validate_embeddings(embeddings, np.asarray(self.valid))
         return self.replace(embeddings=embeddings)
+
+    def padded(self, m: int | None = None) -> Detections:
+        """A copy with M padded to ``m`` slots (default `bucket_size` of M): the new slots are
+        invalid, with zero boxes, scores and embeddings. Host arrays stay NumPy (no device
+        work); arrays a transformation traces are padded with ``jax.numpy``.
+
+        >>> d = Detections.from_frames([([[10, 10, 4, 4]], [0.9])], image_size=(64, 48))
+        >>> d.padded(3).valid.tolist()
+        [[True, False, False]]
+        """
+        m = bucket_size(self.max_detections) if m is None else int(m)
+        extra = m - self.max_detections
+        if extra < 0:
+            raise ValueError(f"cannot pad {self.max_detections} detection slots to {m}")
+        if extra == 0:
+            return self
+
+        def pad(a):
+            if a is None:
+                return None
+            width = [(0, 0)] * np.ndim(a)
+            width[1] = (0, extra)
+            if isinstance(a, np.ndarray):
+                return np.pad(a, width)
+            return jax.numpy.pad(a, width)
+
+        return self.replace(
+            boxes=pad(self.boxes),
+            scores=pad(self.scores),
+            valid=pad(self.valid),
+            embeddings=pad(self.embeddings),
+        )
 
     def slice_frames(self, start: int, stop: int) -> Detections:
         """Frames [start, stop) as a new `Detections` (same M)."""

@@ -637,7 +637,8 @@ def track(
     """Run the MHEKF over a whole sequence in one jitted `lax.scan`.
 
     Args:
-        dets: validated `Detections` (T frames, M slots).
+        dets: validated `Detections` (T frames, M slots; the filter runs with M padded to
+            `mhekf_jax.core.detections.bucket_size` of it, which changes no output).
         params: traced `Params` (default ``Params.default(dets.image_size, fps=dets.fps)``);
             may be traced,
             e.g. under ``jax.vmap`` over a batched Params.
@@ -701,6 +702,7 @@ def track(
     regimes = resolve_regimes(regimes)
     config = make_config(capacity, assoc, model, n_scan, topk, context, regimes=regimes)
     params = _check_params(params, dets)
+    dets = dets.padded()  # M to its bucket: same outputs, a cost that grows with M
     init_box = _check_init_box(init_box)
     has_init = init_box is not None
     if has_init and dets.num_frames == 0:

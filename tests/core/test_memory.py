@@ -17,6 +17,7 @@ from mhekf_jax.analysis import objects as objects_lib
 from mhekf_jax.analysis import sweep as sweep_lib
 from mhekf_jax.core import filter as filter_lib
 from mhekf_jax.core import memory
+from mhekf_jax.core.detections import bucket_size
 from mhekf_jax.core.params import Params, grid_params
 
 LOW, HIGH = 0.5, 2.0  # the estimate / XLA's output + temp bytes must lie in [LOW, HIGH]
@@ -168,9 +169,10 @@ def test_many_queries_are_checked_for_all_queries_before_compiling(small, monkey
     monkeypatch.setattr(objects_lib, "_objects_arrays", reached)
     dets, _ = small
     stacked = mk.stack_detections([dets, dets, dets])
-    # track_many runs (and sizes) the default regimes, as mk.track
+    # track_many runs (and sizes) the default regimes and M's bucket, as mk.track
     regimes = len(filter_lib.DEFAULT_REGIMES)
-    one = memory.track_memory(dets.num_frames, dets.max_detections, capacity=10**9, regimes=regimes)
+    m = bucket_size(dets.max_detections)
+    one = memory.track_memory(dets.num_frames, m, capacity=10**9, regimes=regimes)
     with pytest.raises(memory.InsufficientMemoryError, match=r"^track_many needs .*3 queries x "):
         mk.track_many(stacked, capacity=10**9)
     # three queries need three times one query's memory, refused when only one would fit

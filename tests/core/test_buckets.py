@@ -1,0 +1,73 @@
+"""The detection axis padded to its bucket (`mhekf_jax.core.detections.bucket_size`).
+
+`mhekf_jax.track` and `mhekf_jax.track_objects` run with M padded to the next multiple of 8
+(above 8); the padding slots are invalid, so every output is the one of the unpadded arrays:
+integers exactly, floats to the rounding of sums that see extra zeros. Compared against the
+jitted cores called on the unpadded arrays, in float64.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mhekf_jax as mk
+from mhekf_jax.analysis import objects as objects_module
+from mhekf_jax.core import filter as filter_module
+from mhekf_jax.core.detections import bucket_size
+
+
+def same(got, ref, fields):
+    for f in fields:
+        a, b = getattr(got, f), getattr(ref, f)
+        if a is None and b is None:
+            continue
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape, f
+        if a.dtype.kind in "biu":
+            np.testing.assert_array_equal(a, b, err_msg=f)
+        else:
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-11, err_msg=f)
+
+
+def test_bucket_sizes_grow_with_m_and_are_multiples_of_8():
+    sizes = [bucket_size(m) for m in range(1, 50)]
+    assert sizes == sorted(sizes) and all(s >= m for m, s in zip(range(1, 50), sizes, strict=True))
+    assert all(s % 8 == 0 for s in sizes[8:]) and sizes[:8] == list(range(1, 9))
+
+
+def test_padding_refuses_to_shrink_and_keeps_embeddings_zero():
+    d, _ = mk.synthetic.make_scenario("clutter", seed=0, num_frames=5, max_detections=11)
+    d = d.with_embeddings(np.where(d.valid[..., None], 1.0, 0.0) * np.ones((1, 1, 3)))
+    p = d.padded()
+    assert p.boxes.shape == (5, 16, 4) and p.embeddings.shape == (5, 16, 3)
+    assert not p.valid[:, 11:].any() and not p.embeddings[:, 11:].any()
+    assert d.padded(11) is d
+    with pytest.raises(ValueError, match="cannot pad 11"):
+        d.padded(8)
+
+
+@pytest.mark.parametrize("m", [11, 13])
+def test_track_on_a_padded_axis_is_the_unpadded_filter(x64, m):
+    d, gt = mk.synthetic.make_scenario("distractors", seed=3, num_frames=40, max_detections=m)
+    p = mk.Params.default(d.image_size)
+    got = mk.track(d, p, capacity=8, init_box=gt[0], context=4)
+    config = filter_module.make_config(8, "pda", None, 0, "auto", 4, regimes=mk.DEFAULT_REGIMES)
+    ref = filter_module._track_arrays(
+        d.boxes, d.scores, d.valid, p, np.asarray(gt[0], float), config=config, has_init=True
+    )
+    assert int(np.max(got.det_index)) >= 0  # detections were used
+    same(got, ref, got._fields)
+
+
+def test_track_objects_on_a_padded_axis_is_the_unpadded_filter(x64):
+    d, _ = mk.synthetic.make_scenario("distractors", seed=4, num_frames=30, max_detections=13)
+    p = mk.Params.default(d.image_size)
+    got = mk.track_objects(d, p, objects=6, capacity=1)
+    config = objects_module._objects_config(6, 1, False, "pda", None, "auto")
+    ref = objects_module._objects_arrays(
+        d.boxes, d.scores, d.valid, p, np.zeros(4), np.float64(objects_module.DEFAULT_CONFIRM),
+        None, None, config=config, has_init=False,
+    )  # fmt: skip
+    assert int(np.max(got.det)) >= 0  # detections were used
+    same(got, ref, got._fields)
