@@ -43,6 +43,7 @@ import numpy as np
 
 from mhekf_jax.core.detections import Detections, bucket_size
 from mhekf_jax.core.params import Params
+from mhekf_jax.core.toplevel import TopLevel
 from mhekf_jax.core.types import Track
 
 __all__ = [
@@ -219,7 +220,7 @@ def stack_detections(
 
 
 @functools.partial(
-    jax.jit,
+    TopLevel,
     static_argnames=(
         "image_size",
         "capacity",

@@ -55,6 +55,7 @@ from mhekf_jax.core.filter import (
     make_config,
 )
 from mhekf_jax.core.params import Params
+from mhekf_jax.core.toplevel import TopLevel
 from mhekf_jax.core.types import OBJECT_FIELDS
 
 __all__ = [
@@ -162,7 +163,7 @@ def confirmed_lives(ids, reached):
     return (ids > 0) & hit[jnp.clip(ids, 0, n - 1)]
 
 
-@functools.partial(jax.jit, static_argnames=("config", "has_init"))
+@functools.partial(TopLevel, static_argnames=("config", "has_init"))
 def _objects_arrays(
     boxes, scores, valid, params, init_box, confirm, embeddings, init_template, config, has_init
 ):

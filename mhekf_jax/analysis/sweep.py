@@ -58,6 +58,7 @@ from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections, bucket_size
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.params import Params, grid_params, resolve_regimes
+from mhekf_jax.core.toplevel import CPU_COMPILER_OPTIONS
 from mhekf_jax.eval import metrics
 from mhekf_jax.progress import Bar
 
@@ -423,12 +424,11 @@ def _chunk_function(static, devices, num_data: int = 6):
 _EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
 _MAX_EXECUTABLES = 8
 
-# XLA:CPU's older elemental code generator: on the filter's many small fusions, vmapped over
-# settings, it runs faster and compiles faster than the default MLIR emitters
-# (benchmarks/results/bench_sweep.md, "compiler option"). Given per computation, to the
-# sweep's own ahead-of-time compile only (a sweep is never inside a caller's trace), so
-# nothing else in the process changes. A jaxlib without the option compiles with defaults.
-CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+# XLA:CPU's older elemental code generator (`mhekf_jax.core.toplevel.CPU_COMPILER_OPTIONS`):
+# on the filter's many small fusions, vmapped over settings, it runs faster and compiles
+# faster than the default MLIR emitters (benchmarks/results/bench_sweep.md, "compiler
+# option"). Given to the sweep's own ahead-of-time compile only, so nothing else in the
+# process changes. A jaxlib without the option compiles with defaults.
 
 
 def _compiled(params, data, static, devices):

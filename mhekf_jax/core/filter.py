@@ -38,6 +38,7 @@ from mhekf_jax.core.params import (
     nominal_regime,
     resolve_regimes,
 )
+from mhekf_jax.core.toplevel import TopLevel
 from mhekf_jax.core.types import FilterState, Frame, Track
 
 __all__ = [
@@ -554,7 +555,7 @@ def run(state: FilterState, frames: Frame, params: Params, config: FilterConfig,
     return jax.lax.scan(body, state, frames)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "has_init", "outputs"))
+@functools.partial(TopLevel, static_argnames=("config", "has_init", "outputs"))
 def _track_arrays(
     boxes,
     scores,

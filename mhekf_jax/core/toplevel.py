@@ -1,0 +1,60 @@
+"""The library's top-level jitted calls, compiled for the CPU with XLA options of their own.
+
+A jitted function of the library (`mhekf_jax.track`'s, `mhekf_jax.track_objects`',
+`mhekf_jax.track_many`'s) is `TopLevel`: jitted twice, once plainly and once with
+`CPU_COMPILER_OPTIONS` as ``jax.jit(..., compiler_options=...)``. A call from the host on the
+CPU takes the second, so a plain Python process (a notebook) compiles and runs the filter as
+the ``mhekf`` command does with its ``XLA_FLAGS``, without any process setting; a call inside a
+caller's trace (``jax.jit``, ``jax.vmap``, ``jax.grad`` of `mhekf_jax.track`) takes the first,
+since JAX refuses per-computation options on a nested jit, and there the caller's own compile
+is what counts. Same computation either way: the option only chooses XLA:CPU's code generator
+(docs/DESIGN.md, "Process settings belong to programs, not to the library").
+"""
+
+from __future__ import annotations
+
+import jax
+
+__all__ = ["CPU_COMPILER_OPTIONS", "TopLevel"]
+
+CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+"""XLA:CPU's elemental code generator for the filter's many small fusions: it compiles about
+twice as fast and runs a little faster (``benchmarks/results/bench_suite.md``,
+``bench_toplevel.md``). A jaxlib that no longer knows the option compiles with defaults."""
+
+_OPTIONS_KNOWN = [True]  # False once a jaxlib refused the option: plain jit from then on
+
+
+def _traced(args, kwargs) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs)))
+
+
+class TopLevel:
+    """``fun`` jitted plainly and with `CPU_COMPILER_OPTIONS`; a call picks one (module
+    docstring). ``jit_kwargs`` go to both ``jax.jit`` (e.g. ``static_argnames``); ``lower``,
+    ``trace`` and ``eval_shape`` are the plain jit's."""
+
+    def __init__(self, fun, **jit_kwargs):
+        self.plain = jax.jit(fun, **jit_kwargs)
+        self.cpu = jax.jit(fun, compiler_options=CPU_COMPILER_OPTIONS, **jit_kwargs)
+        self.__wrapped__ = fun
+        self.__doc__ = fun.__doc__
+        self.__name__ = getattr(fun, "__name__", "top_level")
+
+    def __call__(self, *args, **kwargs):
+        if not _OPTIONS_KNOWN[0] or _traced(args, kwargs) or jax.default_backend() != "cpu":
+            return self.plain(*args, **kwargs)
+        try:
+            return self.cpu(*args, **kwargs)
+        except jax.errors.JaxRuntimeError as e:
+            if not any(name in str(e) for name in CPU_COMPILER_OPTIONS):
+                raise
+            _OPTIONS_KNOWN[0] = False  # this jaxlib does not know the option
+            return self.plain(*args, **kwargs)
+
+    def _cache_size(self) -> int:
+        """Programs compiled so far, both jits together."""
+        return self.plain._cache_size() + self.cpu._cache_size()
+
+    def __getattr__(self, name):
+        return getattr(self.plain, name)

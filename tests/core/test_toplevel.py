@@ -1,0 +1,34 @@
+"""`mhekf_jax.core.toplevel.TopLevel`: the library's top-level jits, compiled for the CPU with
+options of their own when called from the host, plainly inside a caller's trace; the same
+results either way."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+import mhekf_jax as mk
+from mhekf_jax.core import filter as filter_module
+from mhekf_jax.core import toplevel
+
+
+def test_a_host_call_compiles_with_the_options_and_a_traced_one_without():
+    fn = toplevel.TopLevel(lambda x, k: x * k, static_argnames=("k",))
+    x = np.arange(3.0)
+    np.testing.assert_array_equal(fn(x, k=2), x * 2)
+    assert (fn.cpu._cache_size(), fn.plain._cache_size()) == (1, 0)
+    np.testing.assert_array_equal(jax.jit(lambda y: fn(y, k=3))(x), x * 3)
+    np.testing.assert_array_equal(jax.vmap(lambda y: fn(y, k=4))(x[:, None])[:, 0], x * 4)
+    assert fn.cpu._cache_size() == 1  # the traced calls never reached the CPU-options jit
+    assert fn._cache_size() >= 1 and fn.__wrapped__(x, 5).tolist() == (x * 5).tolist()
+
+
+def test_track_from_the_host_equals_track_under_a_callers_jit():
+    dets, gt = mk.synthetic.make_scenario("clutter", seed=5, num_frames=25, max_detections=6)
+    p = mk.Params.default(dets.image_size)
+    host = mk.track(dets, p, capacity=8, init_box=gt[0], context=4)
+    assert filter_module._track_arrays.cpu._cache_size() >= 1
+    inner = jax.jit(lambda q: mk.track(dets, q, capacity=8, init_box=gt[0], context=4))(p)
+    for name in ("tracking", "det_index", "n_active", "lost"):
+        np.testing.assert_array_equal(getattr(host, name), getattr(inner, name), err_msg=name)
+    np.testing.assert_allclose(host.map_box, inner.map_box, rtol=1e-4, atol=1e-3)
