@@ -16,6 +16,7 @@ nav:
   - Design notes: DESIGN.md
   - Command line: cli.md
   - Sweeps on a cluster: cluster.md
+  - Performance: performance.md
   - Notebooks:
       - notebooks/index.md
       - notebooks/01_quickstart.ipynb

@@ -115,8 +115,10 @@ def main() -> int:
         hz.header_md(
             "A plain library process against the mhekf command's settings",
             "Is `mhekf_jax.track` in a process without settings as fast as the command's?",
-            command, machine, time.perf_counter() - start, hz.loads_of(
-                [c for r in rounds for c in r.values()]),
+            command,
+            machine,
+            time.perf_counter() - start,
+            hz.loads_of([c for r in rounds for c in r.values()]),
         ),  # fmt: skip
         f"Before: `{BEFORE}` (worktree at {BEFORE_TREE}); T = {spec['num_frames']}, "
         f"{spec['rounds']} rounds. µs per frame, median over rounds of each process's median "
