@@ -128,7 +128,7 @@ def profile_case(spec: dict) -> dict:
         s0 = mk.init(p, config)
 
         def body(s, f):
-            used, y, scores = mf._frame_inputs(f, p, s.mean.dtype)
+            used, _, y, scores = mf._frame_inputs(f, p, s.mean.dtype)
             mb, cb = config.model.predict(s.mean, s.cov, p)
             innov = config.model.innovate(mb, cb, p)
             ll, d2 = config.model.log_likelihood(innov, y)
@@ -140,7 +140,7 @@ def profile_case(spec: dict) -> dict:
         s0 = mk.init(p, config)
 
         def body(s, f):
-            used, y, scores = mf._frame_inputs(f, p, s.mean.dtype)
+            used, _, y, scores = mf._frame_inputs(f, p, s.mean.dtype)
             mb, cb = config.model.predict(s.mean, s.cov, p)
             innov = config.model.innovate(mb, cb, p)
             ll, d2 = config.model.log_likelihood(innov, y)

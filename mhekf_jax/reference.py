@@ -430,7 +430,8 @@ class _VirtualParent(NamedTuple):
 
 
 class _Used(NamedTuple):
-    """A used detection of the frame (valid and score ≥ threshold)."""
+    """A used detection of the frame (valid and score ≥ min(low_score_threshold,
+    score_threshold)); ``starts``: score ≥ score_threshold, so it may also start an object."""
 
     slot: int
     y: np.ndarray
@@ -438,6 +439,7 @@ class _Used(NamedTuple):
     log_1m_gamma: float
     e: np.ndarray | None = None  # unit embedding ê_i (None: no embeddings)
     log_kappa: float = 0.0  # log κ_i, the clutter density at this detection
+    starts: bool = True  # may start the target or a context object (not a low-score one)
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -545,10 +547,15 @@ def _clutter_density(box: np.ndarray, p: dict[str, float]) -> float:
 
 
 def _used_detections(boxes, scores, valid, p: dict[str, float], emb=None) -> list[_Used]:
-    """Used detections of one frame, in slot order (SPEC §1; padding never looked at)."""
+    """Used detections of one frame, in slot order (SPEC §1; padding never looked at).
+
+    Second stage (issue 23): a detection scoring in [low_score_threshold, score_threshold)
+    is used too (it may update an object that exists) but does not start one (``starts``).
+    """
     used = []
+    low = min(p.get("low_score_threshold", p["score_threshold"]), p["score_threshold"])
     for i in range(len(scores)):
-        if valid[i] and scores[i] >= p["score_threshold"]:
+        if valid[i] and scores[i] >= low:
             gamma = float(np.clip(scores[i], _GAMMA_EPS, 1 - _GAMMA_EPS))
             y = np.asarray(boxes[i], np.float64)
             used.append(
@@ -559,6 +566,7 @@ def _used_detections(boxes, scores, valid, p: dict[str, float], emb=None) -> lis
                     float(np.log1p(-gamma)),
                     None if emb is None else _unit(np.asarray(emb[i], np.float64)),
                     float(np.log(_clutter_density(y, p))),
+                    bool(scores[i] >= p["score_threshold"]),
                 )
             )
     return used
@@ -629,7 +637,8 @@ def _birth(
     lam: dict[int, float] | None = None,
     nominal: int = 0,
 ) -> list[_Child]:
-    """Birth children, one per used detection (SPEC §3 "Birth", §7).
+    """Birth children, one per used detection that may start an object (SPEC §3 "Birth",
+    §7; a low-score detection of the second stage starts none).
 
     Log-weights are already normalised: c̃_i = log γ_i − logsumexp(log γ_used). With context
     objects (``lam``: detection slot -> λ_i0, DESIGN "Other instances", step 5) the birth
@@ -637,6 +646,7 @@ def _birth(
     c̃_i = log γ_i + λ_i0 − logsumexp_i′(log γ_i′ + λ_i′0).
     A birth has no ancestors (all −1) and is in the nominal regime ``nominal``.
     """
+    used = [d for d in used if d.starts]
     if lam is None:
         log_w = [d.log_gamma for d in used]
     else:
@@ -987,7 +997,11 @@ def _context_births(ctx: _Context, used: list[_Used], log_q: np.ndarray, lin, p)
     """
     thr = p["context_birth_threshold"]
     log_thr = np.log(thr) if thr > 0 else -np.inf
-    candidates = [(float(log_q[u]), det) for u, det in enumerate(used) if log_q[u] >= log_thr]
+    candidates = [
+        (float(log_q[u]), det)
+        for u, det in enumerate(used)
+        if log_q[u] >= log_thr and det.starts  # a low-score detection starts no object
+    ]
     candidates.sort(key=lambda c: (-c[0], c[1].slot))  # q descending, then lower slot
     free = [j for j in range(len(ctx.exist)) if ctx.exist[j] == 0.0]
     for j, (_, det) in zip(free, candidates, strict=False):

@@ -169,12 +169,13 @@ def predict(ctx: ContextState, model, params):
     return ContextState(mean, cov, log_r, ctx.age, ctx.det)
 
 
-def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params, births=True):
+def update(ctx_bar: ContextState, innov, y, starts, log_p, log_q, model, params, births=True):
     """Steps 6 and 7: each object's hard update, existence, deletion, then births.
 
     Args:
         ctx_bar: predicted objects; innov: their innovation (leading axis K).
-        y: [M, 4] detection boxes (zeros where unused); used: [M].
+        y: [M, 4] detection boxes (zeros where unused); starts: [M] the used detections
+            that may start an object (all used ones but the second stage's low-score ones).
         log_p: [K, M + 1] context marginals (missed last); log_q: [M].
         births: traced bool, False on a frame where the target itself is born (it has no
             active slot, so it claims no detection and every one would look unexplained).
@@ -208,7 +209,7 @@ def update(ctx_bar: ContextState, innov, y, used, log_p, log_q, model, params, b
     # 7. births: the n-th best unexplained detection fills the n-th free slot
     if num_m > 0:
         free = ~keep
-        cand = used & (log_q >= jnp.log(params.context_birth_threshold))
+        cand = starts & (log_q >= jnp.log(params.context_birth_threshold))
         key = jnp.where(cand, log_q, NEG_INF)
         order = jnp.argsort(-key, stable=True)
         n_cand = jnp.sum(cand)

@@ -249,7 +249,7 @@ def _parents(state: FilterState, params: Params, config: FilterConfig) -> _Paren
 
 
 def _branch_and_prune(
-    parents, ancestors, used, scores, log_lik, d2, params, config, log_clutter, app, lam0
+    parents, ancestors, used, starts, scores, log_lik, d2, params, config, log_clutter, app, lam0
 ):
     """SPEC §3 steps 3–5 plus birth: one candidate vector, one top_k.
 
@@ -257,7 +257,8 @@ def _branch_and_prune(
     [V, M]), every updated child of parent k and detection i gets
     + appearance_weight · cos(template_k, ê_i). ``lam0`` [M] (context objects only, else
     None) is the target's message λ_i0, added to every child updated with, and every birth
-    child of, detection i (docs/DESIGN.md, "Other instances" step 5).
+    child of, detection i (docs/DESIGN.md, "Other instances" step 5). Only the detections
+    that ``starts`` [M] (not the second stage's low-score ones) have birth children.
     """
     num_m = used.shape[0]
     num_v = parents.log_weight.shape[0]
@@ -275,7 +276,7 @@ def _branch_and_prune(
         config.assoc,
         app,
     )
-    born_c = hypotheses.birth_log_weights(used, scores, any_active)
+    born_c = hypotheses.birth_log_weights(starts, scores, any_active)
     if lam0 is not None:
         born_c = born_c + lam0
     cands = jnp.concatenate([c, born_c])
@@ -381,11 +382,15 @@ def _ancestors(state: FilterState, config: FilterConfig):
 
 
 def _frame_inputs(frame: Frame, params: Params, dtype):
-    used = frame.valid & (frame.scores >= params.score_threshold)
+    """``used`` [M] (valid, score ≥ min(low_score_threshold, score_threshold)), ``starts``
+    [M] (used and score ≥ score_threshold: may start an object), boxes and scores."""
+    low = jnp.minimum(params.low_score_threshold, params.score_threshold)
+    used = frame.valid & (frame.scores >= low)
+    starts = used & (frame.scores >= params.score_threshold)
     # Padding and unused slots must not reach any arithmetic (SPEC §1).
     y = jnp.where(used[:, None], frame.boxes.astype(dtype), 0.0)
     scores = jnp.where(used, frame.scores.astype(dtype), 0.5)
-    return used, y, scores
+    return used, starts, y, scores
 
 
 def _log_clutter(y, used, params):
@@ -429,11 +434,11 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     """
     model = config.model
     dtype = state.mean.dtype
-    used, y, scores = _frame_inputs(frame, params, dtype)
+    used, starts, y, scores = _frame_inputs(frame, params, dtype)
     log_clutter = _log_clutter(y, used, params)
     clutter_ev = _clutter_evidence(log_clutter, used, scores)
     if not config.target:  # objects only (docs/DESIGN.md "Every instance")
-        return _objects_only_step(state, used, y, scores, log_clutter, params, config)
+        return _objects_only_step(state, used, starts, y, scores, log_clutter, params, config)
 
     # 1. predict (in every regime), 2. innovate once per parent, 3. score every pair
     parents = _parents(state, params, config)
@@ -448,13 +453,13 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     lam0 = ctx = None
     if config.context > 0:
         lam0, ctx, bethe = _context_frame(
-            parents.log_weight, state.context, used, y, scores, log_lik, d2, log_clutter,
-            app, params, config,
+            parents.log_weight, state.context, used, starts, y, scores, log_lik, d2,
+            log_clutter, app, params, config,
         )  # fmt: skip
 
     # 3.–5. branch, normalise, prune (births included)
     sel, org, z = _branch_and_prune(
-        parents, _ancestors(state, config), used, scores, log_lik, d2, params, config,
+        parents, _ancestors(state, config), used, starts, scores, log_lik, d2, params, config,
         log_clutter, app, lam0,
     )  # fmt: skip
     template = _survivor_templates(parents.template, org, emb, params, config.capacity)
@@ -475,17 +480,21 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     return _finish(state, sel, org, mean, cov, z, ev, params, config, template, ctx, parents.regime)
 
 
-def _context_frame(log_w, ctx, used, y, scores, log_lik, d2, log_clutter, app, params, config):
+def _context_frame(
+    log_w, ctx, used, starts, y, scores, log_lik, d2, log_clutter, app, params, config
+):
     """Steps 1–4, 6 and 7 of docs/DESIGN.md "Other instances": the target's message λ_i0 [M],
     the updated context objects and the Bethe evidence, for the (virtual) parents ``log_w``."""
     a_tgt = hypotheses.detection_log_weights(
         log_w, log_lik, d2, used, scores, params.gate, log_clutter, app
     )
     target_active = jnp.any(jnp.isfinite(log_w))
-    return _context_objects(ctx, used, y, scores, log_clutter, params, config, a_tgt, target_active)
+    return _context_objects(
+        ctx, used, starts, y, scores, log_clutter, params, config, a_tgt, target_active
+    )
 
 
-def _context_objects(ctx, used, y, scores, log_clutter, params, config, a_tgt, births):
+def _context_objects(ctx, used, starts, y, scores, log_clutter, params, config, a_tgt, births):
     """Predict, associate (beside the target's row ``a_tgt`` [M], if any), update and give
     birth to the context objects. Returns ``(λ_i0 [M] or None, new ContextState, the Bethe
     log evidence of the association)``."""
@@ -504,17 +513,18 @@ def _context_objects(ctx, used, y, scores, log_clutter, params, config, a_tgt, b
     bethe = ctx_lib.bethe_log_evidence(a, b, lam, log_q, used)
     first = 0 if a_tgt is None else 1
     new_ctx = ctx_lib.update(
-        ctx_bar, c_innov, y, used, log_p[first:], log_q, model, params, births=births
+        ctx_bar, c_innov, y, starts, log_p[first:], log_q, model, params, births=births
     )
     return (None if a_tgt is None else lam[0]), new_ctx, bethe
 
 
-def _objects_only_step(state, used, y, scores, log_clutter, params, config):
+def _objects_only_step(state, used, starts, y, scores, log_clutter, params, config):
     """A frame without a target (``config.target`` False): the context objects alone share
     the detections, births on every frame; the hypotheses stay empty (tracking False)."""
     _, ctx, bethe = _context_objects(
-        state.context, used, y, scores, log_clutter, params, config, None, jnp.asarray(True)
-    )
+        state.context, used, starts, y, scores, log_clutter, params, config, None,
+        jnp.asarray(True),
+    )  # fmt: skip
     new = state._replace(context=ctx)
     minus = jnp.full((config.capacity,), -1, jnp.int32)
     zero = jnp.zeros((), state.mean.dtype)

@@ -71,6 +71,11 @@ class Params(NamedTuple):
             when the MAP hypothesis has gone this long (time units of ``dt``) without a
             detection; it is then born again from the detections (docs/DESIGN.md, "Lost and
             found"). inf = never.
+        low_score_threshold: the second stage (issue 23, ByteTrack's finding): a detection
+            scoring in [low_score_threshold, score_threshold) is used to update the target's
+            hypotheses and the context objects that exist, but starts neither the target nor
+            a context object. At or above ``score_threshold`` (the default 1.0) there is no
+            such band: the filter of SPEC §3.
 
     Example:
         >>> p = Params.default((640, 480)).replace(meas_std_pos=4.0)
@@ -105,6 +110,7 @@ class Params(NamedTuple):
     context_death: Any
     regime_switch: Any
     max_coast: Any
+    low_score_threshold: Any
 
     @classmethod
     def default(cls, image_size=(640, 480), dtype=None, fps: float | None = None) -> Params:
@@ -207,6 +213,7 @@ _OPTIONAL_DEFAULTS = {
     "context_death": 0.05,
     "regime_switch": 0.0,
     "max_coast": math.inf,
+    "low_score_threshold": 1.0,
 }
 
 DEFAULTS_FILE = Path(__file__).with_name("default_params.json")
