@@ -107,6 +107,12 @@ def test_track_writes_json_with_the_settings_used(files, tmp_path):
     assert rec.num_frames == T and rec.tracking.all()
     assert rec.metadata["capacity"] == 8 and rec.metadata["params"]["meas_std_pos"] == 3.0
     assert "tracking in 16" in res.stdout and "mhekf track:" in res.stderr
+    # it starts from the ground truth's frame-0 box (the file's x, y, w, h as the centre form)
+    _, gt = mk.synthetic.make_scenario(
+        "clutter", seed=3, num_frames=T, image_size=SIZE, max_detections=6
+    )
+    np.testing.assert_allclose(rec.metadata["init_box"], gt[0], atol=2e-3)
+    np.testing.assert_allclose(rec.map_box[0], gt[0], atol=2e-3)
 
 
 def test_render_writes_a_side_by_side_mp4_and_a_trajectory(files, capsys):

@@ -211,10 +211,43 @@ class TestInFilter:
         np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6)
 
 
+class TestSteps:
+    """Steps 1 and 6 of docs/DESIGN.md "Other instances" by hand, one object at a time."""
+
+    def test_predict_multiplies_the_existence_by_the_survival(self):
+        model = mk.models.constant_velocity()
+        ctx = context.empty(model, 3, jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
+        ctx = ctx._replace(log_exist=jnp.log(jnp.array([0.8, 0.5, 0.0])))
+        p = mk.Params.default((640, 480)).replace(context_survival=0.9)
+        got = np.exp(np.asarray(context.predict(ctx, model, p).log_exist))
+        np.testing.assert_allclose(got, [0.72, 0.45, 0.0], rtol=1e-6)
+
+    def test_a_missed_object_keeps_the_jipda_existence(self):
+        # r = (1 − p∅) + p∅ · r̄ (1 − P_D) / (1 − r̄ P_D), here with p∅ = 1 (no detection)
+        model = mk.models.constant_velocity()
+        ctx = context.empty(model, 1, jnp.float32)
+        ctx = ctx._replace(log_exist=jnp.log(jnp.array([0.6])), age=jnp.array([4], jnp.int32))
+        p = mk.Params.default((640, 480)).replace(detect_prob=0.8, context_death=0.01)
+        innov = model.innovate(ctx.mean, ctx.cov, p)
+        y, starts = jnp.zeros((1, 4)), jnp.zeros((1,), bool)
+        log_p = jnp.log(jnp.array([[0.0, 1.0]]))  # detection 0 impossible, missed certain
+        new = context.update(ctx, innov, y, starts, log_p, jnp.zeros((1,)), model, p)
+        want = 0.6 * 0.2 / (1 - 0.6 * 0.8)
+        np.testing.assert_allclose(np.exp(np.asarray(new.log_exist)), [want], rtol=1e-5)
+        assert int(new.age[0]) == 5 and int(new.det[0]) == -1
+
+
 class TestParamsDefaults:
     def test_spec_default_is_the_spec(self):
         p = mk.Params.spec_default((640, 480))
         assert float(p.dt) == 1.0 and float(p.meas_std_pos) == 8.0
+        # SPEC §5, D = 800 the image diagonal
+        want = dict(accel_std_pos=2.0, accel_std_size=1.0, meas_std_size=16.0,
+                    init_vel_std=8.0, score_threshold=0.3, prune_threshold=1e-4)  # fmt: skip
+        for f, v in want.items():
+            assert float(getattr(p, f)) == pytest.approx(v, rel=1e-6), f
+        for f in ("gate", "max_hypotheses", "max_misses"):
+            assert math.isinf(float(getattr(p, f))), f
         for f in ("meas_rel_pos", "meas_rel_size", "accel_rel_pos", "accel_rel_size",
                   "init_vel_rel", "clutter_rel"):  # fmt: skip
             assert float(getattr(p, f)) == 0.0
