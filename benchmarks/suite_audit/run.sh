@@ -1,0 +1,31 @@
+#!/bin/bash
+# Plant each bug of this folder on the tree in turn, run the tests that catch it, revert (git checkout mhekf_jax).
+# Run from anywhere: bash benchmarks/suite_audit/run.sh   (about 4 minutes on 2 cores)
+cd "$(dirname "$0")/../.."
+if [ -n "$(git status --porcelain mhekf_jax)" ]; then
+  echo "mhekf_jax/ has uncommitted changes: commit or stash them first (each bug is reverted with git checkout)"; exit 2
+fi
+declare -A T
+T[B01]="tests/core/test_filter.py::test_max_misses_resets_then_births_again"
+T[B02]="tests/core/test_filter.py::test_weights_sum_to_one_on_tracking_frames"
+T[B03]="tests/core/test_gaussian.py tests/core/test_blocks.py"
+T[B04]="tests/core/test_context.py::TestInFilter::test_crossing_look_alike"
+T[B05]="tests/core/test_nscan.py::test_n_scan_matches_reference tests/core/test_context.py::TestSteps"
+T[B06]="tests/core/test_nscan.py::test_n_scan_matches_reference tests/core/test_context.py::TestSteps"
+T[B07]="tests/io/test_track_files.py"
+T[B08]="tests/io/test_track_files.py::test_csv_keeps_the_covariance_diagonal"
+T[B09]="tests/io/test_detection_files.py"
+T[B10]="tests/cli/test_cli.py::test_sweep_runs_through_main"
+T[B11]="tests/cli/test_cli.py::test_track_writes_json_with_the_settings_used"
+T[B12]="tests/test_reference_context.py::test_jax_context_with_calibrated_defaults tests/core/test_context.py::TestParamsDefaults"
+T[B13]="tests/analysis/test_sweep.py::test_single_target_crops_to_the_gt_span"
+T[B14]="tests/core/test_gradients.py tests/core/test_reference_agreement.py"
+for b in B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14; do
+  if ! patch -p1 -s --dry-run < benchmarks/suite_audit/$b.patch >/dev/null 2>&1; then echo "$b: patch does not apply"; continue; fi
+  patch -p1 -s < benchmarks/suite_audit/$b.patch
+  t0=$(date +%s)
+  out=$(CI=true timeout 600 python -m pytest -q -p no:cacheprovider -x -n 2 ${T[$b]} 2>&1 | grep -E "^FAILED|passed|failed" | head -1)
+  echo "$b ($(( $(date +%s) - t0 )) s): $out"
+  git checkout -q -- mhekf_jax; rm -f mhekf_jax/*/*.orig mhekf_jax/*.orig
+done
+git status --short
