@@ -18,9 +18,9 @@ import jax
 __all__ = ["CPU_COMPILER_OPTIONS", "TopLevel"]
 
 CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-"""XLA:CPU's elemental code generator for the filter's many small fusions: it compiles about
-twice as fast and runs a little faster (``benchmarks/results/bench_suite.md``,
-``bench_toplevel.md``). A jaxlib that no longer knows the option compiles with defaults."""
+"""XLA:CPU's elemental code generator for the filter's many small fusions: a first call
+compiles in about 0.6x the time (``benchmarks/results/bench_toplevel.md``). A jaxlib that no
+longer knows the option compiles with defaults."""
 
 _OPTIONS_KNOWN = [True]  # False once a jaxlib refused the option: plain jit from then on
 
