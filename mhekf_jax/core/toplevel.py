@@ -3,8 +3,9 @@
 A jitted function of the library (`mhekf_jax.track`'s, `mhekf_jax.track_objects`',
 `mhekf_jax.track_many`'s) is `TopLevel`: jitted twice, once plainly and once with
 `CPU_COMPILER_OPTIONS` as ``jax.jit(..., compiler_options=...)``. A call from the host on the
-CPU takes the second, so a plain Python process (a notebook) compiles and runs the filter as
-the ``mhekf`` command does with its process settings, without making any; a call inside a
+CPU takes the second, so a plain Python process (a notebook) compiles the filter as the
+``mhekf`` command does with its process settings, without making any (the command's single
+thread is the one gain this cannot give: docs/performance.md); a call inside a
 caller's trace (``jax.jit``, ``jax.vmap``, ``jax.grad`` of `mhekf_jax.track`) takes the first,
 since JAX refuses per-computation options on a nested jit, and there the caller's own compile
 is what counts. Same computation either way: the option only chooses XLA:CPU's code generator
