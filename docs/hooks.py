@@ -120,7 +120,10 @@ def on_files(files, config):
 _ARITHMATEX = re.compile(r'<(span|div) class="arithmatex">(.*?)</\1>', re.S)
 _DELIMITERS = {"\\(": ("\\)", "inline"), "\\[": ("\\]", "block")}
 _NOT_TEXT = re.compile(r"(<(pre|code|script|style)\b.*?</\2>)", re.S)  # parts left as they are
-_DOLLARS = re.compile(r"(?<![\\$])\$([^$<>\n]+?)\$")
+# $...$ as Pandoc reads it: no space inside the dollars, no digit right after the closing one
+# ("$5 or $10" stays text); $$...$$ is a display formula
+_DISPLAY_DOLLARS = re.compile(r"(?<![\\$])\$\$([^$<>]+?)\$\$")
+_DOLLARS = re.compile(r"(?<![\\$\w])\$(?=\S)([^$<>\n]+?)(?<=\S)\$(?![\d$])")
 _NOTEBOOK_LOADERS = (
     re.compile(r"<!-- Load mathjax -->.*?<!-- End of mathjax configuration -->", re.S),
     re.compile(r'<script type="module">(?:(?!</script>).)*?mermaid.*?</script>', re.S),
@@ -149,14 +152,16 @@ def arithmatex_to_mathml(text: str, where: str) -> str:
 
 
 def dollars_to_mathml(text: str, where: str) -> str:
-    """Replace the ``$...$`` formulas of a notebook's text (not code, outputs or scripts)."""
+    """Replace the ``$$...$$`` and ``$...$`` formulas of a notebook's text (not code, outputs
+    or scripts)."""
     parts = _NOT_TEXT.split(text)
     out = []
     i = 0
     while i < len(parts):
-        out.append(
-            _DOLLARS.sub(lambda m: mathml(html.unescape(m.group(1)), "inline", where), parts[i])
+        text = _DISPLAY_DOLLARS.sub(
+            lambda m: mathml(html.unescape(m.group(1)), "block", where), parts[i]
         )
+        out.append(_DOLLARS.sub(lambda m: mathml(html.unescape(m.group(1)), "inline", where), text))
         if i + 1 < len(parts):
             out.append(parts[i + 1])  # the whole <pre>/<code>/<script>/<style> element
         i += 3  # split yields text, element, its tag name

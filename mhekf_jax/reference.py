@@ -230,6 +230,7 @@ _EXTRA_DEFAULTS = {
     "context_death": 0.05,  # a context object with r < this is deleted
     "regime_switch": 0.0,  # regime switching rate per time unit: p = 1 − exp(−rate·dt)
     "max_coast": math.inf,  # the target is lost after coasting longer than this (time units)
+    "low_score_threshold": math.inf,  # second stage: [this, score_threshold) updates, never starts
 }
 
 
@@ -553,7 +554,7 @@ def _used_detections(boxes, scores, valid, p: dict[str, float], emb=None) -> lis
     is used too (it may update an object that exists) but does not start one (``starts``).
     """
     used = []
-    low = min(p.get("low_score_threshold", p["score_threshold"]), p["score_threshold"])
+    low = min(p["low_score_threshold"], p["score_threshold"])
     for i in range(len(scores)):
         if valid[i] and scores[i] >= low:
             gamma = float(np.clip(scores[i], _GAMMA_EPS, 1 - _GAMMA_EPS))

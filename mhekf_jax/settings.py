@@ -13,8 +13,9 @@ part of the jit cache key.
   estimate that is too cautious on some backend); on by default.
 - ``MHEKF_COMPILE_CACHE``: where the ``mhekf`` command keeps its compiled programs
   (`mhekf_jax.cli.process.configure_compile_cache`): empty or unset for the user's cache
-  directory (``$XDG_CACHE_HOME/mhekf-jax/jax``, else ``~/.cache/mhekf-jax/jax``), a path for
-  that folder, ``0``/``off``/``no`` for no cache. The library itself never turns a cache on.
+  directory (``$XDG_CACHE_HOME/mhekf-jax/jax``, else ``~/.cache/mhekf-jax/jax``; also
+  ``1``/``on``/``yes``/``true``), ``0``/``off``/``no``/``false`` for no cache, any other value is
+  the folder. The library itself never turns a cache on.
 """
 
 from __future__ import annotations

@@ -137,6 +137,10 @@ def configure_process(command: str) -> dict[str, object]:
 CACHE_OFF = ("0", "off", "no", "false")
 """Values of ``MHEKF_COMPILE_CACHE`` that turn the command's compilation cache off."""
 
+CACHE_ON = ("", "1", "on", "yes", "true")
+"""Values of ``MHEKF_COMPILE_CACHE`` that keep it in `default_cache_dir` (any other is a
+folder)."""
+
 
 def default_cache_dir() -> Path:
     """The command's compilation cache: ``$XDG_CACHE_HOME/mhekf-jax/jax``, else
@@ -159,7 +163,9 @@ def configure_compile_cache(command: str, enabled: bool = True) -> str | None:
     changed is compiled again, never loaded stale.
 
     A folder that cannot be created leaves the command without a cache (it still runs).
-    Returns the folder in use, or None when there is none.
+    Returns the folder in use, or None when there is none. The setting is JAX's and holds for
+    the rest of the process: a program that calls `main` in-process keeps the cache on after
+    it (and JAX ignores a folder set after the process compiled its first program).
     """
     from mhekf_jax import settings
 
@@ -169,8 +175,8 @@ def configure_compile_cache(command: str, enabled: bool = True) -> str | None:
 
     if jax.config.jax_compilation_cache_dir:  # the user's own cache
         return str(jax.config.jax_compilation_cache_dir)
-    folder = Path(settings.COMPILE_CACHE).expanduser() if settings.COMPILE_CACHE else None
-    folder = folder or default_cache_dir()
+    value = settings.COMPILE_CACHE
+    folder = default_cache_dir() if value.lower() in CACHE_ON else Path(value).expanduser()
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError:

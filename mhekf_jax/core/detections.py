@@ -28,8 +28,9 @@ def bucket_size(m: int) -> int:
     XLA:CPU's code for some sizes is much slower than for the next multiple of 8 (M = 13 cost
     twice M = 16, ``benchmarks/results/bench_buckets.md``), so `mhekf_jax.track`,
     `mhekf_jax.track_objects`, `mhekf_jax.sweep` and `mhekf_jax.track_many` pad M to this
-    (`Detections.padded`): the cost grows with M, sequences of nearby M share one compiled
-    program, and the outputs are the same (padding slots are invalid, so they never branch).
+    (`Detections.padded`): sequences of nearby M share one compiled program, and the outputs
+    are the same (padding slots are invalid, so they never branch; integers exactly, floats to
+    the rounding of sums over more zeros).
 
     >>> [bucket_size(m) for m in (1, 8, 9, 13, 16, 17)]
     [1, 8, 16, 16, 16, 24]

@@ -649,7 +649,8 @@ def track(
 
     Args:
         dets: validated `Detections` (T frames, M slots; the filter runs with M padded to
-            `mhekf_jax.core.detections.bucket_size` of it, which changes no output).
+            `mhekf_jax.core.detections.bucket_size` of it: the same outputs, floats to
+            rounding).
         params: traced `Params` (default ``Params.default(dets.image_size, fps=dets.fps)``);
             may be traced,
             e.g. under ``jax.vmap`` over a batched Params.

@@ -74,8 +74,8 @@ class Params(NamedTuple):
         low_score_threshold: the second stage (issue 23, ByteTrack's finding): a detection
             scoring in [low_score_threshold, score_threshold) is used to update the target's
             hypotheses and the context objects that exist, but starts neither the target nor
-            a context object. At or above ``score_threshold`` (the default 1.0) there is no
-            such band: the filter of SPEC §3.
+            a context object. At or above ``score_threshold`` (inf, the default) there is
+            no such band: the filter of SPEC §3.
 
     Example:
         >>> p = Params.default((640, 480)).replace(meas_std_pos=4.0)
@@ -213,7 +213,7 @@ _OPTIONAL_DEFAULTS = {
     "context_death": 0.05,
     "regime_switch": 0.0,
     "max_coast": math.inf,
-    "low_score_threshold": 1.0,
+    "low_score_threshold": math.inf,
 }
 
 DEFAULTS_FILE = Path(__file__).with_name("default_params.json")

@@ -47,6 +47,10 @@ class TopLevel:
             return self.plain(*args, **kwargs)
         try:
             return self.cpu(*args, **kwargs)
+        except ValueError as e:  # inside a caller's trace that the arguments do not show
+            if "compiler_options" not in str(e):  # (closed-over inputs under jit, eval_shape)
+                raise
+            return self.plain(*args, **kwargs)
         except jax.errors.JaxRuntimeError as e:
             if not any(name in str(e) for name in CPU_COMPILER_OPTIONS):
                 raise
@@ -58,4 +62,6 @@ class TopLevel:
         return self.plain._cache_size() + self.cpu._cache_size()
 
     def __getattr__(self, name):
+        if name in ("plain", "cpu") or name.startswith("__"):  # not set yet (copy, pickle)
+            raise AttributeError(name)
         return getattr(self.plain, name)

@@ -72,3 +72,22 @@ def test_the_environment_moves_it_and_other_commands_keep_none(dets, tmp_path):
     assert any((tmp_path / "mine").iterdir()) and not (tmp_path / "mhekf-jax").exists()
     assert process.configure_compile_cache("eval") is None
     assert process.configure_compile_cache("track", enabled=False) is None
+
+
+@pytest.mark.parametrize("value", ["1", "on"])
+def test_on_values_mean_the_default_folder_not_a_folder_named_so(tmp_path, monkeypatch, value):
+    from mhekf_jax import settings
+
+    monkeypatch.setattr(settings, "COMPILE_CACHE", value)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "home"))
+    import jax
+
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        got = process.configure_compile_cache("track")
+        if before is None:  # the folder was ours to choose
+            assert got == str(tmp_path / "home" / "mhekf-jax" / "jax")
+        assert not (tmp_path / value).exists()
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)

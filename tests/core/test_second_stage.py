@@ -3,7 +3,7 @@
 `Params.low_score_threshold` below ``score_threshold`` makes detections scoring in between
 usable for the target's hypotheses and the context objects that exist, never for a birth.
 Held to `mhekf_jax.reference` in float64 (target and context objects, births and updates),
-checked by hand on a sequence built for it, and off at its default (1.0): bit for bit the
+checked by hand on a sequence built for it, and off at its default (inf): bit for bit the
 filter without it.
 """
 
@@ -77,7 +77,7 @@ def test_the_objects_alone_start_only_from_high_scores():
 def test_at_its_default_the_band_is_empty_and_nothing_changes():
     dets, gt = random_dets(90, num_frames=20, num_det=5)
     p = mk.Params.default(IMAGE)
-    assert float(p.low_score_threshold) == 1.0
+    assert float(p.low_score_threshold) == float("inf")
     a = mk.track(dets, p, capacity=8, init_box=gt[0])
     b = mk.track(dets, p.replace(low_score_threshold=0.7), capacity=8, init_box=gt[0])
     for name in ("map_box", "det_index", "weights", "context_det"):  # 0.7 > τ = 0.3: off too

@@ -32,3 +32,21 @@ def test_track_from_the_host_equals_track_under_a_callers_jit():
     for name in ("tracking", "det_index", "n_active", "lost"):
         np.testing.assert_array_equal(getattr(host, name), getattr(inner, name), err_msg=name)
     np.testing.assert_allclose(host.map_box, inner.map_box, rtol=1e-4, atol=1e-3)
+
+
+def test_inside_a_callers_trace_with_closed_over_inputs_it_takes_the_plain_jit():
+    # nothing among the arguments is traced, yet the call is inside jit / eval_shape
+    dets, gt = mk.synthetic.make_scenario("clutter", seed=6, num_frames=10, max_detections=4)
+    p = mk.Params.default(dets.image_size)
+    host = mk.track(dets, p, capacity=4, context=0).map_box
+    inner = jax.jit(lambda s: mk.track(dets, p, capacity=4, context=0).map_box * s)(2.0)
+    np.testing.assert_allclose(np.asarray(inner), 2 * np.asarray(host), rtol=1e-5, atol=1e-4)
+    shape = jax.eval_shape(lambda: mk.track(dets, p, capacity=4, context=0).map_box)
+    assert shape.shape == (10, 4)
+
+
+def test_copy_of_a_top_level_function_is_the_same_function():
+    import copy
+
+    fn = toplevel.TopLevel(lambda x: x + 1)
+    assert copy.copy(fn)(np.ones(2)).tolist() == [2.0, 2.0]
