@@ -45,7 +45,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from mhekf_jax.core import memory
-from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.detections import Detections, bucket_size, pad_slots
 from mhekf_jax.core.filter import (
     _NO_BOX,
     _check_init_box,
@@ -287,8 +287,12 @@ def _track_objects_many(
     if has_init and objects < 2:
         raise ValueError("with init_box, objects must be >= 2")
     config = _objects_config(objects, capacity, has_init, assoc, model, topk)
-    if not memory.is_traced(stacked.boxes, stacked.scores, params, boxes0):
-        q, t, m = stacked.boxes.shape[:3]
+    extra = bucket_size(stacked.boxes.shape[2]) - stacked.boxes.shape[2]  # M to its bucket
+    boxes, scores, valid = (
+        pad_slots(a, extra, axis=2) for a in (stacked.boxes, stacked.scores, stacked.valid)
+    )
+    if not memory.is_traced(boxes, scores, params, boxes0):
+        q, t, m = boxes.shape[:3]
         one_query = memory.objects_memory(
             t, m, objects=objects, capacity=capacity, has_init=has_init, model=config.model,
             dtype=boxes0.dtype,
@@ -302,9 +306,8 @@ def _track_objects_many(
         )
 
     return jax.vmap(one, in_axes=(0, 0, 0, params_axis, 0))(
-        jnp.asarray(stacked.boxes), jnp.asarray(stacked.scores), jnp.asarray(stacked.valid),
-        params, boxes0,
-    )  # fmt: skip
+        jnp.asarray(boxes), jnp.asarray(scores), jnp.asarray(valid), params, boxes0
+    )
 
 
 # ---------------------------------------------------------------------------------------------

@@ -41,6 +41,20 @@ def bucket_size(m: int) -> int:
     return -(-m // DETECTION_BUCKET) * DETECTION_BUCKET
 
 
+def pad_slots(a, extra: int, axis: int = 1):
+    """``a`` with ``extra`` zero (False) slots appended on ``axis``: NumPy for a host array (no
+    device work), ``jax.numpy`` for one a transformation traces; None stays None.
+
+    >>> pad_slots(np.ones((1, 2)), 1).tolist()
+    [[1.0, 1.0, 0.0]]
+    """
+    if a is None or extra == 0:
+        return a
+    width = [(0, 0)] * np.ndim(a)
+    width[axis] = (0, extra)
+    return np.pad(a, width) if isinstance(a, np.ndarray) else jax.numpy.pad(a, width)
+
+
 def convert_boxes(boxes, src: str, dst: str) -> np.ndarray:
     """Convert boxes [..., 4] between "cxcywh", "xyxy" and "xywh" (float64 NumPy).
 
@@ -400,21 +414,11 @@ class Detections:
             raise ValueError(f"cannot pad {self.max_detections} detection slots to {m}")
         if extra == 0:
             return self
-
-        def pad(a):
-            if a is None:
-                return None
-            width = [(0, 0)] * np.ndim(a)
-            width[1] = (0, extra)
-            if isinstance(a, np.ndarray):
-                return np.pad(a, width)
-            return jax.numpy.pad(a, width)
-
         return self.replace(
-            boxes=pad(self.boxes),
-            scores=pad(self.scores),
-            valid=pad(self.valid),
-            embeddings=pad(self.embeddings),
+            boxes=pad_slots(self.boxes, extra),
+            scores=pad_slots(self.scores, extra),
+            valid=pad_slots(self.valid, extra),
+            embeddings=pad_slots(self.embeddings, extra),
         )
 
     def slice_frames(self, start: int, stop: int) -> Detections:

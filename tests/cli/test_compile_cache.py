@@ -48,8 +48,7 @@ def entries(folder):
 
 def test_a_second_run_compiles_nothing_and_writes_the_same_track(dets, tmp_path):
     first = mhekf(dets, tmp_path / "a.json", tmp_path)
-    folder = process.default_cache_dir().relative_to(process.default_cache_dir().parents[1])
-    folder = tmp_path / folder  # XDG_CACHE_HOME/mhekf-jax/jax
+    folder = tmp_path / "mhekf-jax" / "jax"  # XDG_CACHE_HOME/mhekf-jax/jax
     assert folder.is_dir()
     kept = entries(folder)
     assert any(name.startswith("jit__track_arrays") for name in kept), sorted(kept)

@@ -71,3 +71,24 @@ def test_track_objects_on_a_padded_axis_is_the_unpadded_filter(x64):
     )  # fmt: skip
     assert int(np.max(got.det)) >= 0  # detections were used
     same(got, ref, got._fields)
+
+
+def test_many_queries_of_track_objects_run_on_the_bucket_too(x64, monkeypatch):
+    a, _ = mk.synthetic.make_scenario("distractors", seed=7, num_frames=20, max_detections=13)
+    b, _ = mk.synthetic.make_scenario("clutter", seed=8, num_frames=20, max_detections=11)
+    p = mk.Params.default(a.image_size)
+    seen, inner = [], objects_module._objects_arrays
+
+    def spy(boxes, *args, **kwargs):
+        seen.append(boxes.shape)
+        return inner(boxes, *args, **kwargs)
+
+    monkeypatch.setattr(objects_module, "_objects_arrays", spy)
+    many = mk.track_objects(mk.stack_detections([a, b]), p, objects=5)
+    assert seen == [(20, 16, 4)]  # one query's boxes under the vmap: M 13 -> 16
+    for i, d in enumerate((a, b)):
+        one = mk.track_objects(d, p, objects=5)  # each padded to 16 by itself
+        np.testing.assert_array_equal(np.asarray(many.id[i]), np.asarray(one.id))
+        np.testing.assert_array_equal(np.asarray(many.det[i]), np.asarray(one.det))
+        np.testing.assert_allclose(np.asarray(many.box[i]), np.asarray(one.box), rtol=1e-12,
+                                   atol=1e-11, equal_nan=True)  # fmt: skip
