@@ -714,7 +714,7 @@ def track(
     regimes = resolve_regimes(regimes)
     config = make_config(capacity, assoc, model, n_scan, topk, context, regimes=regimes)
     params = _check_params(params, dets)
-    dets = dets.padded()  # M to its bucket: same outputs, a cost that grows with M
+    dets = dets.padded()  # M to its bucket: same outputs, nearby M share one program
     init_box = _check_init_box(init_box)
     has_init = init_box is not None
     if has_init and dets.num_frames == 0:
