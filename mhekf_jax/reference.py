@@ -51,8 +51,11 @@ Conventions fixed by the project where SPEC.md is silent (all of them are implem
   existence probability r_j, compete with the target for the detections through loopy belief
   propagation over the object–measurement graph; the target's children updated with detection
   i get the message λ_i0 added, the context objects take a hard (argmax) update, a JIPDA
-  existence update, deletion and birth. The functions ``_context_*``, ``_association_weights``
-  and ``_belief_propagation`` below cite that section's step numbers 1–8.
+  existence update, deletion and birth. With embeddings each context object also carries a
+  template T_j (ê_i at birth, normalise((1 − ρ)·T_j + ρ·ê_i) when it takes detection i, kept
+  when it misses) and its association weight gains A_ji = appearance_weight · T_j · ê_i
+  (issue 23). The functions ``_context_*``, ``_association_weights`` and
+  ``_belief_propagation`` below cite that section's step numbers 1–8.
 - Motion regimes (``regimes`` = (m_0, …, m_{R−1}), exactly one 1.0, the nominal r*; docs/
   DESIGN.md "Motion regimes, the frame's evidence, lost and found"): each slot carries a
   regime (empty slots, births and the ``init_box`` slot: r*). A frame with active slots
@@ -747,15 +750,17 @@ class _Context(NamedTuple):
     exist: np.ndarray  # [K] existence probability r_j (0: empty slot)
     age: np.ndarray  # [K] frames since the slot's object was born (0: born now; -1: empty)
     det: np.ndarray  # [K] detection slot taken this frame (update or birth; -1: missed/empty)
+    template: np.ndarray  # [K, D] appearance templates, unit or 0 (D = 0 without embeddings)
 
 
-def _empty_context(num: int, n: int) -> _Context:
+def _empty_context(num: int, n: int, emb_dim: int = 0) -> _Context:
     return _Context(
         np.zeros((num, n)),
         np.tile(np.eye(n), (num, 1, 1)),
         np.zeros(num),
         np.full(num, -1, dtype=np.int64),
         np.full(num, -1, dtype=np.int64),
+        np.zeros((num, emb_dim)),
     )
 
 
@@ -767,6 +772,7 @@ class _PredictedObject(NamedTuple):
     inn: Innovation  # ŷ_j, S_j, K_j and the Joseph-form updated covariance
     r_bar: float  # r̄_j = P_S · r_j
     updated: dict  # detection slot -> (updated mean μ̄_j + K_j ν, d²_ji, log N_ji)
+    template: np.ndarray | None = None  # T_j [D] (None without embeddings)
 
 
 def _context_predict(ctx: _Context, used: list[_Used], lin, p: dict[str, float]) -> list:
@@ -780,7 +786,8 @@ def _context_predict(ctx: _Context, used: list[_Used], lin, p: dict[str, float])
         mean_bar, cov_bar, inn = _predict_innovate(lin, ctx.mean[j], ctx.cov[j])
         updated = {det.slot: update(mean_bar, inn, det.y) for det in used}
         r_bar = p["context_survival"] * float(ctx.exist[j])  # r̄_j = P_S · r_j
-        objects.append(_PredictedObject(mean_bar, cov_bar, inn, r_bar, updated))
+        tmpl = ctx.template[j].copy() if ctx.template.shape[1] else None
+        objects.append(_PredictedObject(mean_bar, cov_bar, inn, r_bar, updated, tmpl))
     return objects
 
 
@@ -823,8 +830,9 @@ def _association_weights(
     j, so it is left out: it adds exp(−∞) = 0 to every sum of step 4).
 
     - target: a_0i from `_target_association`, b_0 = 0;
-    - context object j: a_ji = log r̄_j + log P_D + o_i + log N_ji − log κ where
+    - context object j: a_ji = log r̄_j + log P_D + o_i + log N_ji − log κ + A_ji where
       d²_ji ≤ gate, else −∞; b_j = log(1 − r̄_j · P_D); an empty slot has a_ji = −∞, b_j = 0.
+      A_ji = appearance_weight · T_j · ê_i with embeddings (issue 23), else 0.
 
     κ is the detection's κ_i (`_clutter_density`), as in the target's L_ki.
     """
@@ -844,6 +852,8 @@ def _association_weights(
             if d2 <= p["gate"]:
                 o_i = det.log_gamma - det.log_1m_gamma
                 a[j, u] = log_r_pd + o_i + log_n - det.log_kappa
+                if obj.template is not None:  # A_ji, the object's appearance term
+                    a[j, u] += p["appearance_weight"] * float(obj.template @ det.e)
         b[j] = np.log1p(-obj.r_bar * p["detect_prob"])  # log(1 − r̄_j P_D)
     return a, b
 
@@ -951,14 +961,16 @@ def _context_update(
     slots (−∞ for unused and padding ones) and the missed state last, first index among ties.
     Detection i: μ̄ + K(y_i − ŷ) and the Joseph-form covariance; missed: μ̄, Σ̄. Existence
     (JIPDA): r_j = (1 − p_j∅) + p_j∅ · r̄_j (1 − P_D) / (1 − r̄_j P_D); r_j < context_death
-    deletes the object (empty slot). A surviving object is one frame older.
+    deletes the object (empty slot). A surviving object is one frame older. With embeddings its
+    template T_j becomes normalise((1 − ρ)·T_j + ρ·ê_c) when it takes detection c (ρ =
+    ``template_rate``) and stays T_j when it misses; a deleted slot's template is 0.
 
     Args:
         prev: the context objects before the frame (their ages).
         objects: `_context_predict`'s list (None for empty slots); row j + 1 of log_p.
         num_slots: M, detection slots per frame.
     """
-    ctx = _empty_context(len(objects), n)
+    ctx = _empty_context(len(objects), n, prev.template.shape[1])
     P_D = p["detect_prob"]
     for j, obj in enumerate(objects):
         if obj is None:
@@ -980,6 +992,13 @@ def _context_update(
         ctx.mean[j], ctx.cov[j], ctx.exist[j] = mean, cov, r
         ctx.age[j] = prev.age[j] + 1
         ctx.det[j] = c if c < num_slots else -1
+        if obj.template is not None:
+            if c < num_slots:
+                e = next(det.e for det in used if det.slot == c)
+                rho = p["template_rate"]
+                ctx.template[j] = _unit((1.0 - rho) * obj.template + rho * e)
+            else:
+                ctx.template[j] = obj.template
     return ctx
 
 
@@ -989,7 +1008,7 @@ def _context_births(ctx: _Context, used: list[_Used], log_q: np.ndarray, lin, p)
     Candidates: used detections with q_i ≥ context_birth_threshold, ranked by q_i descending,
     lower detection slot first among ties. Free slots in increasing slot order; the n-th
     candidate fills the n-th free slot while both exist. A newborn has the model's birth state
-    of y_i and r = context_birth.
+    of y_i and r = context_birth, and with embeddings the template ê_i.
 
     Both the threshold and the ranking compare log q_i, never exp(log q_i): a detection that
     no object claims has q_i = 1 − ε with ε far below float64's resolution at 1 (often
@@ -1010,6 +1029,8 @@ def _context_births(ctx: _Context, used: list[_Used], log_q: np.ndarray, lin, p)
         ctx.exist[j] = p["context_birth"]
         ctx.age[j] = 0  # a new object, even in a slot emptied this frame
         ctx.det[j] = det.slot
+        if ctx.template.shape[1]:
+            ctx.template[j] = det.e
     return ctx
 
 
@@ -1220,7 +1241,7 @@ def track(
     d_emb = 0 if emb is None else emb.shape[-1]
 
     slots = _empty_slots(capacity, n, n_scan, d_emb, nominal)
-    ctx = _empty_context(context, n)
+    ctx = _empty_context(context, n, d_emb)
     lost = False  # reset and not born again since (False before the first track)
     frames = []
     for t in range(T):

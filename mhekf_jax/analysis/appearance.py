@@ -42,6 +42,7 @@ from mhekf_jax.core.detections import Detections
 
 __all__ = [
     "COLOR_SPACES",
+    "TARGET_APPEARANCE",
     "attach_color_histograms",
     "color_histograms",
     "crop_histogram",
@@ -50,6 +51,12 @@ __all__ = [
 
 COLOR_SPACES = ("hsv", "bgr", "lab")
 """The colour spaces the histograms can be computed in (``space=``)."""
+
+TARGET_APPEARANCE = {"appearance_weight": 0.5, "template_rate": 0.05}
+"""The single target's appearance settings of ``mhekf track --video``: those chosen on
+TUD-Campus (and validated on TUD-Stadtmitte) by `benchmarks/eval_appearance.py`
+(`benchmarks/results/eval_appearance.md`). `mhekf_jax.track` itself keeps
+``appearance_weight`` 0 unless it is set."""
 
 
 def _as_image(frame, t: int) -> np.ndarray:

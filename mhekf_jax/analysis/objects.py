@@ -59,6 +59,7 @@ from mhekf_jax.core.toplevel import TopLevel
 from mhekf_jax.core.types import OBJECT_FIELDS
 
 __all__ = [
+    "APPEARANCE",
     "DEFAULT_CONFIRM",
     "DEFAULT_MAX_DIST",
     "DEFAULT_MAX_GAP",
@@ -77,6 +78,11 @@ DEFAULT_OBJECTS = 32  # object columns K of `track_objects`
 """The object columns K of `track_objects`."""
 DEFAULT_CONFIRM = 0.5  # existence at which an object is confirmed (reported)
 """The existence at which an object is confirmed (and then reported)."""
+APPEARANCE = {"appearance_weight": 5.0, "template_rate": 0.05}
+"""The appearance settings `track_objects` uses when ``params`` is None and the detections
+carry embeddings (``mhekf track --all --video``): chosen on TUD-Campus and TUD-Stadtmitte with
+their videos' colour histograms by the rule of `benchmarks/eval_identity.py`
+(`benchmarks/results/eval_identity.md`, where the leave-one-sequence-out numbers are)."""
 
 _OUTPUTS = OBJECT_FIELDS  # what the scan keeps (core/types.py)
 
@@ -201,8 +207,8 @@ def track_objects(
         dets: `Detections` of one sequence, or a `mhekf_jax.multi.MultiDetections` of Q
             queries (then every output has a leading axis Q: one vmapped call).
         params: traced `Params` (default ``Params.default(image_size, fps=dets.fps)``, the
-            same defaults as `mhekf_jax.track`); may be batched under the caller's
-            ``jax.vmap``.
+            same defaults as `mhekf_jax.track`, and with embeddings the settings of
+            `APPEARANCE`); may be batched under the caller's ``jax.vmap``.
         objects: K, the object columns (static). Without ``init_box`` all K are context
             objects; with it, column 0 is the target and K − 1 are context objects.
         capacity: the target's hypothesis slots H (static; used only with ``init_box``).
@@ -242,7 +248,7 @@ def track_objects(
         raise TypeError(
             f"dets must be a mhekf_jax.Detections or MultiDetections, got {type(dets).__name__}"
         )
-    params = _check_params(params, dets)
+    params = _with_appearance(_check_params(params, dets), params is None, dets)
     dets = dets.padded()  # M to its bucket (`mhekf_jax.core.detections.bucket_size`)
     init_box = _check_init_box(init_box)
     has_init = init_box is not None and dets.num_frames > 0
@@ -269,6 +275,13 @@ def track_objects(
         config=config,
         has_init=has_init,
     )
+
+
+def _with_appearance(params, default: bool, dets):
+    """The defaults get `APPEARANCE` when the detections carry embeddings."""
+    if default and dets.embeddings is not None:
+        return params.replace(**APPEARANCE)
+    return params
 
 
 def _objects_config(objects, capacity, has_init, assoc, model, topk):

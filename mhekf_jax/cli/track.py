@@ -7,6 +7,13 @@ multi-query file).
                 [--set name=value ...]
                 [--init-box x,y,w,h | --init-from-gt GT] [--model cv|log_size]
     mhekf track DETS --all -o tracks.txt [--objects K] [--confirm R]
+    mhekf track DETS [--all] --video VIDEO ...
+
+``--video`` (a video file or a folder of frames, frame t for detection frame t) gives every
+detection an appearance embedding, the colour histogram of its crop
+(`mhekf_jax.appearance.attach_color_histograms`), and turns the appearance term on with the
+settings chosen on data: `mhekf_jax.analysis.objects.APPEARANCE` with ``--all``,
+`mhekf_jax.appearance.TARGET_APPEARANCE` for one target (``--set`` overrides either).
 
 With ``--all`` every instance is tracked (`mhekf_jax.track_objects`): ``tracks.txt`` gets the
 MOTChallenge results ``frame,id,x,y,w,h,score,-1,-1,-1`` of the confirmed objects and
@@ -120,6 +127,13 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
     )
     p.add_argument("--fps", type=positive_float, default=None, help="frame rate (MOT files)")
     p.add_argument(
+        "--video",
+        metavar="VIDEO",
+        default=None,
+        help="video file or folder of the detections' frames: colour-histogram appearance "
+        "for every detection (identities across crossings)",
+    )
+    p.add_argument(
         "--regimes",
         type=_regimes_arg,
         default=None,
@@ -207,7 +221,11 @@ def run(args) -> int:
             outcome = "the output has no " + ("objects" if args.all else "track")
         note = f"warning: {args.dets} has {what}: {outcome}"
         Progress("mhekf track", quiet=args.quiet).note(note)
-    params = mk.Params.default(dets.image_size, fps=dets.fps).replace(**changes)
+    params = mk.Params.default(dets.image_size, fps=dets.fps)
+    if args.video is not None:
+        dets = _with_video_embeddings(dets, args.video, args.quiet)
+        params = params.replace(**_appearance_defaults(args.all))
+    params = params.replace(**changes)
     if args.all:
         return _track_all(args, dets, params, init_box)
     prog = Progress("mhekf track", quiet=args.quiet)
@@ -271,6 +289,39 @@ def run(args) -> int:
         f"log evidence {float(np.sum(np.asarray(out.frame_log_evidence))):.1f}"
     )
     return 0
+
+
+def _appearance_defaults(every_instance: bool) -> dict:
+    if every_instance:
+        from mhekf_jax.analysis.objects import APPEARANCE
+
+        return dict(APPEARANCE)
+    from mhekf_jax.analysis.appearance import TARGET_APPEARANCE
+
+    return dict(TARGET_APPEARANCE)
+
+
+def _with_video_embeddings(dets, path: str, quiet: bool):
+    """``dets`` with the colour histograms of their crops in the frames of ``path``."""
+    import numpy as np
+
+    from mhekf_jax.analysis.appearance import attach_color_histograms
+    from mhekf_jax.cli.common import read_video
+
+    video = read_video(path)
+    if tuple(video.size) != tuple(dets.image_size):
+        raise CLIError(
+            f"--video {path}: frames are {video.size[0]}x{video.size[1]}, the detections' "
+            f"image size is {dets.image_size[0]}x{dets.image_size[1]}"
+        )
+    Progress("mhekf track", quiet=quiet).note(
+        f"--video: colour histograms of every detection from {path}"
+    )
+    frames = (np.ascontiguousarray(rgb[..., ::-1]) for rgb in video)  # RGB -> BGR
+    try:
+        return attach_color_histograms(dets, frames)
+    except ValueError as e:  # a frame count that differs from the detections'
+        raise CLIError(f"--video {path}: {e}") from None
 
 
 def _regimes_arg(text: str) -> tuple[float, ...]:

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from mhekf_jax.core.hypotheses import logsumexp
+from mhekf_jax.core.hypotheses import appearance_scores, logsumexp, update_template
 from mhekf_jax.core.models import floor_size
 
 NEG_INF = -jnp.inf
@@ -38,20 +38,25 @@ class ContextState(NamedTuple):
     age [K], the frames since the object in the slot was born (0 on its birth frame, −1 for an
     empty slot), so that a slot reused after a deletion is seen to hold a new object, and det
     [K], the detection slot the object took on the latest frame (its update, or the one it was
-    born from; −1: missed, or empty)."""
+    born from; −1: missed, or empty). ``template`` [K, D] is each object's unit appearance
+    template (zero for an empty slot), present only when the detections carry embeddings
+    (issue 23; ``None`` otherwise, so appearance-free runs trace exactly as before)."""
 
     mean: Float[Array, "K n"]
     cov: Float[Array, "K n n"] | Float[Array, "K 4 3"]
     log_exist: Float[Array, " K"]
     age: Int[Array, " K"]
     det: Int[Array, " K"]
+    template: Float[Array, "K D"] | None = None
 
 
-def empty(model, num: int, dtype) -> ContextState:
-    """K empty slots: placeholder mean 0, covariance I, log r = −∞, age −1, det −1."""
+def empty(model, num: int, dtype, emb_dim: int | None = None) -> ContextState:
+    """K empty slots: placeholder mean 0, covariance I, log r = −∞, age −1, det −1, and with
+    ``emb_dim`` D zero templates [K, D]."""
     mean, cov = model.empty(num, dtype)
     minus = jnp.full((num,), -1, jnp.int32)
-    return ContextState(mean, cov, jnp.full((num,), NEG_INF, dtype), minus, minus)
+    template = None if emb_dim is None else jnp.zeros((num, emb_dim), dtype)
+    return ContextState(mean, cov, jnp.full((num,), NEG_INF, dtype), minus, minus, template)
 
 
 def loo_lse(x, axis):
@@ -145,18 +150,25 @@ def bethe_log_evidence(a, b, lam, log_q, used):
     return jnp.sum(log_zj) + jnp.sum(jnp.where(used, -log_q, 0.0)) + jnp.sum(per_edge)
 
 
-def association_weights(ctx: ContextState, log_lik, d2, used, log_odds, log_clutter, params):
+def association_weights(
+    ctx: ContextState, log_lik, d2, used, log_odds, log_clutter, params, emb=None
+):
     """a_ji and b_j of the context objects (DESIGN "Other instances" step 3).
 
     Args:
         ctx: the *predicted* context objects (log existence r̄ already times P_S).
         log_lik, d2: [K, M] log N_ji and d²_ji.
         used: [M]; log_odds: [M] o_i = log γ_i − log(1 − γ_i); log_clutter: [M] log κ_i.
+        emb: [M, D] unit embeddings of the used detections (zeros elsewhere), or None. With
+            templates, a_ji gains the appearance term A_ji = ``appearance_weight`` ·
+            cos(T_j, ê_i), as the target's children do (0 for a zero template or embedding).
     """
     p_d = jnp.clip(params.detect_prob, 0.0, _P_MAX)
     r = jnp.minimum(jnp.exp(ctx.log_exist), _P_MAX)
     ok = used[None, :] & ~(d2 > params.gate) & jnp.isfinite(ctx.log_exist)[:, None]
     a = ctx.log_exist[:, None] + jnp.log(p_d) + log_odds + log_lik - log_clutter
+    if emb is not None and ctx.template is not None:
+        a = a + appearance_scores(ctx.template, emb, params.appearance_weight)
     return jnp.where(ok, a, NEG_INF), jnp.log1p(-r * p_d)
 
 
@@ -166,10 +178,12 @@ def predict(ctx: ContextState, model, params):
     log_r = jnp.where(
         jnp.isfinite(ctx.log_exist), ctx.log_exist + jnp.log(params.context_survival), NEG_INF
     )
-    return ContextState(mean, cov, log_r, ctx.age, ctx.det)
+    return ctx._replace(mean=mean, cov=cov, log_exist=log_r)
 
 
-def update(ctx_bar: ContextState, innov, y, starts, log_p, log_q, model, params, births=True):
+def update(
+    ctx_bar: ContextState, innov, y, starts, log_p, log_q, model, params, births=True, emb=None
+):
     """Steps 6 and 7: each object's hard update, existence, deletion, then births.
 
     Args:
@@ -179,6 +193,9 @@ def update(ctx_bar: ContextState, innov, y, starts, log_p, log_q, model, params,
         log_p: [K, M + 1] context marginals (missed last); log_q: [M].
         births: traced bool, False on a frame where the target itself is born (it has no
             active slot, so it claims no detection and every one would look unexplained).
+        emb: [M, D] unit embeddings (zeros where unused), or None. With templates: an object
+            that takes detection i gets normalise((1 − ρ)·T_j + ρ·ê_i) (ρ = ``template_rate``),
+            a missed one keeps T_j, a newborn starts at ê_i, a deleted slot is zeroed.
     """
     num_k = ctx_bar.log_exist.shape[0]
     num_m = y.shape[0]
@@ -205,6 +222,14 @@ def update(ctx_bar: ContextState, innov, y, starts, log_p, log_q, model, params,
     log_r = jnp.where(keep, jnp.log(jnp.where(keep, r, 1.0)), NEG_INF)
     age = jnp.where(keep, ctx_bar.age + 1, -1)
     det = jnp.where(keep & takes, choice, -1)
+    template = ctx_bar.template
+    has_app = template is not None
+    if has_app:
+        e = emb if emb is not None and num_m > 0 else jnp.zeros((num_m, template.shape[1]), dtype)
+        if num_m > 0:
+            e_sel = e[jnp.clip(choice, 0, num_m - 1)]
+            rate = params.template_rate.astype(dtype)
+            template = jnp.where(takes[:, None], update_template(template, e_sel, rate), template)
 
     # 7. births: the n-th best unexplained detection fills the n-th free slot
     if num_m > 0:
@@ -221,11 +246,16 @@ def update(ctx_bar: ContextState, innov, y, starts, log_p, log_q, model, params,
         cov = jnp.where(_expand(born, cov), born_cov, cov)
         log_r = jnp.where(born, jnp.log(params.context_birth).astype(dtype), log_r)
         age = jnp.where(born, 0, age)
-        det = jnp.where(born, order[jnp.clip(rank, 0, num_m - 1)], det)
+        src = order[jnp.clip(rank, 0, num_m - 1)]
+        det = jnp.where(born, src, det)
+        if has_app:
+            template = jnp.where(born[:, None], e[src], template)
         keep = keep | born
     mean = jnp.where(keep[:, None], mean, empty_mean)
     cov = jnp.where(_expand(keep, cov), cov, empty_cov)
-    return ContextState(mean, cov, log_r, age.astype(jnp.int32), det.astype(jnp.int32))
+    if has_app:
+        template = jnp.where(keep[:, None], template, 0.0)
+    return ContextState(mean, cov, log_r, age.astype(jnp.int32), det.astype(jnp.int32), template)
 
 
 def outputs(ctx: ContextState, model):

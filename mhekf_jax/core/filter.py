@@ -121,7 +121,7 @@ def init(
         template = template.at[0].set(hypotheses.unit(jnp.asarray(init_template, dtype)))
     ctx = None
     if config.context > 0:
-        ctx = ctx_lib.empty(config.model, config.context, dtype)
+        ctx = ctx_lib.empty(config.model, config.context, dtype, emb_dim)
     regime = None
     if len(config.regimes) > 1:  # every slot, the init one included, in the nominal regime
         regime = jnp.full((config.capacity,), nominal_regime(config.regimes), jnp.int32)
@@ -437,8 +437,9 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     used, starts, y, scores = _frame_inputs(frame, params, dtype)
     log_clutter = _log_clutter(y, used, params)
     clutter_ev = _clutter_evidence(log_clutter, used, scores)
+    emb = _frame_embeddings(frame, used, dtype)
     if not config.target:  # objects only (docs/DESIGN.md "Every instance")
-        return _objects_only_step(state, used, starts, y, scores, log_clutter, params, config)
+        return _objects_only_step(state, used, starts, y, scores, log_clutter, params, config, emb)
 
     # 1. predict (in every regime), 2. innovate once per parent, 3. score every pair
     parents = _parents(state, params, config)
@@ -446,7 +447,6 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     innov = model.innovate(mean_bar, cov_bar, params)
     log_lik, d2 = model.log_likelihood(innov, y)  # [V, M]
 
-    emb = _frame_embeddings(frame, used, dtype)
     app = _appearance(parents.template, emb, params)
 
     # Context objects compete for the detections (docs/DESIGN.md, "Other instances")
@@ -454,7 +454,7 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     if config.context > 0:
         lam0, ctx, bethe = _context_frame(
             parents.log_weight, state.context, used, starts, y, scores, log_lik, d2,
-            log_clutter, app, params, config,
+            log_clutter, app, params, config, emb,
         )  # fmt: skip
 
     # 3.–5. branch, normalise, prune (births included)
@@ -481,7 +481,7 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
 
 
 def _context_frame(
-    log_w, ctx, used, starts, y, scores, log_lik, d2, log_clutter, app, params, config
+    log_w, ctx, used, starts, y, scores, log_lik, d2, log_clutter, app, params, config, emb
 ):
     """Steps 1–4, 6 and 7 of docs/DESIGN.md "Other instances": the target's message λ_i0 [M],
     the updated context objects and the Bethe evidence, for the (virtual) parents ``log_w``."""
@@ -490,21 +490,24 @@ def _context_frame(
     )
     target_active = jnp.any(jnp.isfinite(log_w))
     return _context_objects(
-        ctx, used, starts, y, scores, log_clutter, params, config, a_tgt, target_active
+        ctx, used, starts, y, scores, log_clutter, params, config, a_tgt, target_active, emb
     )
 
 
-def _context_objects(ctx, used, starts, y, scores, log_clutter, params, config, a_tgt, births):
+def _context_objects(
+    ctx, used, starts, y, scores, log_clutter, params, config, a_tgt, births, emb=None
+):
     """Predict, associate (beside the target's row ``a_tgt`` [M], if any), update and give
-    birth to the context objects. Returns ``(λ_i0 [M] or None, new ContextState, the Bethe
-    log evidence of the association)``."""
+    birth to the context objects, with their appearance templates when ``emb`` [M, D] is
+    given (issue 23). Returns ``(λ_i0 [M] or None, new ContextState, the Bethe log evidence
+    of the association)``."""
     model = config.model
     ctx_bar = ctx_lib.predict(ctx, model, params)
     c_innov = model.innovate(ctx_bar.mean, ctx_bar.cov, params)
     c_lik, c_d2 = model.log_likelihood(c_innov, y)
     log_g, log_1mg = hypotheses.score_terms(scores)
     a, b = ctx_lib.association_weights(
-        ctx_bar, c_lik, c_d2, used, log_g - log_1mg, log_clutter, params
+        ctx_bar, c_lik, c_d2, used, log_g - log_1mg, log_clutter, params, emb
     )
     if a_tgt is not None:  # the target is object 0; b_0 = 0 (SPEC's own missed child)
         a = jnp.concatenate([a_tgt[None, :], a], 0)
@@ -513,17 +516,17 @@ def _context_objects(ctx, used, starts, y, scores, log_clutter, params, config, 
     bethe = ctx_lib.bethe_log_evidence(a, b, lam, log_q, used)
     first = 0 if a_tgt is None else 1
     new_ctx = ctx_lib.update(
-        ctx_bar, c_innov, y, starts, log_p[first:], log_q, model, params, births=births
+        ctx_bar, c_innov, y, starts, log_p[first:], log_q, model, params, births=births, emb=emb
     )
     return (None if a_tgt is None else lam[0]), new_ctx, bethe
 
 
-def _objects_only_step(state, used, starts, y, scores, log_clutter, params, config):
+def _objects_only_step(state, used, starts, y, scores, log_clutter, params, config, emb):
     """A frame without a target (``config.target`` False): the context objects alone share
     the detections, births on every frame; the hypotheses stay empty (tracking False)."""
     _, ctx, bethe = _context_objects(
         state.context, used, starts, y, scores, log_clutter, params, config, None,
-        jnp.asarray(True),
+        jnp.asarray(True), emb,
     )  # fmt: skip
     new = state._replace(context=ctx)
     minus = jnp.full((config.capacity,), -1, jnp.int32)

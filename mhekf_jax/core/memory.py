@@ -160,11 +160,15 @@ def _slot_words(model, num_det: int, n_scan: int, emb_dim: int | None) -> float:
     return words
 
 
-def _context_words(model, num_det: int) -> float:
+def _context_words(model, num_det: int, emb_dim: int | None = None) -> float:
     n = model.state_dim
     if model.layout == "blocks":
-        return 50 + 6 * num_det
-    return 6 * (n + n * n) + 20 * num_det
+        words = 50 + 6 * num_det
+    else:
+        words = 6 * (n + n * n) + 20 * num_det
+    if emb_dim:  # the object's template, its update and its appearance scores
+        words += 3 * emb_dim + 2 * num_det
+    return words
 
 
 def _frame_output_bytes(capacity: int, context: int, b: int, outputs, regimes: int = 1) -> int:
@@ -249,7 +253,7 @@ def track_memory(
     t, m, h, k = int(num_frames), int(max_detections), int(capacity), int(context)
     r = max(int(regimes), 1)
     outputs_b = t * _frame_output_bytes(h, k, b, outputs, r)
-    work = h * r * _slot_words(model, m, n_scan, emb_dim) + k * _context_words(model, m)
+    work = h * r * _slot_words(model, m, n_scan, emb_dim) + k * _context_words(model, m, emb_dim)
     temp = int(b * work) + (outputs_b if has_init else 0) + _OVERHEAD
     return MemoryEstimate(
         "track",
@@ -350,7 +354,7 @@ def sweep_memory(
     t, m, h, k = int(num_frames), int(max_detections), int(capacity), int(context)
     runs = int(settings) * int(sequences)
     work = h * max(int(regimes), 1) * _slot_words(model, m, 0, emb_dim)
-    work += k * _context_words(model, m)
+    work += k * _context_words(model, m, emb_dim)
     per_run = b * work + t * (15 * b + 22)  # + the MAP box, tracking, evidence, metric arrays
     inputs = int(sequences) * (_input_bytes(t, m, b, emb_dim) + t * (4 * b + 1) + 4 * b)
     inputs += int(settings) * 32 * b  # the Params of the chunk

@@ -527,3 +527,48 @@ def test_track_multi_query_file_writes_one_track_per_query(files, tmp_path, caps
         capsys,
     )
     assert rc == 2 and "multi-query" in err
+
+
+def test_track_video_gives_every_detection_its_colour_and_the_chosen_weight(
+    files, tmp_path, capsys
+):
+    from mhekf_jax.analysis.appearance import TARGET_APPEARANCE, attach_color_histograms
+    from mhekf_jax.analysis.objects import APPEARANCE, refine
+
+    video = files / "video.mp4"
+    out_txt = tmp_path / "tracks.txt"
+    args = ["track", files / "dets.npz", "--all", "--video", video, "-o", out_txt, "--objects", "6"]
+    rc, _, err = run(args, capsys)
+    assert rc == 0, err
+    assert "colour histograms of every detection" in err
+    doc = json.loads((tmp_path / "tracks.json").read_text())
+    for k, v in APPEARANCE.items():
+        assert doc["metadata"]["params"][k] == pytest.approx(v)
+    # the same as the library on the same frames: histograms, the chosen weight, refine
+    dets = mk.io.load_detections(files / "dets.npz")
+    frames = (f[..., ::-1] for f in open_video(video))
+    objs = mk.track_objects(attach_color_histograms(dets, frames), objects=6)
+    rows, _ = refine(mk.io.mot_rows(objs), float(dets.fps))
+    got = np.loadtxt(out_txt, delimiter=",", ndmin=2)
+    np.testing.assert_allclose(got[:, :6], rows[:, :6], rtol=1e-5, atol=1e-3)
+    # one target: its own chosen weight; --set still wins
+    one = tmp_path / "one.json"
+    args = ["track", files / "dets.npz", "--video", video, "-o", one, "--capacity", "8"]
+    rc, _, err = run([*args, "--set", "template_rate=0.3"], capsys)
+    assert rc == 0, err
+    params = json.loads(one.read_text())["metadata"]["params"]
+    assert params["appearance_weight"] == pytest.approx(TARGET_APPEARANCE["appearance_weight"])
+    assert params["template_rate"] == pytest.approx(0.3)
+
+
+def test_track_video_of_another_length_or_size_is_a_clear_error(files, tmp_path, capsys):
+    short = tmp_path / "short.mp4"
+    write_video(short, (np.zeros((SIZE[1], SIZE[0], 3), np.uint8) for _ in range(T - 3)), fps=10)
+    small = tmp_path / "small.mp4"
+    write_video(small, (np.zeros((60, 80, 3), np.uint8) for _ in range(T)), fps=10)
+    for video, what in ((short, "frames for detections with T"), (small, "image size")):
+        out = tmp_path / "t.txt"
+        args = ["track", files / "dets.npz", "--all", "--video", video, "-o", out]
+        rc, _, err = run(args, capsys)
+        assert rc == 2 and str(video) in err and what in err, err
+        assert not out.exists()

@@ -1,0 +1,262 @@
+"""Appearance in every object's association (issue 23 item 1): identities on TUD, with peers.
+
+Protocol
+--------
+Sequences: TUD-Campus and TUD-Stadtmitte (``shared/data/mot15-tud``), the only shared
+multi-object sequences with a video. Input: every row of ``det/det.txt`` (the public Faster
+R-CNN detections), as in `benchmarks/eval_mot.py`; embeddings: 8x8x8 HSV colour histograms of
+every detection's crop in ``video.mp4`` (video frame t is MOT frame t + 1), the default of
+`mhekf_jax.appearance.color_histograms`, computed once per sequence.
+
+Ours: `mhekf_jax.track_objects(dets, params, objects=32)` with ``Params.default(image_size,
+fps)`` and the appearance settings of the grid below, then `refine` (offline, as ``mhekf track
+--all`` does by default); the "online" rows skip `refine`. Scored by TrackEval (MOT15 rules,
+`mhekf_jax.eval.mot.evaluate_mot`): HOTA, IDF1, IDSW.
+
+Grid (fixed before the run): ``appearance_weight`` in {0, 2, 5, 10, 20, 40} x ``template_rate``
+in {0.05, 0.2}. Choice rule (fixed before the run): the setting with the largest mean of
+(HOTA + IDF1) / 2 with refine over the training sequences; ties to the smaller weight, then the
+smaller rate. Leave-one-sequence-out: for each sequence, the setting chosen on the other one is
+scored on it ("held out"); "chosen on both" is the setting the rule picks on both sequences
+(what the library's default for detections with embeddings is set to,
+`mhekf_jax.analysis.objects.APPEARANCE_WEIGHT`).
+
+Peers in the same run (from `benchmarks/eval_mot.py`, library defaults, no appearance: none
+of them takes embeddings through its public API): trackers SORT / ByteTrack / OC-SORT /
+BoT-SORT (no CMC), supervision ByteTrack, motpy, norfair; BoT-SORT also through our `refine`.
+A peer whose package is missing is skipped.
+
+Cost, in the same run: `track_objects` at K = 32 objects on the synthetic frames of
+`benchmarks.harness.make_detections` (T = 300, M = 32), without embeddings and with D = 512
+embeddings (the histogram size) and a nonzero weight: median µs per frame of repeated calls
+after a compiling one.
+
+Run from the repository root (peers need `requirements-peers.txt`)::
+
+    /tmp/peers-venv/bin/python benchmarks/eval_identity.py      # ~4 min on 2 cores
+    python benchmarks/eval_identity.py --no-peers --out /tmp/x  # ours only
+
+Writes ``benchmarks/results/eval_identity.md`` and ``.json`` (atomically; ``--out DIR``
+elsewhere).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import eval_mot  # noqa: E402
+import protocol  # noqa: E402
+
+import mhekf_jax as mk  # noqa: E402
+from mhekf_jax.analysis import appearance  # noqa: E402
+from mhekf_jax.analysis.objects import refine  # noqa: E402
+from mhekf_jax.io.atomic import atomic_write_text  # noqa: E402
+
+WEIGHTS = (0.0, 2.0, 5.0, 10.0, 20.0, 40.0)
+RATES = (0.05, 0.2)
+OBJECTS = 32
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def with_video_histograms(name: str):
+    """The sequence's detections carrying colour histograms from its video."""
+    dets = protocol.detections(name)
+    video = mk.video.open_video(protocol.SEQUENCES[name] / "video.mp4")
+    if video.num_frames != dets.num_frames:
+        raise SystemExit(f"{name}: video has {video.num_frames} frames, dets {dets.num_frames}")
+    frames = (np.ascontiguousarray(rgb[..., ::-1]) for rgb in video)  # RGB -> BGR
+    return appearance.attach_color_histograms(dets, frames)
+
+
+def scores(name: str, rows) -> dict:
+    te = eval_mot.score(name, rows)["trackeval"]
+    return {k: te[k] for k in ("HOTA", "IDF1", "IDSW", "MOTA", "AssA", "DetA")}
+
+
+def run_ours(name: str, dets, fps: float) -> dict:
+    base = mk.Params.default(dets.image_size, fps=fps)
+    out = {}
+    for w in WEIGHTS:
+        for rho in RATES:
+            if w == 0.0 and rho != RATES[0]:
+                continue  # the rate does nothing without a weight
+            p = base.replace(appearance_weight=w, template_rate=rho)
+            objs = mk.track_objects(dets, p, objects=OBJECTS)
+            rows = mk.io.mot_rows(objs)
+            refined, _ = refine(rows, fps)
+            out[(w, rho)] = {"online": scores(name, rows), "refine": scores(name, refined)}
+    return out
+
+
+def objective(res: dict) -> float:
+    r = res["refine"]
+    return (r["HOTA"] + r["IDF1"]) / 2
+
+
+def choose(per_seq: dict, train: list[str]):
+    keys = sorted(per_seq[train[0]])  # weight ascending, then rate ascending
+    best = max(keys, key=lambda k: (np.mean([objective(per_seq[s][k]) for s in train]), -k[0]))
+    # max keeps the first of equal values; the key's -weight prefers the smaller weight
+    return best
+
+
+def cost_point(repeats: int = 5) -> dict:
+    import jax
+    from harness import make_detections
+
+    dets, _ = make_detections(300, 32, seed=0)
+    rng = np.random.default_rng(0)
+    emb = rng.random((*dets.boxes.shape[:2], 512))
+    dets_e = dets.with_embeddings(emb)
+    p0 = mk.Params.default(dets.image_size, fps=30.0)
+    out = {}
+    for label, d, p in (
+        ("no embeddings", dets, p0),
+        ("embeddings D=512, weight 10", dets_e, p0.replace(appearance_weight=10.0)),
+    ):
+        jax.block_until_ready(mk.track_objects(d, p, objects=OBJECTS))
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(mk.track_objects(d, p, objects=OBJECTS))
+            times.append(time.perf_counter() - t0)
+        out[label] = 1e6 * float(np.median(times)) / dets.num_frames
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--no-peers", action="store_true")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    started = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    t_start = time.perf_counter()
+    seqs = list(protocol.TUD)
+    per_seq, peer_res = {}, {}
+    for name in seqs:
+        fps = float(protocol.seqinfo(name)["fps"])
+        dets = with_video_histograms(name)
+        per_seq[name] = run_ours(name, dets, fps)
+        eval_mot.log(f"{name}: {len(per_seq[name])} settings")
+        if not args.no_peers:
+            for peer in eval_mot.peers():
+                if is_ours_peer(peer):
+                    continue
+                r = eval_mot.run_sequence(peer, name, repeats=1)
+                if "error" not in r:
+                    te = r["trackeval"]
+                    peer_res.setdefault(name, {})[peer.name] = {
+                        k: te[k] for k in ("HOTA", "IDF1", "IDSW", "MOTA", "AssA", "DetA")
+                    }
+    chosen_all = choose(per_seq, seqs)
+    loso = {}
+    for name in seqs:
+        train = [s for s in seqs if s != name]
+        k = choose(per_seq, train)
+        loso[name] = {"setting": k, **per_seq[name][k]}
+    rep = {
+        "command": "benchmarks/eval_identity.py" + (" --no-peers" if args.no_peers else ""),
+        "started": started,
+        "wall_s": time.perf_counter() - t_start,
+        "machine": eval_mot.machine(),
+        "grid": {
+            f"{w:g}/{r:g}": {s: per_seq[s][(w, r)] for s in seqs} for (w, r) in per_seq[seqs[0]]
+        },
+        "chosen_on_both": list(chosen_all),
+        "loso": {s: {**v, "setting": list(v["setting"])} for s, v in loso.items()},
+        "peers": peer_res,
+        "cost_us_per_frame": cost_point(),
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out / "eval_identity.json", json.dumps(rep, indent=1, default=str))
+    atomic_write_text(args.out / "eval_identity.md", markdown(rep, per_seq, seqs))
+    print((args.out / "eval_identity.md").read_text())
+    return 0
+
+
+def is_ours_peer(peer) -> bool:
+    return peer.make is None
+
+
+def _pct(r: dict, k: str) -> str:
+    return f"{100 * r[k]:.1f}"
+
+
+def _row(label: str, r: dict) -> str:
+    cells = [_pct(r, "HOTA"), _pct(r, "IDF1"), _pct(r, "AssA"), str(int(r["IDSW"]))]
+    return f"| {label} | " + " | ".join([*cells, _pct(r, "MOTA")]) + " |"
+
+
+def markdown(rep: dict, per_seq: dict, seqs: list[str]) -> str:
+    m = rep["machine"]
+    lines = [
+        "# Appearance in every object's association: identities on TUD (issue 23)",
+        "",
+        f"Command: `{rep['command']}` (repository root), started {rep['started']}; "
+        f"wall {rep['wall_s']:.0f} s. Machine: {m.get('lscpu', {}).get('Model name', '?')}, "
+        f"{m.get('lscpu', {}).get('CPU(s)', '?')} CPUs, load at the end {os.getloadavg()}.",
+        "",
+        "Protocol and the choice rule: the docstring of `benchmarks/eval_identity.py` (fixed "
+        "before the run). HOTA, IDF1, AssA, MOTA in %, TrackEval MOT15 rules; ours = "
+        "`track_objects(objects=32)` with `Params.default`, appearance from 8x8x8 HSV colour "
+        "histograms of the sequence's video; `refine` = the offline step of `mhekf track --all`.",
+        "",
+        f"Chosen on both sequences (the library default with embeddings): appearance_weight "
+        f"{rep['chosen_on_both'][0]:g}, template_rate {rep['chosen_on_both'][1]:g}.",
+        "",
+    ]
+    for s in seqs:
+        lo = rep["loso"][s]
+        w, r = lo["setting"]
+        lines += [
+            f"## {s}",
+            "",
+            "| tracker | HOTA | IDF1 | AssA | IDSW | MOTA |",
+            "|---|---:|---:|---:|---:|---:|",
+            _row("ours, no appearance (weight 0), online", per_seq[s][(0.0, RATES[0])]["online"]),
+            _row("ours, no appearance (weight 0) + refine", per_seq[s][(0.0, RATES[0])]["refine"]),
+            _row(f"**ours, held out (w {w:g}, rate {r:g}), online**", lo["online"]),
+            _row(f"**ours, held out (w {w:g}, rate {r:g}) + refine**", lo["refine"]),
+        ]
+        for name, pr in rep["peers"].get(s, {}).items():
+            lines.append(_row(name, pr))
+        lines.append("")
+    lines += [
+        "## The whole grid (refine; HOTA / IDF1 / IDSW)",
+        "",
+        "| weight | rate | " + " | ".join(seqs) + " |",
+        "|---|---|" + "---|" * len(seqs),
+    ]
+    for w, r in per_seq[seqs[0]]:
+        cells = []
+        for s in seqs:
+            x = per_seq[s][(w, r)]["refine"]
+            cells.append(f"{_pct(x, 'HOTA')} / {_pct(x, 'IDF1')} / {int(x['IDSW'])}")
+        lines.append(f"| {w:g} | {r:g} | " + " | ".join(cells) + " |")
+    c = rep["cost_us_per_frame"]
+    lines += [
+        "",
+        "## Cost (same run)",
+        "",
+        "`track_objects`, K = 32, T = 300, M = 32 synthetic frames, median µs per frame:",
+        "",
+        *[f"- {k}: {v:.0f} µs" for k, v in c.items()],
+        f"- ratio with / without embeddings: {list(c.values())[1] / list(c.values())[0]:.2f}x",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
