@@ -116,3 +116,100 @@ try:
         print(f"{name:16s}", {k: round(s[k], 3) for k in ("HOTA", "IDF1", "MOTA", "IDSW")})
 except ImportError as e:
     print("TrackEval not installed:", str(e).splitlines()[0])
+
+# %% [markdown]
+# ## Two people cross: identities with appearance
+#
+# Position and velocity alone cannot tell two people apart where they overlap. With
+# embeddings, every object carries an appearance template, and the term
+# `appearance_weight · cos(template, embedding)` enters the belief-propagation weights of the
+# association (docs/DESIGN.md, "Other instances", step 3), so colour decides where motion
+# cannot. The embeddings here are the colour histograms of each detection's crop in the
+# video (`attach_color_histograms`; a ReID model's vectors work the same through
+# `Detections.with_embeddings`). With embeddings and no `params`, `track_objects` uses the
+# appearance settings chosen on the TUD sequences (`APPEARANCE`; leave-one-sequence-out numbers
+# in `benchmarks/results/eval_identity.md`). On the command line: `mhekf track DETS --all
+# --video VIDEO`.
+
+# %%
+from mhekf_jax.analysis.appearance import attach_color_histograms
+from mhekf_jax.analysis.objects import APPEARANCE
+
+print("appearance settings:", APPEARANCE)
+bgr = (f[..., ::-1] for f in open_video(SEQ / "video.mp4"))  # the histograms take BGR frames
+dets_app = attach_color_histograms(dets, bgr)
+objs_app = mk.track_objects(dets_app, objects=32)
+refined_app, _ = refine(mot_rows(objs_app), dets.fps)
+
+# %% [markdown]
+# Which of our ids covers each ground-truth person, frame by frame (IoU ≥ 0.5; `-` where
+# none does): ground-truth persons 2 and 7 pass each other around frames 34–41. Without
+# appearance, person 7 takes person 2's id while they overlap and leaves the crossing with a
+# new one; with it, both leave with the ids they came in with.
+
+# %%
+from mhekf_jax.eval.mot import read_mot
+
+gt_rows = read_mot(SEQ / "gt" / "gt.txt")
+
+
+def iou(a, b):
+    x0, y0 = np.maximum(a[:2], b[:2])
+    x1, y1 = np.minimum(a[:2] + a[2:], b[:2] + b[2:])
+    inter = max(x1 - x0, 0) * max(y1 - y0, 0)
+    return inter / (a[2] * a[3] + b[2] * b[3] - inter)
+
+
+def ids_of(person, table, frames):
+    out = []
+    for f in frames:
+        g = gt_rows[(gt_rows[:, 0] == f) & (gt_rows[:, 1] == person)]
+        hits = [(iou(g[0, 2:6], r[2:6]), int(r[1])) for r in table[table[:, 0] == f]] if len(g) else []
+        best = max(hits, default=(0.0, -1))
+        out.append(str(best[1]) if best[0] >= 0.5 else "-")
+    return " ".join(out)
+
+
+span = range(30, 48)
+print("frame      ", " ".join(f"{f}" for f in span))
+for label, table in [("without", refined), ("with", refined_app)]:
+    for person in (2, 7):
+        print(f"{label:8s} gt {person}:", ids_of(person, table, span))
+
+# %% [markdown]
+# The same frames drawn: without appearance (top) and with it (bottom), every id in its colour.
+
+# %%
+def record_of(table):
+    frames = [[] for _ in range(dets.num_frames)]
+    for r in table:
+        t, i = int(r[0]) - 1, int(r[1])
+        frames[t].append((i, np.array([r[2] + r[4] / 2, r[3] + r[5] / 2, r[4], r[5]]), r[6]))
+    return ObjectRecord(frames, {})
+
+
+show = (30, 37, 44)  # 0-based video frames = MOT frame - 1
+video_frames = {i: f for i, f in enumerate(open_video(SEQ / "video.mp4")) if i in show}
+fig, axes = plt.subplots(2, len(show), figsize=(10, 7))
+for row, (label, table) in enumerate([("without appearance", refined), ("with appearance", refined_app)]):
+    rec = record_of(table)
+    for col, t in enumerate(show):
+        ax = axes[row, col]
+        img = render_objects_frame(video_frames[t], t, rec, trail=10)
+        ax.imshow(img[60:, :330])  # the left half, where persons 2 and 7 cross
+        ax.set_title(f"{label}, frame {t + 1}")
+        ax.axis("off")
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
+# And the whole sequence, scored as above.
+
+# %%
+try:
+    for name, table in [("without appearance", refined), ("with appearance", refined_app)]:
+        s = evaluate_mot(SEQ / "gt" / "gt.txt", table, seq_name="TUD-Campus",
+                         num_frames=dets.num_frames)
+        print(f"{name:20s}", {k: round(s[k], 3) for k in ("HOTA", "IDF1", "MOTA", "IDSW")})
+except NameError:
+    print("TrackEval not installed")

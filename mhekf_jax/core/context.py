@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from mhekf_jax.core.hypotheses import appearance_scores, logsumexp, update_template
+from mhekf_jax.core.hypotheses import appearance_scores, update_template
 from mhekf_jax.core.models import floor_size
 
 NEG_INF = -jnp.inf
@@ -59,34 +59,44 @@ def empty(model, num: int, dtype, emb_dim: int | None = None) -> ContextState:
     return ContextState(mean, cov, jnp.full((num,), NEG_INF, dtype), minus, minus, template)
 
 
-def loo_lse(x, axis):
-    """Leave-one-out logsumexp: entry i is the logsumexp of every other entry along ``axis``.
+def loo_sum(x, axis):
+    """Leave-one-out sum of non-negative entries along ``axis``: entry i is the sum of every
+    other entry.
 
-    m + log(S − e_i) with m the largest entry, e = exp(x − m) and S = Σ e: one max, one sum.
-    The subtraction is exact except at the largest entry itself, where S − 1 loses the others'
-    share below the float resolution at 1 (≈ 1e−7 in float32): the result is then −∞ or
-    slightly off, where the true value is below m − 16. In the messages of `propagate` it is
-    always added to b_j ≥ log(1 − P_D) or to 0, next to which such a term is invisible.
-    −∞ where every other entry is −∞.
+    S − x_i, except at the (first) largest entry, whose sum of the others is summed directly,
+    so that no result loses more than M·ε of its own size to cancellation (S − x_i ≥ x_max
+    ≥ x_i elsewhere). Two sums and one argmax along ``axis``; no logarithm.
 
     Example:
-        >>> import numpy as np
-        >>> np.round(np.exp(loo_lse(jnp.log(jnp.array([1.0, 2.0, 3.0])), 0)), 5).tolist()
-        [5.0, 4.0, 3.0]
+        >>> loo_sum(jnp.array([1e8, 1.0, 2.0]), 0).tolist()  # 3.0 exactly, not 1e8 + 3 − 1e8
+        [3.0, 100000000.0, 100000000.0]
     """
-    m = _finite_or_zero(jax.lax.stop_gradient(jnp.max(x, axis, keepdims=True)))
-    e = jnp.exp(x - m)
-    rest = jnp.sum(e, axis, keepdims=True) - e
-    pos = rest > 0
-    return jnp.where(pos, jnp.log(jnp.where(pos, rest, 1.0)) + m, NEG_INF)
+    total = jnp.sum(x, axis, keepdims=True)
+    top = jax.lax.stop_gradient(jnp.argmax(x, axis, keepdims=True))
+    is_top = jax.lax.broadcasted_iota(jnp.int32, x.shape, axis % x.ndim) == top
+    others_of_top = jnp.sum(jnp.where(is_top, 0.0, x), axis, keepdims=True)
+    return jnp.where(is_top, others_of_top, total - x)
 
 
-def _finite_or_zero(m):
-    return jnp.where(jnp.isfinite(m), m, 0.0)
+def _scaled_rows(a, b):
+    """exp(a − m) [J, M] and exp(b − m) [J] with m_j = max(b_j, max_i a_ji) (b finite): the
+    association weights of each object in linear space, scaled so that its largest is 1.
+    Every quantity of `propagate` is a ratio within a row, so the scale cancels."""
+    m = jax.lax.stop_gradient(jnp.maximum(b, jnp.max(a, 1, initial=-jnp.inf)))
+    return jnp.exp(a - m[:, None]), jnp.exp(b - m), m
 
 
 def propagate(a, b, iters: int):
     """Loopy belief propagation for the association marginals (DESIGN "Other instances" step 4).
+
+    The messages of DESIGN step 4 in linear space (Williams & Lau 2014's own form): with
+    A_ji = exp(a_ji − m_j) and B_j = exp(b_j − m_j), m_j the row's largest weight,
+    ν_ji = A_ji / (B_j + Σ_{i′≠i} A_ji′ l_i′j) and l_ij = 1 / (1 + Σ_{j′≠j} ν_j′i), l⁽⁰⁾ = 1;
+    λ = log l. The same numbers as the log-space recursion (ν = exp(ν_log − ...) is invariant
+    to the row scale), but an iteration has no exponential or logarithm, which made BP most of
+    a context object's cost; the leave-one-out sums are `loo_sum`. Denominators are floored at
+    the dtype's smallest normal number, so a row whose scaled weights all underflow sends
+    large finite messages, not infinities.
 
     Args:
         a: [J, M] log association weights of object j and detection i (ratios to clutter).
@@ -99,25 +109,30 @@ def propagate(a, b, iters: int):
         missed state last), and log q [M], the log probability that detection i is no object's.
     """
     num_j, num_m = a.shape
-    lam0 = jnp.zeros_like(a)
     if num_m == 0:
         log_p = jnp.zeros((num_j, 1), a.dtype)
-        return lam0, log_p, jnp.zeros((0,), a.dtype)
-    b_col = b[:, None]
+        return jnp.zeros_like(a), log_p, jnp.zeros((0,), a.dtype)
+    big_a, big_b, m = _scaled_rows(a, b)
+    tiny = jnp.finfo(a.dtype).tiny
+    b_col = big_b[:, None]
 
-    def messages(lam):
-        nu = a - jnp.logaddexp(b_col, loo_lse(a + lam, 1))  # object → measurement
-        lam = -jnp.logaddexp(0.0, loo_lse(nu, 0))  # measurement → object
-        return nu, lam
+    def messages(lin):  # lin: l [J, M], the linear measurement → object messages
+        nu = big_a / jnp.maximum(b_col + loo_sum(big_a * lin, 1), tiny)  # object → measurement
+        rest = loo_sum(nu, 0)
+        return nu, rest
 
     def body(_, carry):
-        return messages(carry[1])
+        return messages(1.0 / (1.0 + carry[1]))
 
-    nu, lam = jax.lax.fori_loop(0, iters, body, (jnp.full_like(a, NEG_INF), lam0))
-    x = a + lam
-    total = jnp.logaddexp(b, logsumexp(x, 1))[:, None]
-    log_p = jnp.concatenate([x - total, b_col - total], 1)
-    log_q = -jnp.logaddexp(0.0, logsumexp(nu, 0))
+    nu, rest = jax.lax.fori_loop(
+        0, iters, body, (jnp.zeros_like(a), jnp.zeros_like(a))
+    )  # rest = Σ_{j′≠j} ν_j′i of the last iteration (0 before the first: l = 1)
+    lam = -jnp.log1p(rest)
+    lin = 1.0 / (1.0 + rest)
+    log_total = jnp.log(jnp.maximum(big_b + jnp.sum(big_a * lin, 1), tiny))[:, None]
+    m = m[:, None]  # log A_ji = a_ji − m_j and log B_j = b_j − m_j, exactly
+    log_p = jnp.concatenate([a - m + lam - log_total, b[:, None] - m - log_total], 1)
+    log_q = -jnp.log1p(jnp.sum(nu, 0))
     return lam, log_p, log_q
 
 
@@ -127,7 +142,8 @@ def bethe_log_evidence(a, b, lam, log_q, used):
     docs/DESIGN.md, "The frame's evidence": Σ_j log z_j + Σ_i log z_i + Σ_j Σ_i (D_ji − log z_j)
     over the used detections i, with log z_j = logaddexp(b_j, LSE_i(a_ji + λ_ij)),
     log z_i = −log q_i and D_ji = logaddexp(b_j, LSE_{i′≠i}(a_ji′ + λ_i′j)) (so that
-    D_ji − log z_j = log(1 − p_ji) without cancellation). Exact on a tree.
+    D_ji − log z_j = log(1 − p_ji) without cancellation: the ratio of two sums of `loo_sum`
+    in the linear, row-scaled space of `propagate`). Exact on a tree.
 
     Args:
         a: [J, M] log association weights; b: [J] log weights of the missed state.
@@ -143,10 +159,13 @@ def bethe_log_evidence(a, b, lam, log_q, used):
     """
     if a.shape[1] == 0:
         return jnp.sum(b)  # every object misses
-    x = a + lam
-    log_zj = jnp.logaddexp(b, logsumexp(x, 1))  # [J]
-    d = jnp.logaddexp(b[:, None], loo_lse(x, 1))  # [J, M]
-    per_edge = jnp.where(used[None, :], d - log_zj[:, None], 0.0)
+    big_a, big_b, m = _scaled_rows(a, b)  # in linear space, as `propagate`
+    tiny = jnp.finfo(a.dtype).tiny
+    x = big_a * jnp.exp(lam)
+    z = jnp.maximum(big_b + jnp.sum(x, 1), tiny)  # z_j / e^{m_j}
+    log_zj = m + jnp.log(z)  # [J]
+    rest = jnp.maximum(big_b[:, None] + loo_sum(x, 1), tiny)  # e^{D_ji − m_j}
+    per_edge = jnp.where(used[None, :], jnp.log(rest / z[:, None]), 0.0)  # log(1 − p_ji)
     return jnp.sum(log_zj) + jnp.sum(jnp.where(used, -log_q, 0.0)) + jnp.sum(per_edge)
 
 
@@ -235,18 +254,22 @@ def update(
     if num_m > 0:
         free = ~keep
         cand = starts & (log_q >= jnp.log(params.context_birth_threshold))
-        key = jnp.where(cand, log_q, NEG_INF)
-        order = jnp.argsort(-key, stable=True)
+        # a candidate's place: the candidates with a larger log q_i, or an equal one and a
+        # lower slot, come first (a stable descending order, without a sort)
+        idx = jnp.arange(num_m)
+        ahead = (log_q[None, :] > log_q[:, None]) | (
+            (log_q[None, :] == log_q[:, None]) & (idx[None, :] < idx[:, None])
+        )  # [i, j]: j is ahead of i
+        place = jnp.sum(ahead & cand[None, :], 1)
         n_cand = jnp.sum(cand)
-        rank = jnp.cumsum(free) - 1
+        rank = jnp.cumsum(free) - 1  # the n-th free slot
         born = free & (rank < n_cand) & births
-        y_born = y[order[jnp.clip(rank, 0, num_m - 1)]]
-        born_mean, born_cov = model.birth(y_born, params)
+        src = jnp.argmax(cand[None, :] & (place[None, :] == rank[:, None]), 1)  # [K]
+        born_mean, born_cov = model.birth(y[src], params)
         mean = jnp.where(born[:, None], born_mean, mean)
         cov = jnp.where(_expand(born, cov), born_cov, cov)
         log_r = jnp.where(born, jnp.log(params.context_birth).astype(dtype), log_r)
         age = jnp.where(born, 0, age)
-        src = order[jnp.clip(rank, 0, num_m - 1)]
         det = jnp.where(born, src, det)
         if has_app:
             template = jnp.where(born[:, None], e[src], template)

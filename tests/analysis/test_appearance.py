@@ -107,14 +107,20 @@ def test_npz_round_trip_with_and_without_embeddings(tmp_path):
 @pytest.mark.parametrize(
     "model, init", [(None, False), (None, True), (constant_velocity(separable=False), True)]
 )
-def test_zero_weight_is_bit_identical_to_no_embeddings(model, init):
+def test_zero_weight_is_the_filter_without_embeddings(model, init):
+    # Every decision is the same; floats agree to float32 rounding (with embeddings the
+    # computation has more operations, so XLA may fuse, and round, the others differently).
     dets, gt = random_dets(3, num_frames=15, num_det=5)
     d = with_random_embeddings(dets, 3)
     p = mk.Params.default(IMAGE).replace(max_misses=4.0)
     kw = dict(capacity=8, model=model, init_box=gt[0] if init else None)
     a, b = mk.track(dets, p, **kw), mk.track(d, p, **kw)
     for name in mk.Track._fields:
-        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        if np.issubdtype(x.dtype, np.floating):
+            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-5, equal_nan=True, err_msg=name)
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=name)
 
 
 def compare(dets, params, **kw):

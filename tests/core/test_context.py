@@ -46,36 +46,24 @@ def _brute_marginals(a, b):
 class TestLeaveOneOut:
     def test_against_direct_sums(self):
         rng = np.random.default_rng(0)
-        x = rng.normal(0, 3, (5, 7))
-        x[1, 3] = -np.inf
-        x[2, :] = -np.inf
-        x[3, :6] = -np.inf  # one finite entry: its leave-one-out is empty (−inf)
-        got = np.asarray(context.loo_lse(jnp.asarray(x), 1))
+        x = np.exp(rng.normal(0, 3, (5, 7)))
+        x[1, 3] = 0.0
+        x[2, :] = 0.0
+        x[3, :6] = 0.0  # one nonzero entry: its leave-one-out is 0
+        x[4, 2] = 1e12  # a dominant entry: the others' sum must survive
+        got = np.asarray(context.loo_sum(jnp.asarray(x), 1))
         for r in range(5):
             for i in range(7):
-                others = np.delete(x[r], i)
-                fin = others[np.isfinite(others)]
-                want = np.log(np.exp(fin).sum()) if fin.size else -np.inf
-                if np.isfinite(want):
-                    # exact up to the float resolution at the row's largest term
-                    m = np.max(x[r])
-                    np.testing.assert_allclose(
-                        np.exp(got[r, i] - m), np.exp(want - m), rtol=1e-12, atol=1e-14
-                    )
-                else:
-                    assert got[r, i] == -np.inf
+                want = np.delete(x[r], i).sum()
+                np.testing.assert_allclose(got[r, i], want, rtol=1e-14, atol=0)
         np.testing.assert_allclose(
-            np.asarray(context.loo_lse(jnp.asarray(x.T), 0)), got.T, rtol=0, atol=0
+            np.asarray(context.loo_sum(jnp.asarray(x.T), 0)), got.T, rtol=0, atol=0
         )
 
-    def test_gradient_finite_with_infinities(self):
-        x = jnp.array([0.5, -jnp.inf, 2.0, -jnp.inf])
-        g = jax.grad(
-            lambda v: jnp.sum(
-                jnp.where(jnp.isfinite(context.loo_lse(v, 0)), context.loo_lse(v, 0), 0.0)
-            )
-        )(x)
-        assert np.isfinite(np.asarray(g)).all()
+    def test_gradient_is_the_others_ones(self):
+        x = jnp.array([0.5, 0.0, 2.0, 0.0])
+        jac = np.asarray(jax.jacobian(lambda v: context.loo_sum(v, 0))(x))
+        np.testing.assert_array_equal(jac, 1.0 - np.eye(4))
 
 
 @pytest.mark.usefixtures("x64")

@@ -89,9 +89,18 @@ def test_zero_weight_is_the_appearance_free_filter(x64):
     p = Params.default(IMAGE, fps=10.0)
     plain = mk.track_objects(dets.with_embeddings(None), p, objects=4)
     zero = mk.track_objects(dets, p, objects=4)
-    for name in ("box", "exist", "det", "id"):
+    for name in ("det", "id", "confirmed", "detected"):  # every decision
         np.testing.assert_array_equal(
             np.asarray(getattr(zero, name)), np.asarray(getattr(plain, name)), err_msg=name
+        )
+    for name in ("box", "exist"):  # to rounding (more operations, other fusions)
+        np.testing.assert_allclose(
+            np.asarray(getattr(zero, name)),
+            np.asarray(getattr(plain, name)),
+            rtol=1e-5,
+            atol=1e-4,
+            equal_nan=True,
+            err_msg=name,
         )
 
 
