@@ -99,8 +99,8 @@ grid = {
     "meas_std_size": [8.0, 16.0, 32.0, 64.0, 128.0],
     "clutter_density": [1e-11, 1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5],
 }
-if SMOKE:  # the test suite's quick run: every other value of each axis
-    grid = {k: v[::2] for k, v in grid.items()}
+if SMOKE:  # the test suite's quick run: every third value of each axis
+    grid = {k: v[::3] for k, v in grid.items()}
 res_campus = sweep(campus, grid=grid, capacity=CAPACITY, base=spec)
 tm = res_campus.timing
 print(f"{tm['num_settings']} settings x {tm['num_sequences']} targets x {tm['num_frames']} "

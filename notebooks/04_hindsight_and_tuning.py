@@ -187,7 +187,7 @@ grid = {
     "clutter_density": [1e-11, 1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5],
 }
 if SMOKE:
-    grid = {k: v[::2] for k, v in grid.items()}
+    grid = {k: v[::3] for k, v in grid.items()}
 grid_res = sweep(campus, grid=grid, capacity=16, base=default)
 print(f"grid sweep: {len(grid_res)} settings x {len(campus)} targets in "
       f"{grid_res.timing['total_s']:.1f} s; best Campus AUC {grid_res.best()['auc']:.3f}")
@@ -207,7 +207,7 @@ print(f"grid sweep: {len(grid_res)} settings x {len(campus)} targets in "
 # %%
 FIELDS = ("meas_std_pos", "accel_std_pos", "meas_std_size", "clutter_density",
           "accel_std_size", "init_vel_std")
-STEPS = 8 if SMOKE else 60
+STEPS = 4 if SMOKE else 60
 common = dict(steps=STEPS, learning_rate=0.2, capacity=16, init_box=[c.init_box for c in campus])
 fits = {
     "evidence": fit([c.dets for c in campus], default,

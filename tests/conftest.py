@@ -30,6 +30,37 @@ from mhekf_jax.core.detections import Detections  # noqa: E402
 IMAGE = (640, 480)
 
 
+# The longest tests (each 10-50 s under ``-n 2``; all but the docs build run in processes of
+# their own), started first: pytest-xdist hands tests out in collection order, and one of
+# these near the end (most sit in the last files collected) keeps one worker busy while the
+# other has nothing left. Only the order changes, never what runs.
+SLOW_FIRST = (
+    "tests/test_notebooks.py::test_notebook_executes_without_error[04_hindsight_and_tuning]",
+    "tests/core/test_long_run.py::",
+    "tests/test_notebooks.py::test_notebook_executes_without_error[03_parameter_sweeps]",
+    "tests/test_notebooks.py::test_notebook_executes_without_error[02_real_sequence]",
+    "tests/viz/test_demo.py::test_demo_end_to_end_writes_its_files_and_prints_accuracy",
+    "tests/test_notebooks.py::test_notebook_executes_without_error[05_open_vocabulary_detectors]",
+    "tests/test_docs.py::test_api_reference_documents_every_public_name",
+    "tests/test_notebooks.py::test_notebook_executes_without_error[07_motion_regimes]",
+    "tests/analysis/test_distributed.py::",
+    "tests/analysis/test_sweep.py::test_sharded_on_four_cpu_devices_equals_one",
+    "tests/test_notebooks.py::test_notebook_executes_without_error[01_quickstart]",
+)
+
+
+def _slow_rank(item) -> int:
+    return next(
+        (i for i, prefix in enumerate(SLOW_FIRST) if item.nodeid.startswith(prefix)),
+        len(SLOW_FIRST),
+    )
+
+
+def pytest_collection_modifyitems(items):
+    """`SLOW_FIRST` to the front, longest first; every other test keeps its place."""
+    items[:] = sorted(items, key=_slow_rank)  # a stable sort
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
     """Drop JAX's compiled programs after every test module.

@@ -167,9 +167,9 @@ def test_sharded_on_four_cpu_devices_equals_one(tmp_path):
         print(json.dumps(out))
         """
     )
-    env = dict(
-        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu"
-    )
+    # the suite's own compile settings (tests/conftest.py) stay on: they change no result
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
     proc = subprocess.run(
         [sys.executable, "-c", script],
         capture_output=True,

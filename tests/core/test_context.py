@@ -3,6 +3,7 @@ the context objects inside the filter (docs/DESIGN.md, "Other instances")."""
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 
@@ -126,6 +127,27 @@ def _spec(dets):
     )  # fmt: skip
 
 
+FD_FIELDS = ("detect_prob", "context_survival", "clutter_rel", "meas_rel_pos")
+
+
+@functools.cache
+def _evidence_and_gradient():
+    """The crossing's summed log evidence as a function of the `FD_FIELDS` (float64: the
+    callers hold the x64 fixture), their values, and its gradient with respect to all of them
+    at once: one backward pass (one compile) serves every field's finite-difference test, and
+    each partial derivative is the one a gradient in that field alone gives."""
+    dets, a, _ = _crossing()
+    base = _spec(dets).replace(clutter_rel=1e-4, meas_rel_pos=0.02)
+
+    def loss(values):
+        out = mk.track(dets, base.replace(**values), capacity=8, init_box=a[0], context=3)
+        return jnp.sum(out.log_evidence)
+
+    v0 = {f: jnp.asarray(float(getattr(base, f))) for f in FD_FIELDS}
+    grad = jax.grad(loss)(v0)
+    return loss, v0, {f: float(g) for f, g in grad.items()}
+
+
 class TestInFilter:
     def test_crossing_look_alike(self):
         # without context the target stops on B during the occlusion; with it, it stays on A
@@ -179,22 +201,12 @@ class TestInFilter:
             np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(one), rtol=1e-5)
 
     @pytest.mark.usefixtures("x64")
-    @pytest.mark.parametrize(
-        "field", ["detect_prob", "context_survival", "clutter_rel", "meas_rel_pos"]
-    )
+    @pytest.mark.parametrize("field", FD_FIELDS)
     def test_gradient_matches_finite_difference(self, field):
-        dets, a, _ = _crossing()
-        base = _spec(dets).replace(clutter_rel=1e-4, meas_rel_pos=0.02)
-
-        def loss(v):
-            p = base.replace(**{field: v})
-            out = mk.track(dets, p, capacity=8, init_box=a[0], context=3)
-            return jnp.sum(out.log_evidence)
-
-        v0 = float(getattr(base, field))
-        g = float(jax.grad(loss)(jnp.asarray(v0)))
-        h = 1e-6 * max(abs(v0), 1e-3)
-        fd = (float(loss(v0 + h)) - float(loss(v0 - h))) / (2 * h)
+        loss, v0, grad = _evidence_and_gradient()
+        g, v = grad[field], float(v0[field])
+        h = 1e-6 * max(abs(v), 1e-3)
+        fd = (float(loss({**v0, field: v + h})) - float(loss({**v0, field: v - h}))) / (2 * h)
         assert np.isfinite(g)
         np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6)
 
