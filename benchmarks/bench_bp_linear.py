@@ -7,7 +7,9 @@ this process only. Both variants run `mhekf_jax.track` (capacity 16, T = 300, de
 `Params.default`) at M in {8, 16, 32} and context K in {0, 16, 32}, and `track_objects`
 (K = 32 objects) at M = 32; the variants of a cell are compiled ahead of time and run
 interleaved, 9 rounds, median µs per frame and the per-round ratio linear / log. K = 0 has no
-belief propagation: its ratio shows the noise. ::
+belief propagation: its ratio shows the noise. Last, `mhekf_jax.sweep` of 256 settings
+(capacity 16, M = 16, T = 100, K = 16), three runs of each variant alternating, median run
+time per setting-frame (its compile excluded). ::
 
     python benchmarks/bench_bp_linear.py            # ~3 min on 2 cores
 """
@@ -108,6 +110,23 @@ def main() -> int:
         loads.append(hz.load_avg())
         print(f"{what} M={m} K={k}: log {us['log']:.1f} µs, linear {us['linear']:.1f} µs, "
               f"ratio {ratio:.2f}", flush=True)  # fmt: skip
+    # a vmapped sweep: 256 settings, capacity 16, M = 16, T = 100, K = 16, three runs each
+    dets, target = hz.make_detections(100, 16, seed=1)
+    base = mk.Params.default(dets.image_size, fps=30.0)
+    grid = {"meas_rel_pos": list(np.linspace(0.02, 0.2, 256))}
+    sweep_us = {"log": [], "linear": []}
+    for _ in range(3):
+        for label, impl in (("log", old), ("linear", NEW)):
+            use(impl)
+            jax.clear_caches()
+            res = mk.sweep(
+                dets, target, grid, capacity=16, init_box=target[0], base=base, context=16
+            )
+            sweep_us[label].append(res.timing["run_s"] / (100 * 256) * 1e6)
+    use(NEW)
+    sw = {label: float(np.median(v)) for label, v in sweep_us.items()}
+    rows.append(("sweep, 256 settings", 16, 16, sw["log"], sw["linear"], sw["linear"] / sw["log"]))
+    print(f"sweep: log {sw['log']:.2f}, linear {sw['linear']:.2f} µs per setting-frame", flush=True)
     info = hz.machine_info()
     lines = [
         "# Belief propagation in linear space against log space (issue 24)",
