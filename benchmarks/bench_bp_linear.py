@@ -9,7 +9,8 @@ this process only. Both variants run `mhekf_jax.track` (capacity 16, T = 300, de
 interleaved, 9 rounds, median µs per frame and the per-round ratio linear / log. K = 0 has no
 belief propagation: its ratio shows the noise. Last, `mhekf_jax.sweep` of 256 settings
 (capacity 16, M = 16, T = 100, K = 16), three runs of each variant alternating, median run
-time per setting-frame (its compile excluded). ::
+time per setting-frame (its compile excluded; the sweep row's µs are per setting-frame and
+its ratio is of the medians). ::
 
     python benchmarks/bench_bp_linear.py            # ~3 min on 2 cores
 """
@@ -136,7 +137,7 @@ def main() -> int:
         f"{jax.__version__}; 1-min load {min(loads):.1f}–{max(loads):.1f}; "
         f"git {hz.git_commit().get('commit', '?')[:10]}.",
         "",
-        __doc__.split("\n\n")[1].replace("\n", " "),
+        __doc__.split("\n\n")[1].replace("\n", " ").replace(" ::", ""),
         "",
         "| call | M | K | log space µs/frame | linear µs/frame | linear / log (per round) |",
         "|---|---|---|---|---|---|",
