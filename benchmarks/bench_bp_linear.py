@@ -12,7 +12,7 @@ belief propagation: its ratio shows the noise. Last, `mhekf_jax.sweep` of 256 se
 time per setting-frame (its compile excluded; the sweep row's µs are per setting-frame and
 its ratio is of the medians). ::
 
-    python benchmarks/bench_bp_linear.py            # ~3 min on 2 cores
+    python benchmarks/bench_bp_linear.py            # ~1.5 min on 2 cores
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ in {0.05, 0.2}. Choice rule (fixed before the run): the setting with the largest
 smaller rate. Leave-one-sequence-out: for each sequence, the setting chosen on the other one is
 scored on it ("held out"); "chosen on both" is the setting the rule picks on both sequences
 (what the library's default for detections with embeddings is set to,
-`mhekf_jax.analysis.objects.APPEARANCE_WEIGHT`).
+`mhekf_jax.analysis.objects.APPEARANCE`).
 
 Peers in the same run (from `benchmarks/eval_mot.py`, library defaults, no appearance: none
 of them takes embeddings through its public API): trackers SORT / ByteTrack / OC-SORT /

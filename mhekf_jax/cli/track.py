@@ -203,6 +203,8 @@ def run(args) -> int:
     if _is_multi_query(args.dets):
         if args.all:
             raise CLIError("--all takes a single-query detections file")
+        if args.video is not None:
+            raise CLIError("--video takes a single-query detections file")
         return _track_multi_query(args, changes)
     dets = read_dets(args.dets, image_size=image_size, fps=args.fps)
     init_box = args.init_box

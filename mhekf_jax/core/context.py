@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, Int
 
 from mhekf_jax.core.hypotheses import appearance_scores, update_template
@@ -81,9 +82,17 @@ def loo_sum(x, axis):
 def _scaled_rows(a, b):
     """exp(a − m) [J, M] and exp(b − m) [J] with m_j = max(b_j, max_i a_ji) (b finite): the
     association weights of each object in linear space, scaled so that its largest is 1.
-    Every quantity of `propagate` is a ratio within a row, so the scale cancels."""
+    Every quantity of `propagate` is a ratio within a row, so the scale cancels.
+
+    b_j − m_j is floored at 0.45 · log of the dtype's smallest normal number (−39.3 in
+    float32, −319 in float64), so that B_j, every denominator of the messages and its square
+    (in their gradients) stay normal numbers. The cost is a dynamic range: a weight more than
+    that far above its object's missed state counts as that far, so a message ν saturates at
+    e^{39.3} in float32. With `Params.default` the largest m_j − b_j of a frame is 15–20 on
+    the MOT15 sequences; only weights beyond the floor differ from the log-space recursion."""
     m = jax.lax.stop_gradient(jnp.maximum(b, jnp.max(a, 1, initial=-jnp.inf)))
-    return jnp.exp(a - m[:, None]), jnp.exp(b - m), m
+    floor = 0.45 * float(np.log(np.finfo(a.dtype).tiny))
+    return jnp.exp(a - m[:, None]), jnp.exp(jnp.maximum(b - m, floor)), m
 
 
 def propagate(a, b, iters: int):

@@ -105,9 +105,11 @@ def logsumexp(x, axis):
 
 
 def unit(x, axis=-1):
-    """x / ‖x‖ along ``axis``; exactly 0 where ‖x‖ = 0 (never NaN)."""
-    norm = jnp.sqrt(jnp.sum(x * x, axis=axis, keepdims=True))
-    return jnp.where(norm > 0, x / jnp.where(norm > 0, norm, 1.0), 0.0)
+    """x / ‖x‖ along ``axis``; exactly 0 where ‖x‖ = 0, and its gradient there 0 (never NaN:
+    the square root only sees positive sums)."""
+    sq = jnp.sum(x * x, axis=axis, keepdims=True)
+    ok = sq > 0
+    return jnp.where(ok, x / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
 
 
 def appearance_scores(template, emb, weight):

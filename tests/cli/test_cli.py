@@ -572,3 +572,16 @@ def test_track_video_of_another_length_or_size_is_a_clear_error(files, tmp_path,
         rc, _, err = run(args, capsys)
         assert rc == 2 and str(video) in err and what in err, err
         assert not out.exists()
+
+
+def test_track_video_with_a_multi_query_file_is_a_clear_error(files, tmp_path, capsys):
+    from mhekf_jax.analysis import multi
+
+    a, _ = mk.synthetic.make_scenario("easy", seed=5, num_frames=T, image_size=SIZE)
+    stacked = multi.stack_detections([a, a], queries=["person", "hat"])
+    multi.save_multi_detections(stacked, tmp_path / "multi.npz")
+    out = tmp_path / "t.json"
+    args = ["track", tmp_path / "multi.npz", "--video", files / "video.mp4", "-o", out]
+    rc, _, err = run(args, capsys)
+    assert rc == 2 and "--video takes a single-query detections file" in err
+    assert not list(tmp_path.glob("t*.json"))

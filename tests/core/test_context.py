@@ -105,6 +105,42 @@ class TestPropagate:
         assert float(lam[0, 1]) == 0.0
 
 
+class TestFloat32Range:
+    """The linear-space messages in float32 (`context._scaled_rows`): the same decisions as
+    the log-space reference where weights stay within the float32 range of the row scaling,
+    and finite gradients beyond it."""
+
+    def test_decisions_match_the_reference_up_to_35_nats(self):
+        from mhekf_jax import reference
+
+        rng = np.random.default_rng(3)
+        for trial in range(40):
+            J, M = int(rng.integers(2, 6)), int(rng.integers(1, 6))
+            a = rng.uniform(-10, 35, (J, M))
+            a[rng.random((J, M)) < 0.3] = -np.inf
+            b = np.log1p(-rng.uniform(0, 1 - 1e-6, J))
+            lam, nu = reference._belief_propagation(a, b, 3)
+            log_p, log_miss, log_q = reference._association_marginals(a, b, lam, nu)
+            _, got_p, got_q = context.propagate(
+                jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32), iters=3
+            )
+            want = np.concatenate([np.exp(log_p), np.exp(log_miss)[:, None]], 1)
+            got = np.exp(np.asarray(got_p, np.float64))
+            np.testing.assert_allclose(got, want, atol=1e-4, err_msg=f"trial {trial}")
+            np.testing.assert_allclose(np.exp(np.asarray(got_q)), np.exp(log_q), atol=1e-4)
+
+    def test_gradients_stay_finite_at_extreme_weights(self):
+        def f(s):
+            a = jnp.array([[137.1 * s, -50.6, 41.6], [89.2 * s, -jnp.inf, 101.0 * s]])
+            b = jnp.array([-1.8, -0.94])
+            lam, log_p, log_q = context.propagate(a, b, iters=5)
+            ev = context.bethe_log_evidence(a, b, lam, log_q, jnp.array([True, True, True]))
+            return ev + jnp.sum(jnp.exp(log_p)) + jnp.sum(lam) + jnp.sum(log_q)
+
+        value, grad = jax.value_and_grad(f)(jnp.float32(1.0))
+        assert np.isfinite(float(value)) and np.isfinite(float(grad))
+
+
 def _crossing(num_frames=30, gap=(13, 21), seed=0):
     """Target A walks right past a standing look-alike B; A is missed (occluded) in ``gap``."""
     rng = np.random.default_rng(seed)

@@ -8,6 +8,7 @@ by hand; and two objects that meet and turn back keep their ids only with appear
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -93,12 +94,12 @@ def test_zero_weight_is_the_appearance_free_filter(x64):
         np.testing.assert_array_equal(
             np.asarray(getattr(zero, name)), np.asarray(getattr(plain, name)), err_msg=name
         )
-    for name in ("box", "exist"):  # to rounding (more operations, other fusions)
+    for name in ("box", "exist"):  # float64: to rounding (more operations, other fusions)
         np.testing.assert_allclose(
             np.asarray(getattr(zero, name)),
             np.asarray(getattr(plain, name)),
-            rtol=1e-5,
-            atol=1e-4,
+            rtol=1e-12,
+            atol=1e-12,
             equal_nan=True,
             err_msg=name,
         )
@@ -108,9 +109,9 @@ def test_reference_template_rule_by_hand():
     # one object: born from colour a, updated with colour b at rate 0.5, then missed
     a, b = np.array([1.0, 0.0]), np.array([0.0, 2.0])
     box = [100.0, 100.0, 40.0, 80.0]
-    frames = [([box], [0.9]), ([box], [0.9]), ([], [])]
+    frames = [([box], [0.9]), ([box], [0.9]), ([], []), ([box], [0.9])]
     dets = mk.Detections.from_frames(frames, image_size=IMAGE, max_detections=1)
-    dets = dets.with_embeddings(np.array([[a], [b], [np.zeros(2)]]))
+    dets = dets.with_embeddings(np.array([[a], [b], [np.zeros(2)], [a]]))
     p = Params.default(IMAGE, fps=10.0).replace(appearance_weight=1.0, template_rate=0.5)
     seen = []
     orig = reference._context_update
@@ -124,9 +125,11 @@ def test_reference_template_rule_by_hand():
         reference.track(dets, p, capacity=1, context=1, target=False)
     finally:
         reference._context_update = orig
-    # frame 1's prediction carries the birth template ê_a; frame 2's the update
+    # frame 1's prediction carries the birth template ê_a; frame 2's the update; the miss of
+    # frame 2 keeps it for frame 3
     np.testing.assert_allclose(seen[1][0], a)
     np.testing.assert_allclose(seen[2][0], np.array([1.0, 1.0]) / np.sqrt(2))
+    np.testing.assert_allclose(seen[3][0], seen[2][0])
 
 
 def bounce(num_frames: int = 16, meet: int = 8):
@@ -162,3 +165,24 @@ def test_two_people_who_meet_and_turn_back_keep_their_ids_with_appearance():
     assert final_id_on_the_left(first) == left0  # the left colour keeps its id
     plain = mk.track_objects(dets, p, objects=4)
     assert final_id_on_the_left(plain) != left0  # without appearance it does not
+
+
+def test_template_rate_gradient_is_finite_and_matches_finite_differences(x64):
+    # padding slots have zero embeddings and empty objects zero templates: the template
+    # update's normalisation must not send NaN back through its untaken branch
+    import jax
+
+    dets = crossing_with_colours(2, num_frames=12)
+    box0 = np.asarray(dets.boxes[0, int(np.argmax(np.asarray(dets.valid[0])))])
+    base = Params.default(IMAGE, fps=10.0).replace(appearance_weight=2.0)
+
+    def evidence(rate):
+        out = mk.track(dets, base.replace(template_rate=rate), capacity=8, context=3, init_box=box0)
+        return jnp.sum(out.frame_log_evidence)
+
+    rate = 0.3
+    grad = float(jax.grad(evidence)(jnp.float64(rate)))
+    h = 1e-5
+    fd = (float(evidence(rate + h)) - float(evidence(rate - h))) / (2 * h)
+    assert np.isfinite(grad)
+    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-6)
