@@ -109,13 +109,22 @@ plt.show()
 # %%
 try:
     from mhekf_jax.eval.mot import evaluate_mot
+except ImportError as e:
+    evaluate_mot = None
+    print("TrackEval not installed:", str(e).splitlines()[0])
 
-    for name, table in [("online", rows), ("linked + filled", refined)]:
+
+def show_scores(tables):
+    """TrackEval's HOTA, IDF1, MOTA and IDSW of each (name, MOT table) on TUD-Campus."""
+    if evaluate_mot is None:
+        return
+    for name, table in tables:
         s = evaluate_mot(SEQ / "gt" / "gt.txt", table, seq_name="TUD-Campus",
                          num_frames=dets.num_frames)
-        print(f"{name:16s}", {k: round(s[k], 3) for k in ("HOTA", "IDF1", "MOTA", "IDSW")})
-except ImportError as e:
-    print("TrackEval not installed:", str(e).splitlines()[0])
+        print(f"{name:20s}", {k: round(s[k], 3) for k in ("HOTA", "IDF1", "MOTA", "IDSW")})
+
+
+show_scores([("online", rows), ("linked + filled", refined)])
 
 # %% [markdown]
 # ## Two people cross: identities with appearance
@@ -206,10 +215,4 @@ plt.show()
 # And the whole sequence, scored as above.
 
 # %%
-try:
-    for name, table in [("without appearance", refined), ("with appearance", refined_app)]:
-        s = evaluate_mot(SEQ / "gt" / "gt.txt", table, seq_name="TUD-Campus",
-                         num_frames=dets.num_frames)
-        print(f"{name:20s}", {k: round(s[k], 3) for k in ("HOTA", "IDF1", "MOTA", "IDSW")})
-except NameError:
-    print("TrackEval not installed")
+show_scores([("without appearance", refined), ("with appearance", refined_app)])
