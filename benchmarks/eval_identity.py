@@ -79,9 +79,16 @@ def with_video_histograms(name: str):
     return appearance.attach_color_histograms(dets, frames)
 
 
+METRICS = ("HOTA", "IDF1", "IDSW", "MOTA", "AssA", "DetA")
+
+
 def scores(name: str, rows) -> dict:
-    te = eval_mot.score(name, rows)["trackeval"]
-    return {k: te[k] for k in ("HOTA", "IDF1", "IDSW", "MOTA", "AssA", "DetA")}
+    return picked(eval_mot.score(name, rows))
+
+
+def picked(scored: dict) -> dict:
+    """The reported TrackEval metrics of `eval_mot.score`'s (or `run_sequence`'s) result."""
+    return {k: scored["trackeval"][k] for k in METRICS}
 
 
 def run_ours(name: str, dets, fps: float) -> dict:
@@ -151,14 +158,11 @@ def main(argv=None) -> int:
         eval_mot.log(f"{name}: {len(per_seq[name])} settings")
         if not args.no_peers:
             for peer in eval_mot.peers():
-                if is_ours_peer(peer):
+                if eval_mot.is_ours(peer.name):
                     continue
                 r = eval_mot.run_sequence(peer, name, repeats=1)
                 if "error" not in r:
-                    te = r["trackeval"]
-                    peer_res.setdefault(name, {})[peer.name] = {
-                        k: te[k] for k in ("HOTA", "IDF1", "IDSW", "MOTA", "AssA", "DetA")
-                    }
+                    peer_res.setdefault(name, {})[peer.name] = picked(r)
     chosen_all = choose(per_seq, seqs)
     loso = {}
     for name in seqs:
@@ -183,10 +187,6 @@ def main(argv=None) -> int:
     atomic_write_text(args.out / "eval_identity.md", markdown(rep, per_seq, seqs))
     print((args.out / "eval_identity.md").read_text())
     return 0
-
-
-def is_ours_peer(peer) -> bool:
-    return peer.make is None
 
 
 def _pct(r: dict, k: str) -> str:

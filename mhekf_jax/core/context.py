@@ -103,9 +103,8 @@ def propagate(a, b, iters: int):
     ν_ji = A_ji / (B_j + Σ_{i′≠i} A_ji′ l_i′j) and l_ij = 1 / (1 + Σ_{j′≠j} ν_j′i), l⁽⁰⁾ = 1;
     λ = log l. The same numbers as the log-space recursion (ν = exp(ν_log − ...) is invariant
     to the row scale), but an iteration has no exponential or logarithm, which made BP most of
-    a context object's cost; the leave-one-out sums are `loo_sum`. Denominators are floored at
-    the dtype's smallest normal number, so a row whose scaled weights all underflow sends
-    large finite messages, not infinities.
+    a context object's cost; the leave-one-out sums are `loo_sum`. Every denominator is at
+    least B_j, which `_scaled_rows` keeps a normal number, so messages stay finite.
 
     Args:
         a: [J, M] log association weights of object j and detection i (ratios to clutter).
@@ -122,11 +121,10 @@ def propagate(a, b, iters: int):
         log_p = jnp.zeros((num_j, 1), a.dtype)
         return jnp.zeros_like(a), log_p, jnp.zeros((0,), a.dtype)
     big_a, big_b, m = _scaled_rows(a, b)
-    tiny = jnp.finfo(a.dtype).tiny
     b_col = big_b[:, None]
 
     def messages(lin):  # lin: l [J, M], the linear measurement → object messages
-        nu = big_a / jnp.maximum(b_col + loo_sum(big_a * lin, 1), tiny)  # object → measurement
+        nu = big_a / (b_col + loo_sum(big_a * lin, 1))  # object → measurement
         rest = loo_sum(nu, 0)
         return nu, rest
 
@@ -138,7 +136,7 @@ def propagate(a, b, iters: int):
     )  # rest = Σ_{j′≠j} ν_j′i of the last iteration (0 before the first: l = 1)
     lam = -jnp.log1p(rest)
     lin = 1.0 / (1.0 + rest)
-    log_total = jnp.log(jnp.maximum(big_b + jnp.sum(big_a * lin, 1), tiny))[:, None]
+    log_total = jnp.log(big_b + jnp.sum(big_a * lin, 1))[:, None]
     m = m[:, None]  # log A_ji = a_ji − m_j and log B_j = b_j − m_j, exactly
     log_p = jnp.concatenate([a - m + lam - log_total, b[:, None] - m - log_total], 1)
     log_q = -jnp.log1p(jnp.sum(nu, 0))
@@ -169,11 +167,10 @@ def bethe_log_evidence(a, b, lam, log_q, used):
     if a.shape[1] == 0:
         return jnp.sum(b)  # every object misses
     big_a, big_b, m = _scaled_rows(a, b)  # in linear space, as `propagate`
-    tiny = jnp.finfo(a.dtype).tiny
     x = big_a * jnp.exp(lam)
-    z = jnp.maximum(big_b + jnp.sum(x, 1), tiny)  # z_j / e^{m_j}
+    z = big_b + jnp.sum(x, 1)  # z_j / e^{m_j}
     log_zj = m + jnp.log(z)  # [J]
-    rest = jnp.maximum(big_b[:, None] + loo_sum(x, 1), tiny)  # e^{D_ji − m_j}
+    rest = big_b[:, None] + loo_sum(x, 1)  # e^{D_ji − m_j}
     per_edge = jnp.where(used[None, :], jnp.log(rest / z[:, None]), 0.0)  # log(1 − p_ji)
     return jnp.sum(log_zj) + jnp.sum(jnp.where(used, -log_q, 0.0)) + jnp.sum(per_edge)
 
@@ -250,14 +247,12 @@ def update(
     log_r = jnp.where(keep, jnp.log(jnp.where(keep, r, 1.0)), NEG_INF)
     age = jnp.where(keep, ctx_bar.age + 1, -1)
     det = jnp.where(keep & takes, choice, -1)
-    template = ctx_bar.template
+    template = ctx_bar.template  # present only with embeddings (`empty`), so emb is given
     has_app = template is not None
-    if has_app:
-        e = emb if emb is not None and num_m > 0 else jnp.zeros((num_m, template.shape[1]), dtype)
-        if num_m > 0:
-            e_sel = e[jnp.clip(choice, 0, num_m - 1)]
-            rate = params.template_rate.astype(dtype)
-            template = jnp.where(takes[:, None], update_template(template, e_sel, rate), template)
+    if has_app and num_m > 0:
+        rate = params.template_rate.astype(dtype)
+        upd = update_template(template, emb[jnp.clip(choice, 0, num_m - 1)], rate)
+        template = jnp.where(takes[:, None], upd, template)
 
     # 7. births: the n-th best unexplained detection fills the n-th free slot
     if num_m > 0:
@@ -281,7 +276,7 @@ def update(
         age = jnp.where(born, 0, age)
         det = jnp.where(born, src, det)
         if has_app:
-            template = jnp.where(born[:, None], e[src], template)
+            template = jnp.where(born[:, None], emb[src], template)
         keep = keep | born
     mean = jnp.where(keep[:, None], mean, empty_mean)
     cov = jnp.where(_expand(keep, cov), cov, empty_cov)
