@@ -23,6 +23,7 @@ writes elsewhere.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
@@ -101,6 +102,18 @@ def candidates() -> dict:
     }
 
 
+def adaptive_candidates() -> dict:
+    """name -> (params_fn, static keywords, evidence rule of `robust.run_adaptive`): the
+    sequence-level choice of `mhekf_jax.track_adaptive` over its default grid (process noise
+    x `ACCEL`, measurement noise x `MEAS`, 9 settings), per case, by the frame evidence of
+    every object ("E", the library's default) or by the target's evidence alone ("Z", the
+    rule the issue measured). Added after the table above had been seen (third round), fixed
+    before this run; its hindsight line (best setting per case by IoU) is a ceiling.
+    """
+    base = (lambda size, fps: mk.Params.default(size, fps=fps), {"capacity": 16, "context": 16})
+    return {"adapt E": (*base, "E"), "adapt Z": (*base, "Z")}
+
+
 def log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
@@ -151,9 +164,28 @@ def main(argv=None) -> int:
             f"{robust.mean_over({s: r['mean_iou'] for s, r in res.items()}, seqs):.3f} "
             f"({timing[name]['seconds']:.1f} s, {timing[name]['calls']} calls)"
         )
+    adaptive = adaptive_candidates()
+    if args.only:
+        adaptive = {k: v for k, v in adaptive.items() if k in keep}
+    hindsight = {}
+    by_static: dict = {}
+    for name, (params_fn, kwargs, rule) in adaptive.items():
+        by_static.setdefault((params_fn, robust._static_key(kwargs)), []).append((name, rule))
+    grid = list(itertools.product(mk.analysis.adapt.ACCEL, mk.analysis.adapt.MEAS))
+    for (params_fn, static), members in by_static.items():
+        res = robust.run_adaptive(seq_cases, params_fn, dict(static), grid, per_case=True)
+        t = res["E"].pop("_timing")
+        for name, rule in members:
+            timing[name] = {**t, "note": f"all {len(grid)} settings, shared by the rules"}
+            results[name] = {k: v for k, v in res[rule].items() if not k.startswith("_")}
+            cands[name] = (params_fn, dict(static), res[rule]["_chosen"])
+            overall = robust.mean_over({s: r["mean_iou"] for s, r in results[name].items()}, seqs)
+            log(f"{name}: overall mean IoU {overall:.3f}")
+        hindsight["adapt hindsight"] = res["hindsight"]
     peers, skipped = ({}, {}) if args.no_peers else robust.run_peers(seq_cases, log=log)
     for name, res in peers.items():
         timing[name] = res.pop("_timing")
+    peers = {**hindsight, **peers}  # a ceiling, reported beside the peers, not a candidate
 
     matrices = {
         m: {c: {s: r[s][m] for s in seqs} for c, r in {**results, **peers}.items()} for m in METRICS
@@ -180,8 +212,12 @@ def main(argv=None) -> int:
             for s, cs in seq_cases.items()
         },
         "candidates": {
-            name: {"track_kwargs": kw, "per_sequence": results[name]}
-            for name, (_, kw) in cands.items()
+            name: {
+                "track_kwargs": c[1],
+                "per_sequence": results[name],
+                **({"adaptive_chosen": c[2]} if len(c) > 2 else {}),
+            }
+            for name, c in cands.items()
         },
         "peers": {name: {"per_sequence": res} for name, res in peers.items()},
         "peers_skipped": skipped,
@@ -274,6 +310,24 @@ def markdown(rep: dict, seqs: list[str]) -> str:
         "noisy boxes can beat it.",
         "",
     ]
+    chosen = {c: v["adaptive_chosen"] for c, v in rep["candidates"].items()
+              if "adaptive_chosen" in v}  # fmt: skip
+    if chosen:
+        lines += [
+            "Adaptive candidates (`mhekf_jax.track_adaptive`'s sequence-level choice, per case, "
+            "over its default 9 scalings of the default's noise, process x meas): **adapt E** "
+            "keeps the setting with the largest Σ E_t (every object's evidence, the library's "
+            "default), **adapt Z** the largest Σ log Z_t (the target's alone). They were added "
+            "in a third round, after the fixed candidates' table had been seen. "
+            "**adapt hindsight** is the best of the 9 per case by IoU: a ceiling, not a "
+            "tracker. How often each setting was kept: "
+            + "; ".join(
+                f"{c}: " + ", ".join(f"{k} {n}" for k, n in v.items() if n)
+                for c, v in chosen.items()
+            )
+            + ".",
+            "",
+        ]
     if rep["peers_skipped"]:
         lines.append(
             "Peers skipped: "

@@ -288,19 +288,27 @@ def _stack_params(ps: list):
 
 @functools.cache
 def _runner(static: tuple):
-    """The jitted batch function for these static keywords (jit caches each shape)."""
+    """The jitted batch function for these static keywords (jit caches each shape).
+
+    Per case: mean IoU, success AUC, and over the counted frames Σ E_t (the frame evidence of
+    every object, `Track.frame_log_evidence`) and Σ log Z_t (the target's, `log_evidence`).
+    """
     import jax
+    import jax.numpy as jnp
 
     from mhekf_jax.core.filter import track
     from mhekf_jax.eval import metrics
 
     kwargs = dict(static)
+    outputs = ("map_box", "tracking", "frame_log_evidence", "log_evidence")
 
     def one(p, boxes, scores, valid, gt, counted, init):
         d = Detections(boxes, scores, valid, (1, 1))  # image size unused: params are given
-        out = track(d, p, init_box=init, outputs=("map_box", "tracking"), **kwargs)
+        out = track(d, p, init_box=init, outputs=outputs, **kwargs)
         m = metrics.compute(out.map_box, gt, valid=counted, tracking=out.tracking)
-        return m.mean_iou, m.auc
+        ev = jnp.sum(jnp.where(counted, out.frame_log_evidence, 0.0))
+        z = jnp.sum(jnp.where(counted, out.log_evidence, 0.0))
+        return m.mean_iou, m.auc, ev, z
 
     return jax.jit(jax.vmap(one))
 
@@ -310,6 +318,88 @@ def _static_key(track_kwargs: Mapping) -> tuple:
     if bad:
         raise ValueError(f"track_kwargs may not set {sorted(bad)} (the harness sets them)")
     return tuple(sorted(track_kwargs.items()))
+
+
+def _run_flat(flat: list, static: tuple) -> tuple[np.ndarray, list, int]:
+    """Run (case, params) items in (T, M) buckets: [len(flat), 4] (mean IoU, AUC, Σ E_t,
+    Σ log Z_t) in the order given, the buckets used and the number of compiled calls."""
+    import jax
+
+    fn = _runner(static)
+    by_t: dict[int, list] = {}
+    for j, item in enumerate(flat):
+        by_t.setdefault(bucket_t(item[0].dets.num_frames), []).append((j, *item))
+    buckets = {  # one M per frame bucket: the largest of its cases
+        (t, bucket_m(max(it[1].dets.max_detections for it in items))): items
+        for t, items in by_t.items()
+    }
+    res = np.full((len(flat), 4), np.nan)
+    calls = 0
+    for (t_len, m), items in sorted(buckets.items()):
+        for i0 in range(0, len(items), CHUNK):
+            chunk = items[i0 : i0 + CHUNK]
+            n = len(chunk)
+            size = S_MULTIPLE * math.ceil(n / S_MULTIPLE)
+            boxes = np.zeros((size, t_len, m, 4))
+            boxes[..., 2:] = 1.0
+            scores = np.zeros((size, t_len, m))
+            valid = np.zeros((size, t_len, m), bool)
+            gt = np.full((size, t_len, 4), np.nan)
+            counted = np.zeros((size, t_len), bool)
+            init = np.tile([0.0, 0.0, 1.0, 1.0], (size, 1))
+            plist = []
+            for j, (_, c, p) in enumerate(chunk):
+                t, k = c.dets.num_frames, c.dets.max_detections
+                boxes[j, :t, :k] = c.dets.boxes
+                scores[j, :t, :k] = c.dets.scores
+                valid[j, :t, :k] = c.dets.valid
+                gt[j, :t] = c.gt
+                counted[j, :t] = True
+                init[j] = c.init_box
+                plist.append(p)
+            plist += [plist[0]] * (size - n)
+            out = fn(_stack_params(plist), boxes, scores, valid, gt, counted, init)
+            vals = np.stack([np.asarray(x, np.float64) for x in jax.block_until_ready(out)], 1)
+            calls += 1
+            for j, (idx, _, _) in enumerate(chunk):
+                res[idx] = vals[j]
+    return res, sorted(buckets), calls
+
+
+def _flat_cases(cases_by_seq: Mapping[str, list[Case]], params_fn: Callable) -> list:
+    """[(sequence, index, case, params)] with `params_fn` called once per sequence (again
+    only for a case of another image size or frame rate)."""
+    flat = []
+    for seq, cases in cases_by_seq.items():
+        if not cases:
+            continue
+        d0 = cases[0].dets
+        params = params_fn(tuple(d0.image_size), float(d0.fps))
+        for k, c in enumerate(cases):
+            if tuple(c.dets.image_size) != tuple(d0.image_size) or c.dets.fps != d0.fps:
+                params_k = params_fn(tuple(c.dets.image_size), float(c.dets.fps))
+            else:
+                params_k = params
+            flat.append((seq, k, c, params_k))
+    return flat
+
+
+def _per_sequence(cases_by_seq, flat, iou, auc, per_case: bool) -> dict:
+    by_seq = {seq: (np.full(len(cs), np.nan), np.full(len(cs), np.nan))
+              for seq, cs in cases_by_seq.items()}  # fmt: skip
+    for (seq, k, _, _), a, b in zip(flat, iou, auc, strict=True):
+        by_seq[seq][0][k], by_seq[seq][1][k] = a, b
+    res = {}
+    for seq, (i, a) in by_seq.items():
+        res[seq] = {
+            "mean_iou": float(np.mean(i)) if len(i) else math.nan,
+            "auc": float(np.mean(a)) if len(a) else math.nan,
+            "n": len(i),
+        }
+        if per_case:
+            res[seq]["per_case_iou"] = i.tolist()
+            res[seq]["per_case_auc"] = a.tolist()
+    return res
 
 
 def run_candidate(
@@ -331,77 +421,62 @@ def run_candidate(
     The result also holds ``"_timing"``: {"seconds", "calls", "buckets"} (first calls of a
     shape include its compile).
     """
-    import jax
+    static = _static_key(track_kwargs or {})
+    t0 = time.perf_counter()
+    flat = _flat_cases(cases_by_seq, params_fn)
+    vals, buckets, calls = _run_flat([(c, p) for _, _, c, p in flat], static)
+    res = _per_sequence(cases_by_seq, flat, vals[:, 0], vals[:, 1], per_case)
+    res["_timing"] = {"seconds": time.perf_counter() - t0, "calls": calls, "buckets": buckets}
+    return res
+
+
+#: the rules of `run_adaptive`: which summed evidence picks a case's setting
+ADAPT_RULES = {"E": 2, "Z": 3}
+
+
+def run_adaptive(
+    cases_by_seq: Mapping[str, list[Case]],
+    params_fn: Callable,
+    track_kwargs: Mapping | None,
+    grid: list[tuple[float, float]],
+    *,
+    per_case: bool = False,
+) -> dict[str, dict[str, dict]]:
+    """The sequence-level choice of `mhekf_jax.track_adaptive`, scored on every case.
+
+    Each case runs once per (accel, meas) scaling of ``grid`` (`mhekf_jax.scale_noise` of
+    its `Params`); rule "E" keeps, per case, the setting with the largest Σ_t E_t (the frame
+    evidence of every object, what `track_adaptive` uses), rule "Z" the largest Σ_t log Z_t
+    (the target's evidence alone). "hindsight" is the best setting per case by mean IoU: a
+    ceiling, not a tracker. Returns {rule: {sequence: {"mean_iou", "auc", "n", ...}}}; the
+    "E" result also holds ``"_timing"`` and ``"_chosen"`` (how often each setting was kept).
+    """
+    from mhekf_jax.analysis.adapt import scale_noise
 
     static = _static_key(track_kwargs or {})
-    fn = _runner(static)
     t0 = time.perf_counter()
-    flat = []  # (seq, index, case, params)
-    for seq, cases in cases_by_seq.items():
-        if not cases:
-            continue
-        d0 = cases[0].dets
-        params = params_fn(tuple(d0.image_size), float(d0.fps))
-        for k, c in enumerate(cases):
-            if tuple(c.dets.image_size) != tuple(d0.image_size) or c.dets.fps != d0.fps:
-                params_k = params_fn(tuple(c.dets.image_size), float(c.dets.fps))
-            else:
-                params_k = params
-            flat.append((seq, k, c, params_k))
-    by_t: dict[int, list] = {}
-    for item in flat:
-        by_t.setdefault(bucket_t(item[2].dets.num_frames), []).append(item)
-    buckets = {  # one M per frame bucket: the largest of its cases
-        (t, bucket_m(max(it[2].dets.max_detections for it in items))): items
-        for t, items in by_t.items()
-    }
-    iou = {seq: np.full(len(cs), np.nan) for seq, cs in cases_by_seq.items()}
-    auc = {seq: np.full(len(cs), np.nan) for seq, cs in cases_by_seq.items()}
-    calls = 0
-    for (t_len, m), items in sorted(buckets.items()):
-        for i0 in range(0, len(items), CHUNK):
-            chunk = items[i0 : i0 + CHUNK]
-            n = len(chunk)
-            size = S_MULTIPLE * math.ceil(n / S_MULTIPLE)
-            boxes = np.zeros((size, t_len, m, 4))
-            boxes[..., 2:] = 1.0
-            scores = np.zeros((size, t_len, m))
-            valid = np.zeros((size, t_len, m), bool)
-            gt = np.full((size, t_len, 4), np.nan)
-            counted = np.zeros((size, t_len), bool)
-            init = np.tile([0.0, 0.0, 1.0, 1.0], (size, 1))
-            plist = []
-            for j, (_, _, c, p) in enumerate(chunk):
-                t, k = c.dets.num_frames, c.dets.max_detections
-                boxes[j, :t, :k] = c.dets.boxes
-                scores[j, :t, :k] = c.dets.scores
-                valid[j, :t, :k] = c.dets.valid
-                gt[j, :t] = c.gt
-                counted[j, :t] = True
-                init[j] = c.init_box
-                plist.append(p)
-            plist += [plist[0]] * (size - n)
-            out = fn(_stack_params(plist), boxes, scores, valid, gt, counted, init)
-            a, b = (np.asarray(x, np.float64) for x in jax.block_until_ready(out))
-            calls += 1
-            for j, (seq, k, _, _) in enumerate(chunk):
-                iou[seq][k], auc[seq][k] = a[j], b[j]
-    res = {}
-    for seq in cases_by_seq:
-        res[seq] = {
-            "mean_iou": float(np.mean(iou[seq])) if len(iou[seq]) else math.nan,
-            "auc": float(np.mean(auc[seq])) if len(auc[seq]) else math.nan,
-            "n": len(iou[seq]),
+    flat = _flat_cases(cases_by_seq, params_fn)
+    items = [(c, scale_noise(p, a, m)) for _, _, c, p in flat for a, m in grid]
+    vals, buckets, calls = _run_flat(items, static)
+    vals = vals.reshape(len(flat), len(grid), 4)
+    out = {}
+    for rule, col in ADAPT_RULES.items():
+        ev = np.where(np.isfinite(vals[..., col]), vals[..., col], -np.inf)
+        pick = np.argmax(ev, axis=1)
+        rows = np.arange(len(flat))
+        out[rule] = _per_sequence(
+            cases_by_seq, flat, vals[rows, pick, 0], vals[rows, pick, 1], per_case
+        )
+        out[rule]["_chosen"] = {
+            f"{a:g}x{m:g}": int(np.sum(pick == g)) for g, (a, m) in enumerate(grid)
         }
-        if per_case:
-            res[seq]["per_case_iou"] = iou[seq].tolist()
-            res[seq]["per_case_auc"] = auc[seq].tolist()
-    res["_timing"] = {
-        "seconds": time.perf_counter() - t0,
-        "calls": calls,
-        "buckets": sorted(buckets),
-    }
-    return res
+    best = np.argmax(vals[..., 0], axis=1)
+    rows = np.arange(len(flat))
+    out["hindsight"] = _per_sequence(
+        cases_by_seq, flat, vals[rows, best, 0], vals[rows, best, 1], per_case
+    )
+    out["E"]["_timing"] = {"seconds": time.perf_counter() - t0, "calls": calls, "buckets": buckets}
+    return out
 
 
 # -- peers ------------------------------------------------------------------------------------

@@ -5,15 +5,25 @@ evidence knows what it needs (issue 22). `track_adaptive` runs the filter once p
 a small grid of scalings of the process noise (``accel``: every ``accel_*`` standard
 deviation times a) and of the measurement noise (``meas``: every ``meas_*`` one times m), all
 settings in one `jax.vmap` of `mhekf_jax.track` (one compilation, one scan), and keeps the
-track of the setting with the largest sequence evidence Σ_t E_t, `Track.frame_log_evidence`:
-the evidence of the target, the context objects and clutter together (docs/DESIGN.md, "The
-frame's evidence"), so a setting agile enough to hop onto another person is charged for that
-person's worse fit. ``mode="weighted"`` instead reports the evidence-weighted average of the
+track of the setting with the largest summed evidence. Two rules (`EVIDENCES`):
+
+* ``evidence="target"`` (the default, `DEFAULT_EVIDENCE`): Σ_t log Z_t, `Track.log_evidence`,
+  the target's own normaliser: the setting that best predicts the detections the target's
+  hypotheses take (with context objects, after their belief-propagation messages have
+  discounted the detections the other objects explain).
+* ``evidence="frame"``: Σ_t E_t, `Track.frame_log_evidence`, the evidence of the target, the
+  context objects and clutter together (docs/DESIGN.md, "The frame's evidence"), so a setting
+  agile enough to hop onto another person is charged for that person's worse fit; but the
+  scaling applies to every object, so the crowd's fit, not the target's, dominates the sum.
+
+`benchmarks/eval_robust.py` scores both ("adapt Z", "adapt E") beside the fixed
+configurations under leave-one-sequence-out cross-validation; it chose "target" for every one
+of its 22 sequences. ``mode="weighted"`` instead reports the evidence-weighted average of the
 settings' MAP boxes (the posterior over settings under a uniform prior, which is usually all
 but one-hot: evidences differ by tens of nats).
 
-It needs no labels: it is a filter option, not a fit to ground truth. `mhekf track --adapt`
-is the same call.
+It needs no labels: it is a filter option, not a fit to ground truth. `mhekf track` makes
+this call by default for one target (``--no-adapt`` runs the filter once).
 
 Example:
     >>> import mhekf_jax as mk
@@ -41,7 +51,15 @@ from mhekf_jax.core.filter import DEFAULT_CONTEXT, track
 from mhekf_jax.core.params import Params, resolve_regimes
 from mhekf_jax.core.types import Track
 
-__all__ = ["ACCEL", "MEAS", "Adaptive", "scale_noise", "track_adaptive"]
+__all__ = [
+    "ACCEL",
+    "DEFAULT_EVIDENCE",
+    "EVIDENCES",
+    "MEAS",
+    "Adaptive",
+    "scale_noise",
+    "track_adaptive",
+]
 
 ACCEL_FIELDS = ("accel_std_pos", "accel_std_size", "accel_rel_pos", "accel_rel_size")
 """The `Params` fields the ``accel`` multiplier scales (the process-noise stds)."""
@@ -56,6 +74,13 @@ MEAS = (0.5, 1.0, 2.0)
 MODES = ("best", "weighted")
 """The choices of ``track_adaptive(mode=...)``."""
 
+EVIDENCES = {"target": "log_evidence", "frame": "frame_log_evidence"}
+"""The choices of ``track_adaptive(evidence=...)`` and the `Track` field each one sums."""
+
+DEFAULT_EVIDENCE = "target"
+"""``track_adaptive``'s default rule: the one leave-one-sequence-out cross-validation chose
+(`benchmarks/results/eval_robust.md`, "adapt Z" against "adapt E")."""
+
 
 class Adaptive(NamedTuple):
     """What `track_adaptive` returns.
@@ -66,9 +91,11 @@ class Adaptive(NamedTuple):
         setting: the chosen setting, ``{"accel": a, "meas": m}``.
         index: its index in ``settings``.
         settings: every setting of the grid, in order.
-        log_evidence: [S] Σ_t E_t of each setting.
+        log_evidence: [S] each setting's summed evidence (Σ_t E_t, or Σ_t log Z_t with
+            ``evidence="target"``).
         weights: [S] the posterior over settings, softmax of ``log_evidence``.
         params: the chosen `Params`.
+        evidence: the rule that chose, a key of `EVIDENCES`.
     """
 
     track: Track
@@ -78,6 +105,7 @@ class Adaptive(NamedTuple):
     log_evidence: np.ndarray
     weights: np.ndarray
     params: Params
+    evidence: str = DEFAULT_EVIDENCE
 
 
 def scale_noise(params: Params, accel, meas) -> Params:
@@ -113,6 +141,7 @@ def track_adaptive(
     accel: Sequence[float] = ACCEL,
     meas: Sequence[float] = MEAS,
     mode: str = "best",
+    evidence: str = DEFAULT_EVIDENCE,
     **track_kwargs,
 ) -> Adaptive:
     """Track with the noise scaling the sequence's own evidence prefers (see the module).
@@ -125,6 +154,9 @@ def track_adaptive(
         meas: multipliers of the measurement-noise stds (``meas_std_*``, ``meas_rel_*``); the
             grid is their full product, ``len(accel) * len(meas)`` settings in one vmap.
         mode: "best" (the track of the setting with the largest evidence) or "weighted".
+        evidence: what is summed over frames to compare settings, a key of `EVIDENCES`:
+            "target" (log Z_t, the target alone; `DEFAULT_EVIDENCE`) or "frame" (E_t, every
+            object).
         **track_kwargs: passed to `mhekf_jax.track` (``capacity``, ``init_box``,
             ``context``, ``regimes``, ``outputs``, ...).
 
@@ -138,6 +170,9 @@ def track_adaptive(
         raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if evidence not in EVIDENCES:
+        raise ValueError(f"evidence must be one of {tuple(EVIDENCES)}, got {evidence!r}")
+    field = EVIDENCES[evidence]
     if params is None:
         params = Params.default(dets.image_size, fps=dets.fps)
     if params.batch_shape != ():
@@ -147,7 +182,7 @@ def track_adaptive(
     outputs = track_kwargs.pop("outputs", None)
     if outputs is not None:
         outputs = tuple([outputs] if isinstance(outputs, str) else outputs)
-        outputs = tuple(dict.fromkeys((*outputs, "frame_log_evidence", "map_box", "tracking")))
+        outputs = tuple(dict.fromkeys((*outputs, field, "map_box", "tracking")))
     a = np.array([s["accel"] for s in settings])
     m = np.array([s["meas"] for s in settings])
     batch = scale_noise(params.stack(n), a, m)
@@ -169,7 +204,7 @@ def track_adaptive(
         return track(dets, p, outputs=outputs, regimes=regimes, **track_kwargs)
 
     outs = jax.vmap(one)(batch)
-    ev = np.asarray(jnp.sum(outs.frame_log_evidence, axis=1), np.float64)
+    ev = np.asarray(jnp.sum(getattr(outs, field), axis=1), np.float64)
     ev_ok = np.where(np.isfinite(ev), ev, -np.inf)
     i = int(np.argmax(ev_ok))
     if np.isfinite(ev_ok[i]):
@@ -185,4 +220,4 @@ def track_adaptive(
         mixed = np.where(all_track[:, None], avg, np.asarray(best.map_box, np.float64))
         best = best._replace(map_box=jnp.asarray(mixed, best.map_box.dtype))
     chosen = jax.tree.map(lambda x: x[i], batch)
-    return Adaptive(best, dict(settings[i]), i, settings, ev, w, chosen)
+    return Adaptive(best, dict(settings[i]), i, settings, ev, w, chosen, evidence)

@@ -31,6 +31,7 @@ import os
 import re
 from pathlib import Path
 
+from mhekf_jax.analysis.adapt import DEFAULT_EVIDENCE, EVIDENCES, track_adaptive
 from mhekf_jax.cli.common import (
     CLIError,
     Formatter,
@@ -143,9 +144,19 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
     )
     p.add_argument(
         "--adapt",
-        action="store_true",
-        help="choose the noise scaling by the sequence's own evidence (a grid of 9 settings "
-        "in one vmapped run; the chosen one is printed and kept in the metadata)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="choose the noise scaling by the sequence's own evidence: a grid of 9 settings "
+        "in one vmapped run, the chosen one printed and kept in the metadata (default: on for "
+        "one target, off with --all or a multi-query file; --no-adapt runs the filter once "
+        "at the default noise)",
+    )
+    p.add_argument(
+        "--adapt-evidence",
+        choices=tuple(EVIDENCES),
+        default=None,
+        help="what --adapt compares: the target's own evidence or that of every object in "
+        f"the frame (default: {DEFAULT_EVIDENCE}, the choice of benchmarks/eval_robust.py)",
     )
     multi = p.add_argument_group("every instance (--all)")
     multi.add_argument(
@@ -190,8 +201,14 @@ def run(args) -> int:
     import mhekf_jax as mk
     from mhekf_jax.io.tracks import save_track
 
-    if (args.all or _is_multi_query(args.dets)) and (args.adapt or args.regimes is not None):
-        raise CLIError("--regimes and --adapt are for a single-query run without --all")
+    single = not (args.all or _is_multi_query(args.dets))
+    if not single and (args.adapt or args.adapt_evidence or args.regimes is not None):
+        raise CLIError(
+            "--regimes, --adapt and --adapt-evidence are for a single-query run without --all"
+        )
+    if args.adapt is False and args.adapt_evidence is not None:
+        raise CLIError("--adapt-evidence needs --adapt (it is on by default)")
+    args.adapt = single if args.adapt is None else args.adapt
     multi_only = (args.objects, args.confirm, args.max_gap, args.online or None)
     if not args.all and any(v is not None for v in multi_only):
         raise CLIError("--objects, --confirm, --online and --max-gap need --all")
@@ -247,13 +264,14 @@ def run(args) -> int:
     adaptive = None
     with _refused_if_too_big("--capacity (or --context)"):
         if args.adapt:
-            from mhekf_jax.analysis.adapt import track_adaptive
-
-            adaptive = track_adaptive(dets, params, **kw)
+            adaptive = track_adaptive(
+                dets, params, evidence=args.adapt_evidence or DEFAULT_EVIDENCE, **kw
+            )
             out, params = adaptive.track, adaptive.params
             prog.note(
                 f"--adapt: chose process noise x{adaptive.setting['accel']:g}, measurement "
-                f"noise x{adaptive.setting['meas']:g} (posterior "
+                f"noise x{adaptive.setting['meas']:g} by the {adaptive.evidence} evidence "
+                f"(posterior "
                 f"{float(adaptive.weights[adaptive.index]):.2f} over "
                 f"{len(adaptive.settings)} settings)"
             )
@@ -276,6 +294,7 @@ def run(args) -> int:
     if adaptive is not None:
         meta["adapt"] = {
             "chosen": adaptive.setting,
+            "evidence": adaptive.evidence,
             "settings": adaptive.settings,
             "log_evidence": [float(v) for v in adaptive.log_evidence],
         }

@@ -105,7 +105,11 @@ def test_track_writes_json_with_the_settings_used(files, tmp_path):
     assert res.returncode == 0, res.stderr
     rec = load_track(tmp_path / "track.json")
     assert rec.num_frames == T and rec.tracking.all()
-    assert rec.metadata["capacity"] == 8 and rec.metadata["params"]["meas_std_pos"] == 3.0
+    assert rec.metadata["capacity"] == 8
+    # by default one target adapts: the params written are --set's, scaled by the chosen setting
+    chosen = rec.metadata["adapt"]["chosen"]
+    assert rec.metadata["adapt"]["evidence"] == "target"
+    np.testing.assert_allclose(rec.metadata["params"]["meas_std_pos"], 3.0 * chosen["meas"])
     assert "tracking in 16" in res.stdout and "mhekf track:" in res.stderr
     # it starts from the ground truth's frame-0 box (the file's x, y, w, h as the centre form)
     _, gt = mk.synthetic.make_scenario(

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 import mhekf_jax as mk
+from mhekf_jax.analysis.adapt import scale_noise
 from mhekf_jax.cli.main import main
 from mhekf_jax.io import save_detections
+from mhekf_jax.io.tracks import load_track
 
 
 @pytest.fixture(scope="module")
@@ -66,3 +68,49 @@ def test_adapt_reports_the_chosen_setting(dets_file, capsys, cli_env):
     adapt = json.loads(out.read_text())["metadata"]["adapt"]
     ev = np.asarray(adapt["log_evidence"])
     assert len(adapt["settings"]) == 9 and adapt["chosen"] == adapt["settings"][int(ev.argmax())]
+
+
+def test_adapt_evidence_target_sums_the_targets_evidence(dets_file, capsys, cli_env):
+    out = dets_file / "z.json"
+    args = ("-o", out, "--capacity", 8, "--context", 2, "--adapt-evidence", "target")
+    rc, io = run(capsys, dets_file / "dets.npz", *args)
+    assert rc == 0
+    adapt = json.loads(out.read_text())["metadata"]["adapt"]
+    assert adapt["evidence"] == "target"
+    dets = mk.load_detections(dets_file / "dets.npz")
+    p = mk.Params.default(dets.image_size, fps=dets.fps)
+    want = []
+    for s in adapt["settings"]:  # each setting by a plain call: Σ_t log Z_t
+        tr = mk.track(dets, scale_noise(p, s["accel"], s["meas"]), capacity=8, context=2)
+        want.append(float(np.sum(np.asarray(tr.log_evidence, np.float64))))
+    np.testing.assert_allclose(adapt["log_evidence"], want, rtol=1e-4, atol=1e-2)
+
+
+def test_one_target_adapts_by_default_and_no_adapt_runs_the_filter_once(dets_file, capsys, cli_env):
+    dets = mk.load_detections(dets_file / "dets.npz")
+    on, off = dets_file / "on.json", dets_file / "off.json"
+    assert run(capsys, dets_file / "dets.npz", "-o", on, "--capacity", 8, "--context", 2)[0] == 0
+    args = ("-o", off, "--capacity", 8, "--context", 2, "--no-adapt")
+    assert run(capsys, dets_file / "dets.npz", *args)[0] == 0
+    meta_on = json.loads(on.read_text())["metadata"]
+    meta_off = json.loads(off.read_text())["metadata"]
+    assert meta_on["adapt"]["evidence"] == "target" and "adapt" not in meta_off
+    plain = mk.track(dets, capacity=8, context=2)  # the default Params, once
+    plain_box = np.where(np.asarray(plain.tracking)[:, None], np.asarray(plain.map_box), np.nan)
+    boxes = np.asarray(load_track(off).map_box)
+    np.testing.assert_allclose(boxes, plain_box, rtol=1e-5, atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (("--no-adapt", "--adapt-evidence", "frame"), "--adapt-evidence needs --adapt"),
+        (("--all", "--adapt"), "for a single-query run without --all"),
+        (("--all", "--adapt-evidence", "target"), "for a single-query run without --all"),
+    ],
+)
+def test_adapt_flags_are_checked(dets_file, capsys, cli_env, flags, message):
+    out = dets_file / "bad.json"
+    rc, io = run(capsys, dets_file / "dets.npz", "-o", out, *flags)
+    assert rc == 2 and message in io.err
+    assert not out.exists()

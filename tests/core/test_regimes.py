@@ -182,18 +182,21 @@ def test_regimes_are_checked(bad):
         mk.track(dets, capacity=2, regimes=bad)
 
 
-def test_adaptive_keeps_the_setting_of_largest_evidence():
+@pytest.mark.parametrize(
+    ("evidence", "field"), [("frame", "frame_log_evidence"), ("target", "log_evidence")]
+)
+def test_adaptive_keeps_the_setting_of_largest_evidence(evidence, field):
     dets, gt = mk.synthetic.make_scenario("clutter", seed=2, num_frames=40)
     p = mk.Params.default(dets.image_size, fps=dets.fps)
     kw = dict(capacity=8, init_box=gt[0], context=4, regimes=(1.0,))
-    res = track_adaptive(dets, p, accel=(0.25, 4.0), meas=(0.5, 2.0), **kw)
+    res = track_adaptive(dets, p, accel=(0.25, 4.0), meas=(0.5, 2.0), evidence=evidence, **kw)
     assert [s for s in res.settings] == [
         {"accel": a, "meas": m} for a in (0.25, 4.0) for m in (0.5, 2.0)
     ]
     ev = []
     for s in res.settings:  # each setting by a plain call
         out = mk.track(dets, scale_noise(p, s["accel"], s["meas"]), **kw)
-        ev.append(float(jnp.sum(out.frame_log_evidence)))
+        ev.append(float(jnp.sum(getattr(out, field))))
     np.testing.assert_allclose(res.log_evidence, ev, rtol=1e-4, atol=1e-2)
     assert res.index == int(np.argmax(ev))
     best = mk.track(dets, res.params, **kw)
@@ -201,6 +204,12 @@ def test_adaptive_keeps_the_setting_of_largest_evidence():
         np.asarray(res.track.map_box), np.asarray(best.map_box), rtol=1e-4, atol=1e-3
     )
     np.testing.assert_allclose(res.weights.sum(), 1.0)
+
+
+def test_adaptive_evidence_is_checked():
+    dets, _ = random_dets(0, num_frames=3, num_det=1)
+    with pytest.raises(ValueError, match="evidence must be one of"):
+        track_adaptive(dets, capacity=2, evidence="objects")
 
 
 def test_sweep_ranks_by_the_frame_evidence():
