@@ -155,15 +155,17 @@ for name, r in (("hindsight (labels)", best), ("by Σ Z_t", by_z), ("by Σ E_t",
     )
 
 # %% [markdown]
-# `mhekf_jax.track_adaptive` (and `mhekf track --adapt`) makes that choice for you over a
-# grid of process- and measurement-noise scalings, by $\sum E_t$. Across the project's 22
-# sequences the defaults above were chosen by leave-one-sequence-out cross-validation
-# (`benchmarks/eval_robust.py`, numbers in `benchmarks/results/eval_robust.md`).
+# `mhekf_jax.track_adaptive` (what `mhekf track` runs for one target) makes that choice for
+# you over a grid of process- and measurement-noise scalings: by $\sum Z_t$ by default, by
+# $\sum E_t$ with `evidence="frame"`. Across the project's 22 sequences, leave-one-sequence-out
+# cross-validation chose the target's evidence for every sequence, as it chose the regimes
+# above (`benchmarks/eval_robust.py`, numbers in `benchmarks/results/eval_robust.md`).
 
 # %%
-res = mk.track_adaptive(dets, params, capacity=16, init_box=case.init_box)
-s = mk.evaluate(res.track.map_box, gt, tracking=res.track.tracking)
-print(
-    f"track_adaptive chose {res.setting} (posterior {res.weights[res.index]:.2f}): "
-    f"mean IoU {float(s['mean_iou']):.3f}"
-)
+for evidence in ("target", "frame"):
+    res = mk.track_adaptive(dets, params, capacity=16, init_box=case.init_box, evidence=evidence)
+    s = mk.evaluate(res.track.map_box, gt, tracking=res.track.tracking)
+    print(
+        f"by the {evidence} evidence: chose {res.setting} "
+        f"(posterior {res.weights[res.index]:.2f}), mean IoU {float(s['mean_iou']):.3f}"
+    )
