@@ -211,8 +211,10 @@ def test_cli_track_with_a_huge_capacity_exits_2_with_one_line(
     rc = cli.main(argv)
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert rc == 2, err
-    assert err.startswith("mhekf track: error: track needs ~")
-    assert "capacity 100000000 x 12 frames" in err and "is available: lower --capacity" in err
+    # one target adapts by default: its 9 noise settings are counted
+    assert err.startswith("mhekf track: error: track_adaptive needs ~")
+    assert "9 noise settings x capacity 100000000 x 12 frames" in err
+    assert "is available: lower --capacity" in err
     assert not out.exists()
     rc = cli.main(
         ["track", str(tmp_path / "dets.npz"), "--all", "-o", str(tmp_path / "a.txt")]

@@ -1,0 +1,221 @@
+"""Multi-object defaults under leave-one-sequence-out cross-validation (issue 23, item 5).
+
+`benchmarks/eval_mot.py` scores `mhekf_jax.track_objects` at its defaults beside the peers;
+those defaults were calibrated on the single-target protocol. This script asks which
+multi-object settings the five MOT15 sequences with public detections support, and what a
+setting chosen without a sequence scores on it:
+
+* **Sequences**: TUD-Campus, TUD-Stadtmitte, ADL-Rundle-6, ETH-Sunnyday, PETS09-S2L1 (all of
+  `benchmarks/protocol.py`), every row of ``det/det.txt``, frame rate and size from
+  ``seqinfo.ini``; no video, so no appearance (`benchmarks/eval_identity.py` covers that on
+  the two TUD sequences).
+* **Candidates** (`candidates()`, fixed before the first run): the default, and one change
+  each of the settings that decide an object's life and its report: ``confirm`` (0.3, 0.8),
+  ``context_death`` (0.02, 0.1), ``detect_prob`` (0.6, 0.9), ``context_birth_threshold``
+  (0.8), ``context_survival`` (0.99), and the offline step's ``max_gap`` (1 s, 4 s).
+  Every candidate runs `track_objects(dets, params, objects=32, confirm=...)` and then
+  `mhekf_jax.analysis.objects.refine(rows, fps, max_gap=...)`.
+* **Score**: HOTA of the refined table (TrackEval, MOT15 rules, `eval_mot.score`); the
+  online HOTA and IDF1 alongside. LOSO: for each sequence the candidate with the best mean
+  HOTA over the other four, scored on it ("held out").
+* **Peers**: the trackers of `eval_mot.py` that are installed, run as it runs them on the
+  same detections in the same run (BoT-SORT also through our ``refine``).
+
+Run from the repository root in the peers' virtual environment::
+
+    /tmp/peers-venv/bin/python benchmarks/eval_mot_loso.py          # ~5 min on 2 cores
+    /tmp/peers-venv/bin/python benchmarks/eval_mot_loso.py --no-peers --out /tmp/x
+
+Writes ``benchmarks/results/eval_mot_loso.md`` and ``.json`` (atomically; ``--out DIR``
+elsewhere).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+T_START = time.perf_counter()
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+for _p in (str(ROOT), str(HERE)):
+    if _p not in sys.path:
+        sys.path.insert(0, _p)
+
+import eval_mot  # noqa: E402
+import protocol  # noqa: E402
+
+import mhekf_jax as mk  # noqa: E402
+from mhekf_jax.analysis.objects import DEFAULT_CONFIRM, DEFAULT_MAX_GAP, refine  # noqa: E402
+
+RESULTS = HERE / "results"
+SEQUENCES = eval_mot.SEQ_ORDER
+OBJECTS = eval_mot.OBJECTS
+PEERS = ("trackers BoT-SORT (no CMC)", "trackers BoT-SORT (no CMC) + our offline refine",
+         "trackers ByteTrack", "trackers OC-SORT", "trackers SORT", "motpy")  # fmt: skip
+
+
+def candidates() -> dict:
+    """name -> (Params changes, confirm, refine max_gap in seconds)."""
+    base = ({}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP)
+    return {
+        "default": base,
+        "confirm 0.3": ({}, 0.3, DEFAULT_MAX_GAP),
+        "confirm 0.8": ({}, 0.8, DEFAULT_MAX_GAP),
+        "death 0.02": ({"context_death": 0.02}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
+        "death 0.1": ({"context_death": 0.1}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
+        "P_D 0.6": ({"detect_prob": 0.6}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
+        "P_D 0.9": ({"detect_prob": 0.9}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
+        "birth q 0.8": ({"context_birth_threshold": 0.8}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
+        "survival 0.99": ({"context_survival": 0.99}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
+        "gap 1 s": ({}, DEFAULT_CONFIRM, 1.0),
+        "gap 4 s": ({}, DEFAULT_CONFIRM, 4.0),
+    }
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def run_ours(name: str, cands: dict) -> dict:
+    """Every candidate on one sequence: {candidate: {"online": scores, "refined": scores}}."""
+    info = protocol.seqinfo(name)
+    dets = protocol.detections(name)
+    fps = float(info["fps"])
+    out = {}
+    for cname, (changes, confirm, gap) in cands.items():
+        params = mk.Params.default(dets.image_size, fps=dets.fps).replace(**changes)
+        objs = mk.track_objects(dets, params, objects=OBJECTS, confirm=confirm)
+        rows = mk.io.mot_rows(objs)
+        refined, _ = refine(rows, fps, max_gap=gap)
+        out[cname] = {
+            "online": eval_mot.score(name, rows)["trackeval"],
+            "refined": eval_mot.score(name, refined)["trackeval"],
+        }
+    return out
+
+
+def loso(table: dict, seqs: list[str]) -> dict:
+    """{sequence: (chosen candidate, its held-out HOTA)}; ties go to the earlier candidate."""
+    cands = list(next(iter(table.values())))
+    res = {}
+    for s in seqs:
+        rest = [r for r in seqs if r != s]
+
+        def mean(c, rest=rest):
+            return float(np.mean([table[r][c]["refined"]["HOTA"] for r in rest]))
+
+        best = max(cands, key=lambda c: (mean(c), -cands.index(c)))
+        res[s] = (best, table[s][best]["refined"]["HOTA"])
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--no-peers", action="store_true", help="leave the peers out")
+    ap.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    args = ap.parse_args(argv)
+    cands = candidates()
+    table, peers = {}, {}
+    for name in SEQUENCES:
+        t0 = time.perf_counter()
+        table[name] = run_ours(name, cands)
+        log(f"{name}: {len(cands)} candidates in {time.perf_counter() - t0:.1f} s")
+    if not args.no_peers:
+        from peerlib import availability
+
+        for peer in eval_mot.peers():
+            if peer.name not in PEERS or availability(peer.packages, peer.modules):
+                continue
+            peers[peer.name] = {}
+            for name in SEQUENCES:
+                r = eval_mot.run_sequence(peer, name, repeats=1)
+                peers[peer.name][name] = r.get("trackeval", {"error": r.get("error")})
+            log(f"peer {peer.name} done")
+    chosen = loso(table, list(SEQUENCES))
+    report = {
+        "title": "Multi-object defaults under leave-one-sequence-out (benchmarks/eval_mot_loso.py)",
+        "command": "python benchmarks/eval_mot_loso.py " + " ".join(argv or sys.argv[1:]),
+        "candidates": {
+            k: {"params": v[0], "confirm": v[1], "max_gap_s": v[2]} for k, v in cands.items()
+        },  # fmt: skip
+        "ours": table,
+        "peers": peers,
+        "loso": {s: {"chosen": c, "held_out_hota": v} for s, (c, v) in chosen.items()},
+        "machine": eval_mot.machine(),
+        "total_s": time.perf_counter() - T_START,
+    }
+    from mhekf_jax.io import atomic_write_text
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(report, indent=1, default=eval_mot._json)
+    atomic_write_text(args.out / "eval_mot_loso.json", text)
+    atomic_write_text(args.out / "eval_mot_loso.md", markdown(report))
+    log(f"wrote {args.out / 'eval_mot_loso.md'} in {report['total_s']:.0f} s")
+    return 0
+
+
+def markdown(rep: dict) -> str:
+    seqs = list(SEQUENCES)
+    cands = list(rep["candidates"])
+    m = rep["machine"]
+    lines = [
+        f"# {rep['title']}",
+        "",
+        f"Command: `{rep['command'].strip()}`; {m.get('cpu', '?')}, {m.get('cores', '?')} "
+        f"cores, JAX {m.get('jax', '?')}, {m.get('date', '')}; {rep['total_s']:.0f} s.",
+        "",
+        "The protocol is the docstring of `benchmarks/eval_mot_loso.py`: `track_objects` "
+        f"(objects {OBJECTS}) on every public detection, then `refine`; TrackEval with MOT15 "
+        "rules. Candidates (fixed before the first run): "
+        + "; ".join(
+            f"**{k}** params {v['params'] or '{}'}, confirm {v['confirm']:g}, "
+            f"max_gap {v['max_gap_s']:g} s"
+            for k, v in rep["candidates"].items()
+        )
+        + ".",
+        "",
+        "## HOTA with refine (%), and the leave-one-sequence-out choice",
+        "",
+        "| candidate | " + " | ".join(seqs) + " | mean |",
+        "|---|" + "---:|" * (len(seqs) + 1),
+    ]
+    for c in cands:
+        vals = [rep["ours"][s][c]["refined"]["HOTA"] for s in seqs]
+        lines.append(f"| {c} | " + " | ".join(f"{v:.1f}" for v in vals)
+                     + f" | {np.mean(vals):.1f} |")  # fmt: skip
+    lo = rep["loso"]
+    lines.append("| **held out** (chosen on the other four) | "
+                 + " | ".join(f"**{lo[s]['held_out_hota']:.1f}** ({lo[s]['chosen']})"
+                              for s in seqs)
+                 + f" | **{np.mean([lo[s]['held_out_hota'] for s in seqs]):.1f}** |")  # fmt: skip
+    for p, res in rep["peers"].items():
+        vals = [res[s].get("HOTA", float("nan")) for s in seqs]
+        lines.append(f"| {p} | " + " | ".join(f"{v:.1f}" for v in vals)
+                     + f" | {np.mean(vals):.1f} |")  # fmt: skip
+    head = ["| candidate | " + " | ".join(seqs) + " |", "|---|" + "---:|" * len(seqs)]
+    lines += ["", "## Online HOTA / IDF1 (%), before refine", "", *head]
+    for c in cands:
+        cells = [
+            f"{rep['ours'][s][c]['online']['HOTA']:.1f} / {rep['ours'][s][c]['online']['IDF1']:.1f}"
+            for s in seqs
+        ]
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    lines += ["", "## IDF1 with refine (%)", "", *head]
+    for c in cands:
+        cells = [f"{rep['ours'][s][c]['refined']['IDF1']:.1f}" for s in seqs]
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    for p, res in rep["peers"].items():
+        cells = [f"{res[s].get('IDF1', float('nan')):.1f}" for s in seqs]
+        lines.append(f"| {p} | " + " | ".join(cells) + " |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
