@@ -186,32 +186,33 @@ def markdown(rep: dict) -> str:
         "|---|" + "---:|" * (len(seqs) + 1),
     ]
     for c in cands:
-        vals = [rep["ours"][s][c]["refined"]["HOTA"] for s in seqs]
+        vals = [100 * rep["ours"][s][c]["refined"]["HOTA"] for s in seqs]
         lines.append(f"| {c} | " + " | ".join(f"{v:.1f}" for v in vals)
                      + f" | {np.mean(vals):.1f} |")  # fmt: skip
     lo = rep["loso"]
-    lines.append("| **held out** (chosen on the other four) | "
-                 + " | ".join(f"**{lo[s]['held_out_hota']:.1f}** ({lo[s]['chosen']})"
-                              for s in seqs)
-                 + f" | **{np.mean([lo[s]['held_out_hota'] for s in seqs]):.1f}** |")  # fmt: skip
+    held = [100 * lo[s]["held_out_hota"] for s in seqs]
+    cells = [f"**{v:.1f}** ({lo[s]['chosen']})" for s, v in zip(seqs, held, strict=True)]
+    lines.append("| **held out** (chosen on the other four) | " + " | ".join(cells)
+                 + f" | **{np.mean(held):.1f}** |")  # fmt: skip
     for p, res in rep["peers"].items():
-        vals = [res[s].get("HOTA", float("nan")) for s in seqs]
+        vals = [100 * res[s].get("HOTA", float("nan")) for s in seqs]
         lines.append(f"| {p} | " + " | ".join(f"{v:.1f}" for v in vals)
                      + f" | {np.mean(vals):.1f} |")  # fmt: skip
     head = ["| candidate | " + " | ".join(seqs) + " |", "|---|" + "---:|" * len(seqs)]
     lines += ["", "## Online HOTA / IDF1 (%), before refine", "", *head]
     for c in cands:
         cells = [
-            f"{rep['ours'][s][c]['online']['HOTA']:.1f} / {rep['ours'][s][c]['online']['IDF1']:.1f}"
+            f"{100 * rep['ours'][s][c]['online']['HOTA']:.1f} / "
+            f"{100 * rep['ours'][s][c]['online']['IDF1']:.1f}"
             for s in seqs
         ]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
     lines += ["", "## IDF1 with refine (%)", "", *head]
     for c in cands:
-        cells = [f"{rep['ours'][s][c]['refined']['IDF1']:.1f}" for s in seqs]
+        cells = [f"{100 * rep['ours'][s][c]['refined']['IDF1']:.1f}" for s in seqs]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
     for p, res in rep["peers"].items():
-        cells = [f"{res[s].get('IDF1', float('nan')):.1f}" for s in seqs]
+        cells = [f"{100 * res[s].get('IDF1', float('nan')):.1f}" for s in seqs]
         lines.append(f"| {p} | " + " | ".join(cells) + " |")
     lines.append("")
     return "\n".join(lines)
