@@ -154,12 +154,22 @@ plt.show()
 # %% [markdown]
 # The IoU cap shows in the success plot: no tracker, the oracle included, gets far past an
 # IoU of 0.5, so the precision plot (distance of centres) is the more telling picture here.
-# With the default parameters the MHEKF does worse than the same filter with one
-# hypothesis (`kf`). Its centre error over time shows where: one long excursion.
+# With the default parameters the MHEKF and the same filter with one hypothesis (`kf`) stay
+# on the target the whole way (printed below: every centre within 20 px). The SPEC's pixel
+# defaults (`Params.spec_default`, no context objects), which this project started from, do
+# not: their centre error over time shows one long excursion.
 
 # %%
+spec = mk.track(dets, mk.Params.spec_default(dets.image_size), capacity=16, init_box=gt[0],
+                context=0)  # fmt: skip
+errors["SPEC defaults"] = np.asarray(metrics.frame_scores(spec.map_box, gt,
+                                                          tracking=spec.tracking)[1])  # fmt: skip
+style["SPEC defaults"] = dict(color="tab:red", ls="--")
+for name in ("MHEKF (pda)", "kf", "nearest", "SPEC defaults"):
+    print(f"{name:>12}: largest centre error {np.nanmax(errors[name]):5.0f} px, "
+          f"precision at 20 px {(errors[name] <= 20).mean():.3f}")
 fig, ax = plt.subplots(figsize=(10, 2.6), layout="constrained")
-for name in ("MHEKF (pda)", "kf", "nearest"):
+for name in ("MHEKF (pda)", "kf", "nearest", "SPEC defaults"):
     ax.plot(np.minimum(errors[name], 200), **{**style[name], "lw": 1.5}, label=name)
 used = valid & (scores >= float(params.score_threshold))
 ax.scatter(np.flatnonzero((hit & used).any(1)), np.full((hit & used).any(1).sum(), -6),
@@ -170,16 +180,17 @@ plt.show()
 
 # %% [markdown]
 # The `Track` records each hypothesis's `parent` slot and the detection it was updated with
-# (`det_index`, −1: predict only), so the jump can be traced back: which hypothesis the MAP
-# box came from, and how long that hypothesis had gone without a detection.
+# (`det_index`, −1: predict only), so a jump can be traced back: which hypothesis the MAP
+# box came from, and how long that hypothesis had gone without a detection. Here, the jump
+# of the SPEC defaults' run:
 
 # %%
-err = errors["MHEKF (pda)"]
+err = errors["SPEC defaults"]
 jump = int(np.argmax(err > 50)) if (err > 50).any() else None
 if jump is None:
     print("the MAP box never leaves the target by more than 50 px")
 else:
-    w, par, di = (np.asarray(a) for a in (out.weights, out.parent, out.det_index))
+    w, par, di = (np.asarray(a) for a in (spec.weights, spec.parent, spec.det_index))
     slot = int(par[jump, 0])
     coasting, k, t = 0, slot, jump - 1
     while t > 0 and di[t, k] < 0:
@@ -193,17 +204,18 @@ else:
         for b, sc in zip(*dets.frame(jump), strict=True)))
 
 # %% [markdown]
-# The mechanism: after a long stretch without a usable detection (HOG finds the target, but
-# often with a score under the 0.3 threshold) the target's hypothesis is uncertain by tens
-# of pixels. When the target is detected again, the filter keeps the *missed* branch as
-# well, with a small weight and a very wide covariance. A few frames later the other
-# pedestrian is detected with a high score far away: for the wide hypothesis that box is
-# plausible, its child outweighs the target's predict-only hypothesis, and the MAP box moves
-# to the wrong person until the target's detections win again. A single Kalman filter
-# cannot make this mistake because it throws the missed branch away. Keeping alternatives
-# pays when the detector's confusions are short; here a gate on the Mahalanobis distance,
-# a reset after missed frames or less process noise would stop it — `03_parameter_sweeps`
-# measures such choices on MOT15, many settings at once.
+# The mechanism, with the SPEC's pixel noise: after a long stretch without a usable detection
+# (HOG finds the target, but often with a score under the 0.3 threshold) the target's
+# hypothesis is uncertain by tens of pixels. When the target is detected again, the filter
+# keeps the *missed* branch as well, with a small weight and a very wide covariance. A few
+# frames later the other pedestrian is detected with a high score far away: for the wide
+# hypothesis that box is plausible, its child outweighs the target's predict-only
+# hypothesis, and the MAP box moves to the wrong person until the target's detections win
+# again. A single Kalman filter cannot make this mistake because it throws the missed
+# branch away. Keeping alternatives pays when the detector's confusions are short. The
+# defaults stop it with noise relative to the box and in seconds (a small, slow pedestrian
+# gets a small uncertainty) and with context objects, which explain the other pedestrian's
+# detections; `03_parameter_sweeps` measures such choices on MOT15, many settings at once.
 
 # %% [markdown]
 # ## Frames with the boxes drawn
