@@ -2,7 +2,8 @@
 
 The split, the cases and the scores are those of `benchmarks/robust.py` (22 sequences in three
 groups: real MOT15 detections, real trajectories through the simulated detector, synthetic
-motion classes; every sequence one vote). Each candidate of `candidates()` runs on every case;
+motion classes; every sequence one vote). Each candidate of `candidates()` runs on every case,
+and so does each sequence-level choice of `adaptive_candidates()` (`robust.run_adaptive`);
 the LOSO table picks, for each sequence, the candidate with the best mean over the other
 sequences and reports its score on the one left out (the honest held-out number). The peers
 of `benchmarks/eval_peers.py` that are installed run on the same cases (the others are listed
@@ -23,7 +24,6 @@ writes elsewhere.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import math
 import sys
@@ -103,15 +103,21 @@ def candidates() -> dict:
 
 
 def adaptive_candidates() -> dict:
-    """name -> (params_fn, static keywords, evidence rule of `robust.run_adaptive`): the
-    sequence-level choice of `mhekf_jax.track_adaptive` over its default grid (process noise
-    x `ACCEL`, measurement noise x `MEAS`, 9 settings), per case, by the frame evidence of
-    every object ("E", the library's default) or by the target's evidence alone ("Z", the
-    rule the issue measured). Added after the table above had been seen (third round), fixed
-    before this run; its hindsight line (best setting per case by IoU) is a ceiling.
+    """name -> (params_fn, static keywords, rule of `robust.run_adaptive`): the sequence-level
+    choice of `mhekf_jax.track_adaptive` over its default grid (process noise x `ACCEL`,
+    measurement noise x `MEAS`, 9 settings), per case, by the target's evidence Σ log Z_t
+    ("target", the library's default since this run chose it) or by the evidence of every
+    object Σ E_t ("frame"); "adapt target cap64" is the first at `mhekf track`'s capacity.
+    Added in a third round, after the fixed candidates' table had been seen (the capacity-64
+    one in a fourth, after a review); the hindsight line (best setting per case by IoU) is a
+    ceiling, not a candidate.
     """
-    base = (lambda size, fps: mk.Params.default(size, fps=fps), {"capacity": 16, "context": 16})
-    return {"adapt E": (*base, "E"), "adapt Z": (*base, "Z")}
+    base = lambda size, fps: mk.Params.default(size, fps=fps)  # noqa: E731
+    return {
+        "adapt target": (base, {"capacity": 16, "context": 16}, "target"),
+        "adapt frame": (base, {"capacity": 16, "context": 16}, "frame"),
+        "adapt target cap64": (base, {"capacity": 64, "context": 16}, "target"),
+    }
 
 
 def log(msg: str) -> None:
@@ -167,29 +173,26 @@ def main(argv=None) -> int:
     adaptive = adaptive_candidates()
     if args.only:
         adaptive = {k: v for k, v in adaptive.items() if k in keep}
-    hindsight = {}
+    ceilings = {}
     by_static: dict = {}
     for name, (params_fn, kwargs, rule) in adaptive.items():
         by_static.setdefault((params_fn, robust._static_key(kwargs)), []).append((name, rule))
-    grid = list(itertools.product(mk.analysis.adapt.ACCEL, mk.analysis.adapt.MEAS))
     for (params_fn, static), members in by_static.items():
-        res = robust.run_adaptive(seq_cases, params_fn, dict(static), grid, per_case=True)
-        t = res["E"].pop("_timing")
+        res = robust.run_adaptive(seq_cases, params_fn, dict(static), per_case=True)
+        t = res["target"].pop("_timing")
         for name, rule in members:
-            timing[name] = {**t, "note": f"all {len(grid)} settings, shared by the rules"}
+            timing[name] = {**t, "note": "all 9 settings, shared by the rules"}
             results[name] = {k: v for k, v in res[rule].items() if not k.startswith("_")}
             cands[name] = (params_fn, dict(static), res[rule]["_chosen"])
             overall = robust.mean_over({s: r["mean_iou"] for s, r in results[name].items()}, seqs)
             log(f"{name}: overall mean IoU {overall:.3f}")
-        hindsight["adapt hindsight"] = res["hindsight"]
+        ceilings[f"hindsight of {members[0][0]}"] = res["hindsight"]
     peers, skipped = ({}, {}) if args.no_peers else robust.run_peers(seq_cases, log=log)
     for name, res in peers.items():
         timing[name] = res.pop("_timing")
-    peers = {**hindsight, **peers}  # a ceiling, reported beside the peers, not a candidate
 
-    matrices = {
-        m: {c: {s: r[s][m] for s in seqs} for c, r in {**results, **peers}.items()} for m in METRICS
-    }
+    columns = {**results, **peers, **ceilings}  # ceilings: reported, never chosen
+    matrices = {m: {c: {s: r[s][m] for s in seqs} for c, r in columns.items()} for m in METRICS}
     loso = {
         m: robust.loso({c: matrices[m][c] for c in results}) if results else {} for m in METRICS
     }
@@ -220,6 +223,7 @@ def main(argv=None) -> int:
             for name, c in cands.items()
         },
         "peers": {name: {"per_sequence": res} for name, res in peers.items()},
+        "ceilings": {name: {"per_sequence": res} for name, res in ceilings.items()},
         "peers_skipped": skipped,
         "matrix": matrices,
         "summary": {m: summarise(matrices[m], seqs) for m in METRICS},
@@ -315,17 +319,20 @@ def markdown(rep: dict, seqs: list[str]) -> str:
     if chosen:
         lines += [
             "Adaptive candidates (`mhekf_jax.track_adaptive`'s sequence-level choice, per case, "
-            "over its default 9 scalings of the default's noise, process x meas): **adapt E** "
-            "keeps the setting with the largest Σ E_t (every object's evidence, the library's "
-            "default), **adapt Z** the largest Σ log Z_t (the target's alone). They were added "
-            "in a third round, after the fixed candidates' table had been seen. "
-            "**adapt hindsight** is the best of the 9 per case by IoU: a ceiling, not a "
-            "tracker. How often each setting was kept: "
+            "over its default 9 scalings of the default's noise, process x meas): **adapt "
+            "target** keeps the setting with the largest Σ log Z_t (the target's evidence, the "
+            "library's default since this run), **adapt frame** the largest Σ E_t (every "
+            "object's evidence), **adapt target cap64** the first at capacity 64 (`mhekf "
+            "track`'s). They were added in a third round (cap64 in a fourth), after the fixed "
+            "candidates' table had been seen, so their held-out numbers are leave-one-out "
+            "among candidates chosen with that table in view. **hindsight of adapt target** "
+            "is the best of the 9 per case by IoU: a ceiling, not a tracker (never chosen). "
+            "How often each setting was kept: "
             + "; ".join(
                 f"{c}: " + ", ".join(f"{k} {n}" for k, n in v.items() if n)
                 for c, v in chosen.items()
             )
-            + ".",
+            + " (each case's choice is in the JSON, `per_case_setting`).",
             "",
         ]
     if rep["peers_skipped"]:

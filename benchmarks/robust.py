@@ -287,11 +287,12 @@ def _stack_params(ps: list):
 
 
 @functools.cache
-def _runner(static: tuple):
+def _runner(static: tuple, with_evidence: bool = False):
     """The jitted batch function for these static keywords (jit caches each shape).
 
-    Per case: mean IoU, success AUC, and over the counted frames Σ E_t (the frame evidence of
-    every object, `Track.frame_log_evidence`) and Σ log Z_t (the target's, `log_evidence`).
+    Per case: mean IoU, success AUC and, ``with_evidence``, over the counted frames Σ log Z_t
+    (the target's, `Track.log_evidence`) and Σ E_t (every object's,
+    `Track.frame_log_evidence`); NaN without.
     """
     import jax
     import jax.numpy as jnp
@@ -300,15 +301,20 @@ def _runner(static: tuple):
     from mhekf_jax.eval import metrics
 
     kwargs = dict(static)
-    outputs = ("map_box", "tracking", "frame_log_evidence", "log_evidence")
+    outputs = ("map_box", "tracking")
+    if with_evidence:
+        outputs += ("log_evidence", "frame_log_evidence")
 
     def one(p, boxes, scores, valid, gt, counted, init):
         d = Detections(boxes, scores, valid, (1, 1))  # image size unused: params are given
         out = track(d, p, init_box=init, outputs=outputs, **kwargs)
         m = metrics.compute(out.map_box, gt, valid=counted, tracking=out.tracking)
-        ev = jnp.sum(jnp.where(counted, out.frame_log_evidence, 0.0))
+        if not with_evidence:
+            nan = jnp.full((), jnp.nan, m.mean_iou.dtype)
+            return m.mean_iou, m.auc, nan, nan
         z = jnp.sum(jnp.where(counted, out.log_evidence, 0.0))
-        return m.mean_iou, m.auc, ev, z
+        e = jnp.sum(jnp.where(counted, out.frame_log_evidence, 0.0))
+        return m.mean_iou, m.auc, z, e
 
     return jax.jit(jax.vmap(one))
 
@@ -320,12 +326,19 @@ def _static_key(track_kwargs: Mapping) -> tuple:
     return tuple(sorted(track_kwargs.items()))
 
 
-def _run_flat(flat: list, static: tuple) -> tuple[np.ndarray, list, int]:
-    """Run (case, params) items in (T, M) buckets: [len(flat), 4] (mean IoU, AUC, Σ E_t,
-    Σ log Z_t) in the order given, the buckets used and the number of compiled calls."""
+#: the columns of `_run_flat`'s result
+IOU, AUC, TARGET_EV, FRAME_EV = range(4)
+
+
+def _run_flat(
+    flat: list, static: tuple, with_evidence: bool = False
+) -> tuple[np.ndarray, list, int]:
+    """Run (case, params) items in (T, M) buckets: [len(flat), 4] (mean IoU, AUC, Σ log Z_t,
+    Σ E_t; the two sums NaN unless ``with_evidence``) in the order given, the buckets used
+    and the number of compiled calls."""
     import jax
 
-    fn = _runner(static)
+    fn = _runner(static, with_evidence)
     by_t: dict[int, list] = {}
     for j, item in enumerate(flat):
         by_t.setdefault(bucket_t(item[0].dets.num_frames), []).append((j, *item))
@@ -425,57 +438,67 @@ def run_candidate(
     t0 = time.perf_counter()
     flat = _flat_cases(cases_by_seq, params_fn)
     vals, buckets, calls = _run_flat([(c, p) for _, _, c, p in flat], static)
-    res = _per_sequence(cases_by_seq, flat, vals[:, 0], vals[:, 1], per_case)
+    res = _per_sequence(cases_by_seq, flat, vals[:, IOU], vals[:, AUC], per_case)
     res["_timing"] = {"seconds": time.perf_counter() - t0, "calls": calls, "buckets": buckets}
     return res
-
-
-#: the rules of `run_adaptive`: which summed evidence picks a case's setting
-ADAPT_RULES = {"E": 2, "Z": 3}
 
 
 def run_adaptive(
     cases_by_seq: Mapping[str, list[Case]],
     params_fn: Callable,
     track_kwargs: Mapping | None,
-    grid: list[tuple[float, float]],
+    settings: list[dict] | None = None,
     *,
     per_case: bool = False,
 ) -> dict[str, dict[str, dict]]:
     """The sequence-level choice of `mhekf_jax.track_adaptive`, scored on every case.
 
-    Each case runs once per (accel, meas) scaling of ``grid`` (`mhekf_jax.scale_noise` of
-    its `Params`); rule "E" keeps, per case, the setting with the largest Σ_t E_t (the frame
-    evidence of every object, what `track_adaptive` uses), rule "Z" the largest Σ_t log Z_t
-    (the target's evidence alone). "hindsight" is the best setting per case by mean IoU: a
-    ceiling, not a tracker. Returns {rule: {sequence: {"mean_iou", "auc", "n", ...}}}; the
-    "E" result also holds ``"_timing"`` and ``"_chosen"`` (how often each setting was kept).
+    Each case runs once per setting of ``settings`` (default
+    `mhekf_jax.analysis.adapt.settings_grid()`, the library's 9; each one
+    `mhekf_jax.analysis.adapt.scale_noise` of the case's `Params`), and for each rule of
+    `mhekf_jax.analysis.adapt.EVIDENCES` the setting `adapt.choose_setting` keeps ("target":
+    the largest Σ_t log Z_t, the library's default; "frame": the largest Σ_t E_t) is scored.
+    "hindsight" is the best setting per case by mean IoU: a ceiling, not a tracker. Returns
+    {rule: {sequence: {"mean_iou", "auc", "n", ...}}}; each rule's result also holds
+    ``"_chosen"`` (how often each setting was kept, and with ``per_case`` each sequence's
+    ``"per_case_setting"``), the "target" one ``"_timing"``.
     """
-    from mhekf_jax.analysis.adapt import scale_noise
+    from mhekf_jax.analysis.adapt import (
+        EVIDENCES,
+        choose_setting,
+        scale_noise,
+        settings_grid,
+    )
 
+    settings = settings_grid() if settings is None else list(settings)
     static = _static_key(track_kwargs or {})
     t0 = time.perf_counter()
     flat = _flat_cases(cases_by_seq, params_fn)
-    items = [(c, scale_noise(p, a, m)) for _, _, c, p in flat for a, m in grid]
-    vals, buckets, calls = _run_flat(items, static)
-    vals = vals.reshape(len(flat), len(grid), 4)
-    out = {}
-    for rule, col in ADAPT_RULES.items():
-        ev = np.where(np.isfinite(vals[..., col]), vals[..., col], -np.inf)
-        pick = np.argmax(ev, axis=1)
-        rows = np.arange(len(flat))
-        out[rule] = _per_sequence(
-            cases_by_seq, flat, vals[rows, pick, 0], vals[rows, pick, 1], per_case
-        )
-        out[rule]["_chosen"] = {
-            f"{a:g}x{m:g}": int(np.sum(pick == g)) for g, (a, m) in enumerate(grid)
-        }
-    best = np.argmax(vals[..., 0], axis=1)
+    items = [(c, scale_noise(p, s["accel"], s["meas"])) for _, _, c, p in flat for s in settings]
+    vals, buckets, calls = _run_flat(items, static, with_evidence=True)
+    vals = vals.reshape(len(flat), len(settings), 4)
     rows = np.arange(len(flat))
+    labels = [f"{s['accel']:g}x{s['meas']:g}" for s in settings]
+    out = {}
+    columns = {"target": TARGET_EV, "frame": FRAME_EV}  # the sums of `_run_flat`
+    for rule in EVIDENCES:
+        col = columns[rule]
+        pick = np.array([choose_setting(vals[r, :, col], settings)[0] for r in rows], int)
+        out[rule] = _per_sequence(
+            cases_by_seq, flat, vals[rows, pick, IOU], vals[rows, pick, AUC], per_case
+        )
+        out[rule]["_chosen"] = {lab: int(np.sum(pick == g)) for g, lab in enumerate(labels)}
+        if per_case:
+            for (seq, k, _, _), g in zip(flat, pick, strict=True):
+                out[rule][seq].setdefault("per_case_setting", [None] * len(cases_by_seq[seq]))
+                out[rule][seq]["per_case_setting"][k] = labels[g]
+    best = np.argmax(vals[..., IOU], axis=1)
     out["hindsight"] = _per_sequence(
-        cases_by_seq, flat, vals[rows, best, 0], vals[rows, best, 1], per_case
+        cases_by_seq, flat, vals[rows, best, IOU], vals[rows, best, AUC], per_case
     )
-    out["E"]["_timing"] = {"seconds": time.perf_counter() - t0, "calls": calls, "buckets": buckets}
+    out["target"]["_timing"] = {
+        "seconds": time.perf_counter() - t0, "calls": calls, "buckets": buckets,
+    }  # fmt: skip
     return out
 
 

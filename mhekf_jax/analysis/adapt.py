@@ -38,6 +38,7 @@ Example:
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -124,7 +125,37 @@ def scale_noise(params: Params, accel, meas) -> Params:
     )
 
 
-def _grid(accel: Sequence[float], meas: Sequence[float]) -> list[dict]:
+def choose_setting(log_evidence, settings: Sequence[dict]) -> tuple[int, np.ndarray]:
+    """The rule of `track_adaptive`: the index of the setting with the largest summed
+    evidence, and the posterior over settings (softmax of the evidence, uniform prior).
+
+    Ties (a sequence without detections gives every setting the same evidence) go to the
+    setting nearest the base noise (smallest |log a| + |log m|, then the first); a
+    non-finite evidence counts as −∞, and if no setting has a finite one the nearest to the
+    base is kept with a uniform posterior. `benchmarks/robust.py` applies the same rule.
+
+    Example:
+        >>> grid = [{"accel": a, "meas": 1.0} for a in (0.25, 1.0, 4.0)]
+        >>> choose_setting(np.array([-5.0, -5.0, -5.0]), grid)[0]  # a tie: the base noise
+        1
+        >>> choose_setting(np.array([-5.0, -9.0, -2.0]), grid)[0]
+        2
+    """
+    ev = np.asarray(log_evidence, np.float64)
+    ev = np.where(np.isfinite(ev), ev, -np.inf)
+    dist = np.array([abs(math.log(s["accel"])) + abs(math.log(s["meas"])) for s in settings])
+    top = np.max(ev)
+    tied = ev == top if np.isfinite(top) else np.ones(ev.shape, bool)
+    i = int(np.flatnonzero(tied)[np.argmin(dist[tied])])
+    if not np.isfinite(top):
+        return i, np.full(ev.shape, 1.0 / ev.size)
+    w = np.exp(ev - top)
+    return i, w / w.sum()
+
+
+def settings_grid(accel: Sequence[float] = ACCEL, meas: Sequence[float] = MEAS) -> list[dict]:
+    """The settings of `track_adaptive`, ``{"accel": a, "meas": m}`` for every a, m (a
+    first), checked positive and finite."""
     for name, values in (("accel", accel), ("meas", meas)):
         vals = [float(v) for v in values]
         if not vals or not all(np.isfinite(v) and v > 0 for v in vals):
@@ -177,7 +208,7 @@ def track_adaptive(
         params = Params.default(dets.image_size, fps=dets.fps)
     if params.batch_shape != ():
         raise ValueError("track_adaptive needs an unbatched Params")
-    settings = _grid(accel, meas)
+    settings = settings_grid(accel, meas)
     n = len(settings)
     outputs = track_kwargs.pop("outputs", None)
     if outputs is not None:
@@ -205,13 +236,7 @@ def track_adaptive(
 
     outs = jax.vmap(one)(batch)
     ev = np.asarray(jnp.sum(getattr(outs, field), axis=1), np.float64)
-    ev_ok = np.where(np.isfinite(ev), ev, -np.inf)
-    i = int(np.argmax(ev_ok))
-    if np.isfinite(ev_ok[i]):
-        w = np.exp(ev_ok - ev_ok[i])
-        w = w / w.sum()
-    else:  # no setting has a finite evidence: the first, and a uniform posterior
-        w = np.full(n, 1.0 / n)
+    i, w = choose_setting(ev, settings)
     best = jax.tree.map(lambda x: x[i], outs)
     if mode == "weighted":
         boxes = np.asarray(outs.map_box, np.float64)  # [S, T, 4]

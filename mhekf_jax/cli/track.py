@@ -6,6 +6,7 @@ multi-query file).
     mhekf track DETS -o TRACK [--capacity N] [--context K] [--assoc pda|paper]
                 [--set name=value ...]
                 [--init-box x,y,w,h | --init-from-gt GT] [--model cv|log_size]
+                [--adapt | --no-adapt] [--adapt-evidence target|frame] [--regimes M,...]
     mhekf track DETS --all -o tracks.txt [--objects K] [--confirm R]
     mhekf track DETS [--all] --video VIDEO ...
 
@@ -14,6 +15,14 @@ detection an appearance embedding, the colour histogram of its crop
 (`mhekf_jax.appearance.attach_color_histograms`), and turns the appearance term on with the
 settings chosen on data: `mhekf_jax.analysis.objects.APPEARANCE` with ``--all``,
 `mhekf_jax.appearance.TARGET_APPEARANCE` for one target (``--set`` overrides either).
+
+One target is tracked by `mhekf_jax.track_adaptive` unless ``--no-adapt``: the filter under 9
+scalings of its noise in one vmapped scan, the track of the scaling with the largest
+evidence kept (``--adapt-evidence``), the choice printed and written to the metadata
+(``adapt``: the chosen setting, every setting's evidence and the unscaled ``base_params``;
+``params`` are the ones the track was made with). A ``--set`` of a noise field keeps the
+noise as given (no adapting) unless ``--adapt`` is passed too. ``--all`` and multi-query
+files run the filter once.
 
 With ``--all`` every instance is tracked (`mhekf_jax.track_objects`): ``tracks.txt`` gets the
 MOTChallenge results ``frame,id,x,y,w,h,score,-1,-1,-1`` of the confirmed objects and
@@ -31,7 +40,13 @@ import os
 import re
 from pathlib import Path
 
-from mhekf_jax.analysis.adapt import DEFAULT_EVIDENCE, EVIDENCES, track_adaptive
+from mhekf_jax.analysis.adapt import (
+    ACCEL_FIELDS,
+    DEFAULT_EVIDENCE,
+    EVIDENCES,
+    MEAS_FIELDS,
+    track_adaptive,
+)
 from mhekf_jax.cli.common import (
     CLIError,
     Formatter,
@@ -52,6 +67,9 @@ from mhekf_jax.cli.common import (
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
 
 __all__ = ["add_parser", "run"]
+
+NOISE_FIELDS = frozenset(ACCEL_FIELDS) | frozenset(MEAS_FIELDS)
+"""The `Params` fields whose ``--set`` turns the default sequence-level choice off."""
 
 MODELS = {"cv": "constant_velocity", "log_size": "log_size"}
 TRACK_SUFFIXES = (".json", ".txt", ".csv")
@@ -148,8 +166,8 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         default=None,
         help="choose the noise scaling by the sequence's own evidence: a grid of 9 settings "
         "in one vmapped run, the chosen one printed and kept in the metadata (default: on for "
-        "one target, off with --all or a multi-query file; --no-adapt runs the filter once "
-        "at the default noise)",
+        "one target unless --set gives a noise field, off with --all or a multi-query file; "
+        "--no-adapt runs the filter once, at the noise --set gives or the defaults)",
     )
     p.add_argument(
         "--adapt-evidence",
@@ -208,14 +226,15 @@ def run(args) -> int:
         )
     if args.adapt is False and args.adapt_evidence is not None:
         raise CLIError("--adapt-evidence needs --adapt (it is on by default)")
-    args.adapt = single if args.adapt is None else args.adapt
+    changes = parse_set(args.set)
+    if args.adapt is None:  # a noise the user gave is kept as given
+        args.adapt = single and not (set(changes) & NOISE_FIELDS)
     multi_only = (args.objects, args.confirm, args.max_gap, args.online or None)
     if not args.all and any(v is not None for v in multi_only):
         raise CLIError("--objects, --confirm, --online and --max-gap need --all")
     if args.online and args.max_gap is not None:
         raise CLIError("--max-gap is for the offline step; --online has none")
     check_output(args.output, (".txt", ".json") if args.all else TRACK_SUFFIXES, "-o")
-    changes = parse_set(args.set)
     image_size = args.image_size
     if _is_multi_query(args.dets):
         if args.all:
@@ -262,14 +281,16 @@ def run(args) -> int:
         regimes=args.regimes,
     )
     adaptive = None
-    with _refused_if_too_big("--capacity (or --context)"):
+    knob = "--capacity (or --context, or --no-adapt)" if args.adapt else "--capacity (or --context)"
+    with _refused_if_too_big(knob):
         if args.adapt:
+            base_params = params
             adaptive = track_adaptive(
                 dets, params, evidence=args.adapt_evidence or DEFAULT_EVIDENCE, **kw
             )
             out, params = adaptive.track, adaptive.params
             prog.note(
-                f"--adapt: chose process noise x{adaptive.setting['accel']:g}, measurement "
+                f"adapt: chose process noise x{adaptive.setting['accel']:g}, measurement "
                 f"noise x{adaptive.setting['meas']:g} by the {adaptive.evidence} evidence "
                 f"(posterior "
                 f"{float(adaptive.weights[adaptive.index]):.2f} over "
@@ -297,6 +318,7 @@ def run(args) -> int:
             "evidence": adaptive.evidence,
             "settings": adaptive.settings,
             "log_evidence": [float(v) for v in adaptive.log_evidence],
+            "base_params": base_params.to_dict(),
         }
     lost = np.asarray(out.lost)
     meta["lost_frames"] = np.flatnonzero(lost).tolist()
@@ -307,7 +329,7 @@ def run(args) -> int:
     print(
         f"{args.output}: {dets.num_frames} frames, tracking in {int(tracking.sum())}, "
         f"lost in {int(lost.sum())}, mean live hypotheses {live}, "
-        f"log evidence {float(np.sum(np.asarray(out.frame_log_evidence))):.1f}"
+        f"frame log evidence {float(np.sum(np.asarray(out.frame_log_evidence))):.1f}"
     )
     return 0
 

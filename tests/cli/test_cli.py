@@ -105,11 +105,8 @@ def test_track_writes_json_with_the_settings_used(files, tmp_path):
     assert res.returncode == 0, res.stderr
     rec = load_track(tmp_path / "track.json")
     assert rec.num_frames == T and rec.tracking.all()
-    assert rec.metadata["capacity"] == 8
-    # by default one target adapts: the params written are --set's, scaled by the chosen setting
-    chosen = rec.metadata["adapt"]["chosen"]
-    assert rec.metadata["adapt"]["evidence"] == "target"
-    np.testing.assert_allclose(rec.metadata["params"]["meas_std_pos"], 3.0 * chosen["meas"])
+    assert rec.metadata["capacity"] == 8 and rec.metadata["params"]["meas_std_pos"] == 3.0
+    assert "adapt" not in rec.metadata  # a noise given by --set is kept: no adapting
     assert "tracking in 16" in res.stdout and "mhekf track:" in res.stderr
     # it starts from the ground truth's frame-0 box (the file's x, y, w, h as the centre form)
     _, gt = mk.synthetic.make_scenario(
@@ -524,8 +521,13 @@ def test_track_multi_query_file_writes_one_track_per_query(files, tmp_path, caps
     one = load_track(tmp_path / "t.person.json")
     two = load_track(tmp_path / "t.black-hat.json")
     assert len(one.map_box) == T and len(two.map_box) == T - 4
-    want = mk.track(b, capacity=8)
+    want = mk.track(b, capacity=8)  # a query of a multi-query file: the filter once, no adapt
     np.testing.assert_allclose(two.map_box, np.asarray(want.map_box), atol=1e-3, equal_nan=True)
+    assert "adapt" not in two.metadata
+    rc, _, err = run(
+        ["track", tmp_path / "multi.npz", "-o", tmp_path / "y.json", "--adapt"], capsys
+    )
+    assert rc == 2 and "for a single-query run without --all" in err
     rc, _, err = run(
         ["track", tmp_path / "multi.npz", "-o", tmp_path / "x.json", "--init-box", "1,2,3,4"],
         capsys,

@@ -86,6 +86,43 @@ def test_adapt_evidence_target_sums_the_targets_evidence(dets_file, capsys, cli_
     np.testing.assert_allclose(adapt["log_evidence"], want, rtol=1e-4, atol=1e-2)
 
 
+def test_set_noise_with_adapt_scales_it_and_keeps_the_base(dets_file, capsys, cli_env):
+    out = dets_file / "s.json"
+    args = ("-o", out, "--capacity", 8, "--context", 2, "--set", "meas_rel_pos=0.1", "--adapt")
+    assert run(capsys, dets_file / "dets.npz", *args)[0] == 0
+    meta = json.loads(out.read_text())["metadata"]
+    chosen = meta["adapt"]["chosen"]
+    assert meta["adapt"]["base_params"]["meas_rel_pos"] == pytest.approx(0.1)
+    assert meta["params"]["meas_rel_pos"] == pytest.approx(0.1 * chosen["meas"])
+
+
+def test_adapt_evidence_frame_sums_the_frame_evidence(dets_file, capsys, cli_env):
+    out = dets_file / "f.json"
+    args = ("-o", out, "--capacity", 8, "--context", 2, "--adapt-evidence", "frame")
+    assert run(capsys, dets_file / "dets.npz", *args)[0] == 0
+    adapt = json.loads(out.read_text())["metadata"]["adapt"]
+    assert adapt["evidence"] == "frame"
+    dets = mk.load_detections(dets_file / "dets.npz")
+    p = mk.Params.default(dets.image_size, fps=dets.fps)
+    want = []
+    for s in adapt["settings"]:
+        tr = mk.track(dets, scale_noise(p, s["accel"], s["meas"]), capacity=8, context=2)
+        want.append(float(np.sum(np.asarray(tr.frame_log_evidence, np.float64))))
+    np.testing.assert_allclose(adapt["log_evidence"], want, rtol=1e-4, atol=1e-2)
+
+
+def test_no_detections_keeps_the_base_noise(tmp_path, capsys, cli_env):
+    """Every setting has the same evidence without a detection: the tie goes to (1, 1)."""
+    dets = mk.Detections.from_frames([([], [])] * 5, image_size=(320, 240), fps=10.0)
+    save_detections(dets, tmp_path / "empty.npz")
+    out = tmp_path / "e.json"
+    args = ("-o", out, "--capacity", 4, "--context", 2, "--init-box", "50,50,10,20")
+    assert run(capsys, tmp_path / "empty.npz", *args)[0] == 0
+    adapt = json.loads(out.read_text())["metadata"]["adapt"]
+    assert len(set(adapt["log_evidence"])) == 1
+    assert adapt["chosen"] == {"accel": 1.0, "meas": 1.0}
+
+
 def test_one_target_adapts_by_default_and_no_adapt_runs_the_filter_once(dets_file, capsys, cli_env):
     dets = mk.load_detections(dets_file / "dets.npz")
     on, off = dets_file / "on.json", dets_file / "off.json"
@@ -95,6 +132,12 @@ def test_one_target_adapts_by_default_and_no_adapt_runs_the_filter_once(dets_fil
     meta_on = json.loads(on.read_text())["metadata"]
     meta_off = json.loads(off.read_text())["metadata"]
     assert meta_on["adapt"]["evidence"] == "target" and "adapt" not in meta_off
+    # the adapted track is the chosen setting's own track
+    p = mk.Params.default(dets.image_size, fps=dets.fps)
+    c = meta_on["adapt"]["chosen"]
+    own = mk.track(dets, scale_noise(p, c["accel"], c["meas"]), capacity=8, context=2)
+    own_box = np.where(np.asarray(own.tracking)[:, None], np.asarray(own.map_box), np.nan)
+    np.testing.assert_allclose(np.asarray(load_track(on).map_box), own_box, rtol=1e-5, atol=1e-3)
     plain = mk.track(dets, capacity=8, context=2)  # the default Params, once
     plain_box = np.where(np.asarray(plain.tracking)[:, None], np.asarray(plain.map_box), np.nan)
     boxes = np.asarray(load_track(off).map_box)
