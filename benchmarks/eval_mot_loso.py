@@ -23,7 +23,7 @@ setting chosen without a sequence scores on it:
 
 Run from the repository root in the peers' virtual environment::
 
-    /tmp/peers-venv/bin/python benchmarks/eval_mot_loso.py          # ~5 min on 2 cores
+    /tmp/peers-venv/bin/python benchmarks/eval_mot_loso.py          # ~2 min on 2 cores
     /tmp/peers-venv/bin/python benchmarks/eval_mot_loso.py --no-peers --out /tmp/x
 
 Writes ``benchmarks/results/eval_mot_loso.md`` and ``.json`` (atomically; ``--out DIR``

@@ -137,13 +137,15 @@ for regimes, rate, iou, z, e in rows:
     )
 
 # %% [markdown]
-# ## 3. Choosing without labels: the frame's evidence
+# ## 3. Choosing without labels: the target's evidence or the frame's
 #
 # Which row would a user pick who has no ground truth? The target's own evidence $\sum Z_t$
 # can reward a filter agile enough to jump to whichever detection fits best, another person
-# included; the frame's evidence $\sum E_t$ also charges every other object's fit. Below, the
-# row each score picks and its mean IoU, beside the best row in hindsight (on one person the
-# three often agree; `benchmarks/eval_robust.py` compares settings over 22 sequences).
+# included; the frame's evidence $\sum E_t$ also charges every other object's fit, but a
+# setting scales every object's noise, so on a crowded frame the crowd's fit dominates it.
+# Below, the row each score picks and its mean IoU, beside the best row in hindsight (on one
+# person the three often agree; `benchmarks/eval_robust.py` compares both rules over 22
+# sequences).
 
 # %%
 best = max(rows, key=lambda r: r[2])

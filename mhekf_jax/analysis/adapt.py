@@ -48,8 +48,9 @@ import numpy as np
 
 from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections, bucket_size
-from mhekf_jax.core.filter import DEFAULT_CONTEXT, track
+from mhekf_jax.core.filter import DEFAULT_CONTEXT, _check_init_box, _check_init_embedding, track
 from mhekf_jax.core.params import Params, resolve_regimes
+from mhekf_jax.core.toplevel import TopLevel
 from mhekf_jax.core.types import Track
 
 __all__ = [
@@ -165,6 +166,21 @@ def settings_grid(accel: Sequence[float] = ACCEL, meas: Sequence[float] = MEAS) 
     return [{"accel": float(a), "meas": float(m)} for a, m in itertools.product(accel, meas)]
 
 
+def _vmapped_track(dets, batch, init_box, init_embedding, *, static):
+    """`mhekf_jax.track` of ``dets`` under every setting of the batched ``batch``."""
+    kw = dict(static)
+
+    def one(p):
+        return track(dets, p, init_box=init_box, init_embedding=init_embedding, **kw)
+
+    return jax.vmap(one)(batch)
+
+
+# top level, so that a call from the host compiles with the CPU options of the library's
+# other top-level calls (`mhekf_jax.core.toplevel`)
+_track_settings = TopLevel(_vmapped_track, static_argnames=("static",))
+
+
 def track_adaptive(
     dets: Detections,
     params: Params | None = None,
@@ -231,10 +247,11 @@ def track_adaptive(
         need = memory.scaled(need, n, "track_adaptive", f"{n} noise settings")
         memory.check_memory(need)
 
-    def one(p):
-        return track(dets, p, outputs=outputs, regimes=regimes, **track_kwargs)
-
-    outs = jax.vmap(one)(batch)
+    # checked here, with the plain call's errors: inside the jit below they are traced
+    init_box = _check_init_box(track_kwargs.pop("init_box", None))
+    init_embedding = _check_init_embedding(track_kwargs.pop("init_embedding", None), dets, init_box)
+    static = tuple(sorted({**track_kwargs, "outputs": outputs, "regimes": regimes}.items()))
+    outs = _track_settings(dets, batch, init_box, init_embedding, static=static)
     ev = np.asarray(jnp.sum(getattr(outs, field), axis=1), np.float64)
     i, w = choose_setting(ev, settings)
     best = jax.tree.map(lambda x: x[i], outs)

@@ -78,7 +78,8 @@ class Track(NamedTuple):
         frame_log_evidence: [T] E_t, the log-likelihood of the frame's used detections under
             the target, the context objects and clutter (the Bethe approximation at the
             belief-propagation messages; docs/DESIGN.md, "The frame's evidence"); its sum is
-            what settings are compared by.
+            what `fit`'s unlabelled objective and `sweep`'s ``log_evidence`` ranking compare
+            (`track_adaptive` compares Σ log Z_t by default, Σ E_t with ``evidence="frame"``).
         lost: [T] the target is lost: the frame of a ``max_coast`` or ``max_misses`` reset and
             the frames without track after it, until the target is born again.
         regime: [T, H] each surviving slot's motion regime (an index into the filter's
