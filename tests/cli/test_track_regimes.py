@@ -70,19 +70,21 @@ def test_adapt_reports_the_chosen_setting(dets_file, capsys, cli_env):
     assert len(adapt["settings"]) == 9 and adapt["chosen"] == adapt["settings"][int(ev.argmax())]
 
 
-def test_adapt_evidence_target_sums_the_targets_evidence(dets_file, capsys, cli_env):
-    out = dets_file / "z.json"
-    args = ("-o", out, "--capacity", 8, "--context", 2, "--adapt-evidence", "target")
-    rc, io = run(capsys, dets_file / "dets.npz", *args)
-    assert rc == 0
+@pytest.mark.parametrize(
+    ("evidence", "field"), [("target", "log_evidence"), ("frame", "frame_log_evidence")]
+)
+def test_adapt_evidence_sums_that_evidence(dets_file, capsys, cli_env, evidence, field):
+    out = dets_file / f"{evidence}.json"
+    args = ("-o", out, "--capacity", 8, "--context", 2, "--adapt-evidence", evidence)
+    assert run(capsys, dets_file / "dets.npz", *args)[0] == 0
     adapt = json.loads(out.read_text())["metadata"]["adapt"]
-    assert adapt["evidence"] == "target"
+    assert adapt["evidence"] == evidence
     dets = mk.load_detections(dets_file / "dets.npz")
     p = mk.Params.default(dets.image_size, fps=dets.fps)
     want = []
-    for s in adapt["settings"]:  # each setting by a plain call: Σ_t log Z_t
+    for s in adapt["settings"]:  # each setting by a plain call
         tr = mk.track(dets, scale_noise(p, s["accel"], s["meas"]), capacity=8, context=2)
-        want.append(float(np.sum(np.asarray(tr.log_evidence, np.float64))))
+        want.append(float(np.sum(np.asarray(getattr(tr, field), np.float64))))
     np.testing.assert_allclose(adapt["log_evidence"], want, rtol=1e-4, atol=1e-2)
 
 
@@ -94,21 +96,6 @@ def test_set_noise_with_adapt_scales_it_and_keeps_the_base(dets_file, capsys, cl
     chosen = meta["adapt"]["chosen"]
     assert meta["adapt"]["base_params"]["meas_rel_pos"] == pytest.approx(0.1)
     assert meta["params"]["meas_rel_pos"] == pytest.approx(0.1 * chosen["meas"])
-
-
-def test_adapt_evidence_frame_sums_the_frame_evidence(dets_file, capsys, cli_env):
-    out = dets_file / "f.json"
-    args = ("-o", out, "--capacity", 8, "--context", 2, "--adapt-evidence", "frame")
-    assert run(capsys, dets_file / "dets.npz", *args)[0] == 0
-    adapt = json.loads(out.read_text())["metadata"]["adapt"]
-    assert adapt["evidence"] == "frame"
-    dets = mk.load_detections(dets_file / "dets.npz")
-    p = mk.Params.default(dets.image_size, fps=dets.fps)
-    want = []
-    for s in adapt["settings"]:
-        tr = mk.track(dets, scale_noise(p, s["accel"], s["meas"]), capacity=8, context=2)
-        want.append(float(np.sum(np.asarray(tr.frame_log_evidence, np.float64))))
-    np.testing.assert_allclose(adapt["log_evidence"], want, rtol=1e-4, atol=1e-2)
 
 
 def test_no_detections_keeps_the_base_noise(tmp_path, capsys, cli_env):
