@@ -69,8 +69,18 @@ OLD = {".json": "OLD json, complete\n", ".txt": "OLD txt, complete\n"}
 # name -> (the command's extra arguments, its output files, the file whose write pauses,
 #          whether old files exist before)
 CASES = {
-    "track-old-file": (["--capacity", "2", "--context", "0"], ["t.json"], ".json", True),
-    "track-no-file": (["--capacity", "2", "--context", "0"], ["t.json"], ".json", False),
+    "track-old-file": (
+        ["--capacity", "2", "--context", "0", "--no-adapt"],
+        ["t.json"],
+        ".json",
+        True,
+    ),
+    "track-no-file": (
+        ["--capacity", "2", "--context", "0", "--no-adapt"],
+        ["t.json"],
+        ".json",
+        False,
+    ),
     "all-old-pair": (["--all", "--objects", "3", "--online"], ["t.txt", "t.json"], ".txt", True),
     "all-no-pair": (["--all", "--objects", "3", "--online"], ["t.txt", "t.json"], ".txt", False),
 }

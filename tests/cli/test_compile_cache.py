@@ -51,7 +51,8 @@ def test_a_second_run_compiles_nothing_and_writes_the_same_track(dets, tmp_path)
     folder = tmp_path / "mhekf-jax" / "jax"  # XDG_CACHE_HOME/mhekf-jax/jax
     assert folder.is_dir()
     kept = entries(folder)
-    assert any(name.startswith("jit__track_arrays") for name in kept), sorted(kept)
+    # one target adapts by default: the filter's program is the vmapped one of track_adaptive
+    assert any(name.startswith("jit__vmapped_track") for name in kept), sorted(kept)
     second = mhekf(dets, tmp_path / "b.json", tmp_path)
     assert entries(folder) == kept  # every program found: nothing compiled, nothing rewritten
     for name in ("map_box", "tracking", "n_active", "det_index"):
