@@ -16,7 +16,7 @@ track of the setting with the largest summed evidence. Two rules (`EVIDENCES`):
   agile enough to hop onto another person is charged for that person's worse fit; but the
   scaling applies to every object, so the crowd's fit, not the target's, dominates the sum.
 
-`benchmarks/eval_robust.py` scores both ("adapt Z", "adapt E") beside the fixed
+`benchmarks/eval_robust.py` scores both ("adapt target", "adapt frame") beside the fixed
 configurations under leave-one-sequence-out cross-validation; it chose "target" for every one
 of its 22 sequences. ``mode="weighted"`` instead reports the evidence-weighted average of the
 settings' MAP boxes (the posterior over settings under a uniform prior, which is usually all
@@ -59,7 +59,9 @@ __all__ = [
     "EVIDENCES",
     "MEAS",
     "Adaptive",
+    "choose_setting",
     "scale_noise",
+    "settings_grid",
     "track_adaptive",
 ]
 
@@ -81,7 +83,7 @@ EVIDENCES = {"target": "log_evidence", "frame": "frame_log_evidence"}
 
 DEFAULT_EVIDENCE = "target"
 """``track_adaptive``'s default rule: the one leave-one-sequence-out cross-validation chose
-(`benchmarks/results/eval_robust.md`, "adapt Z" against "adapt E")."""
+(`benchmarks/results/eval_robust.md`, "adapt target" against "adapt frame")."""
 
 
 class Adaptive(NamedTuple):

@@ -21,8 +21,8 @@ scalings of its noise in one vmapped scan, the track of the scaling with the lar
 evidence kept (``--adapt-evidence``), the choice printed and written to the metadata
 (``adapt``: the chosen setting, every setting's evidence and the unscaled ``base_params``;
 ``params`` are the ones the track was made with). A ``--set`` of a noise field keeps the
-noise as given (no adapting) unless ``--adapt`` is passed too. ``--all`` and multi-query
-files run the filter once.
+noise as given (no adapting) unless ``--adapt`` or ``--adapt-evidence`` is passed too.
+``--all`` and multi-query files run the filter once.
 
 With ``--all`` every instance is tracked (`mhekf_jax.track_objects`): ``tracks.txt`` gets the
 MOTChallenge results ``frame,id,x,y,w,h,score,-1,-1,-1`` of the confirmed objects and
@@ -166,8 +166,9 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         default=None,
         help="choose the noise scaling by the sequence's own evidence: a grid of 9 settings "
         "in one vmapped run, the chosen one printed and kept in the metadata (default: on for "
-        "one target unless --set gives a noise field, off with --all or a multi-query file; "
-        "--no-adapt runs the filter once, at the noise --set gives or the defaults)",
+        "one target, unless --set gives a noise field and --adapt-evidence is not given; off "
+        "with --all or a multi-query file; --no-adapt runs the filter once, at the noise "
+        "--set gives or the defaults)",
     )
     p.add_argument(
         "--adapt-evidence",
@@ -219,7 +220,8 @@ def run(args) -> int:
     import mhekf_jax as mk
     from mhekf_jax.io.tracks import save_track
 
-    single = not (args.all or _is_multi_query(args.dets))
+    multi_query = _is_multi_query(args.dets)
+    single = not (args.all or multi_query)
     if not single and (args.adapt or args.adapt_evidence or args.regimes is not None):
         raise CLIError(
             "--regimes, --adapt and --adapt-evidence are for a single-query run without --all"
@@ -227,8 +229,9 @@ def run(args) -> int:
     if args.adapt is False and args.adapt_evidence is not None:
         raise CLIError("--adapt-evidence needs --adapt (it is on by default)")
     changes = parse_set(args.set)
-    if args.adapt is None:  # a noise the user gave is kept as given
-        args.adapt = single and not (set(changes) & NOISE_FIELDS)
+    if args.adapt is None:  # a noise the user gave is kept as given, unless asked to adapt
+        asked = args.adapt_evidence is not None
+        args.adapt = single and (asked or not (set(changes) & NOISE_FIELDS))
     multi_only = (args.objects, args.confirm, args.max_gap, args.online or None)
     if not args.all and any(v is not None for v in multi_only):
         raise CLIError("--objects, --confirm, --online and --max-gap need --all")
@@ -236,7 +239,7 @@ def run(args) -> int:
         raise CLIError("--max-gap is for the offline step; --online has none")
     check_output(args.output, (".txt", ".json") if args.all else TRACK_SUFFIXES, "-o")
     image_size = args.image_size
-    if _is_multi_query(args.dets):
+    if multi_query:
         if args.all:
             raise CLIError("--all takes a single-query detections file")
         if args.video is not None:

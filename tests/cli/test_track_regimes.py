@@ -88,9 +88,10 @@ def test_adapt_evidence_sums_that_evidence(dets_file, capsys, cli_env, evidence,
     np.testing.assert_allclose(adapt["log_evidence"], want, rtol=1e-4, atol=1e-2)
 
 
-def test_set_noise_with_adapt_scales_it_and_keeps_the_base(dets_file, capsys, cli_env):
+@pytest.mark.parametrize("ask", [("--adapt",), ("--adapt-evidence", "target")])
+def test_set_noise_with_adapt_scales_it_and_keeps_the_base(dets_file, capsys, cli_env, ask):
     out = dets_file / "s.json"
-    args = ("-o", out, "--capacity", 8, "--context", 2, "--set", "meas_rel_pos=0.1", "--adapt")
+    args = ("-o", out, "--capacity", 8, "--context", 2, "--set", "meas_rel_pos=0.1", *ask)
     assert run(capsys, dets_file / "dets.npz", *args)[0] == 0
     meta = json.loads(out.read_text())["metadata"]
     chosen = meta["adapt"]["chosen"]
