@@ -343,6 +343,17 @@ class _JaxModel:
         except (TypeError, ValueError):
             n_args = 2
         self._meas_takes_box = n_args != 1
+        # Each evaluation is one compiled call of the same functions (not one dispatch per
+        # JAX operation and a fresh trace of each Jacobian on every call).
+        jit, jacfwd, params = jax.jit, jax.jacfwd, self.params
+        self._motion = jit(lambda m: (model.f(m, self.dt), jacfwd(model.f)(m, self.dt)))
+        self._measure = jit(lambda m: (model.h(m), jacfwd(model.h)(m)))
+        self._process_noise = jit(lambda m: model.process_noise(m, params))
+        if self._meas_takes_box:
+            self._meas_noise = jit(lambda box: model.meas_noise(box, params))
+        else:
+            self._meas_noise = jit(lambda box: model.meas_noise(params))
+        self._init = jit(lambda y: model.init(y, params))
 
     @staticmethod
     def _np(x):
@@ -350,28 +361,24 @@ class _JaxModel:
 
     def motion(self, mu):
         """(f(μ), F = ∂f/∂μ at the prior mean μ)  (SPEC §7)."""
-        m = self._jnp.asarray(mu)
-        f = self._np(self.model.f(m, self.dt))
-        F = self._np(self._jax.jacfwd(self.model.f)(m, self.dt))
-        return f, F
+        f, F = self._motion(self._jnp.asarray(mu))
+        return self._np(f), self._np(F)
 
     def process_noise(self, mu):
         """Q evaluated at the prior mean μ."""
-        return self._np(self.model.process_noise(self._jnp.asarray(mu), self.params))
+        return self._np(self._process_noise(self._jnp.asarray(mu)))
 
     def meas_noise(self, box):
         """R evaluated at ``box`` = h(μ̄), the predicted box."""
-        if self._meas_takes_box:
-            return self._np(self.model.meas_noise(self._jnp.asarray(box), self.params))
-        return self._np(self.model.meas_noise(self.params))
+        return self._np(self._meas_noise(self._jnp.asarray(box)))
 
     def measure(self, mu):
         """(h(μ), H = ∂h/∂μ at μ)."""
-        m = self._jnp.asarray(mu)
-        return self._np(self.model.h(m)), self._np(self._jax.jacfwd(self.model.h)(m))
+        y, H = self._measure(self._jnp.asarray(mu))
+        return self._np(y), self._np(H)
 
     def birth(self, y):
-        mu, P0 = self.model.init(self._jnp.asarray(y), self.params)
+        mu, P0 = self._init(self._jnp.asarray(y))
         return self._np(mu), self._np(P0)
 
 
