@@ -234,7 +234,15 @@ _EXTRA_DEFAULTS = {
     "regime_switch": 0.0,  # regime switching rate per time unit: p = 1 − exp(−rate·dt)
     "max_coast": math.inf,  # the target is lost after coasting longer than this (time units)
     "low_score_threshold": math.inf,  # second stage: [this, score_threshold) updates, never starts
+    "context_patience": math.inf,  # τ: an object of age a waits g = 1 / (1 + a·dt/τ) longer
 }
+
+
+def _patience(age: int, p: dict[str, float]) -> float:
+    """g = 1 / (1 + t/τ), t = a·dt the time the object has lived before this frame and τ =
+    ``context_patience`` (DESIGN "Objects that wait"); 1 for a newborn or when τ = inf."""
+    t = max(int(age), 0) * p["dt"]
+    return 1.0 / (1.0 + t / p["context_patience"])
 
 
 def _default_params(dets: Detections) -> Params:
@@ -785,7 +793,9 @@ def _context_predict(ctx: _Context, used: list[_Used], lin, p: dict[str, float])
             continue
         mean_bar, cov_bar, inn = _predict_innovate(lin, ctx.mean[j], ctx.cov[j])
         updated = {det.slot: update(mean_bar, inn, det.y) for det in used}
-        r_bar = p["context_survival"] * float(ctx.exist[j])  # r̄_j = P_S · r_j
+        # r̄_j = P_S(a) · r_j: the hazard 1 − P_S shrinks by g with the object's age
+        survival = 1.0 - (1.0 - p["context_survival"]) * _patience(ctx.age[j], p)
+        r_bar = survival * float(ctx.exist[j])
         tmpl = ctx.template[j].copy() if ctx.template.shape[1] else None
         objects.append(_PredictedObject(mean_bar, cov_bar, inn, r_bar, updated, tmpl))
     return objects
@@ -960,7 +970,8 @@ def _context_update(
     The choice is the argmax of (log p_j0, …, log p_j,M−1, log p_j∅) over the M detection
     slots (−∞ for unused and padding ones) and the missed state last, first index among ties.
     Detection i: μ̄ + K(y_i − ŷ) and the Joseph-form covariance; missed: μ̄, Σ̄. Existence
-    (JIPDA): r_j = (1 − p_j∅) + p_j∅ · r̄_j (1 − P_D) / (1 − r̄_j P_D); r_j < context_death
+    (JIPDA): r_j = (1 − p_j∅) + p_j∅ · r̄_j (1 − P_D,a) / (1 − r̄_j P_D,a), P_D,a = 1 − (1 − P_D)^g
+    (g of `_patience`; P_D itself when context_patience is inf); r_j < context_death
     deletes the object (empty slot). A surviving object is one frame older. With embeddings its
     template T_j becomes normalise((1 − ρ)·T_j + ρ·ê_c) when it takes detection c (ρ =
     ``template_rate``) and stays T_j when it misses; a deleted slot's template is 0.
@@ -986,7 +997,10 @@ def _context_update(
         else:
             mean, cov = obj.mean_bar, obj.cov_bar  # missed: predict only
         p_miss = float(np.exp(log_p_miss[row]))
-        r = (1.0 - p_miss) + p_miss * obj.r_bar * (1.0 - P_D) / (1.0 - obj.r_bar * P_D)
+        # a miss reads as the likelihood ratio (1 − P_D)^g: the JIPDA rule with the effective
+        # P_D,a = 1 − (1 − P_D)^g of an object that has lived g's time (g = 1: P_D itself)
+        p_d = 1.0 - (1.0 - P_D) ** _patience(prev.age[j], p)
+        r = (1.0 - p_miss) + p_miss * obj.r_bar * (1.0 - p_d) / (1.0 - obj.r_bar * p_d)
         if r < p["context_death"]:
             continue  # deleted: the slot is empty
         ctx.mean[j], ctx.cov[j], ctx.exist[j] = mean, cov, r

@@ -487,6 +487,38 @@ def test_context_object_existence_by_hand():
         np.testing.assert_array_equal(getattr(out, name), getattr(plain, name), err_msg=name)
 
 
+def test_context_patience_lets_an_old_object_wait_longer():
+    # DESIGN "Objects that wait": B is detected for `seen` frames, then never again; the
+    # reference's existence through the misses by hand, g = 1 / (1 + a·dt/τ) at the age a
+    # before each frame, and the frame of its deletion; older objects wait longer.
+    v = spec_values(gate=25.0, **HAND, **CTX)
+    tau = 4.0 * HAND["dt"]
+
+    def misses_survived(seen, patience):
+        frames = [[(A, 0.9)]] + [[(A, 0.9), (B, 0.8)]] * seen + [[(A, 0.9)]] * 40
+        out = reference.track(frames_dets(frames), {**v, "context_patience": patience},
+                              capacity=4, init_box=A, context=1)  # fmt: skip
+        exist, age = out.context_exist[:, 0], out.context_age[:, 0]
+        last = seen  # B's last detection: frame `seen` (frame 0 is the init)
+        r, a = exist[last], age[last]
+        for t in range(last + 1, len(frames)):
+            g = 1.0 / (1.0 + a * HAND["dt"] / patience)
+            r_bar = (1 - (1 - 0.95) * g) * r
+            odds = r_bar / (1 - r_bar) * (1 - 0.9) ** g
+            r, a = odds / (1 + odds), a + 1
+            if r < 0.05:
+                assert exist[t] == 0 and age[t] == -1, t
+                return t - last - 1
+            assert exist[t] == pytest.approx(r, rel=1e-10), t
+            assert age[t] == a, t
+        pytest.fail("never deleted")
+
+    plain = [misses_survived(seen, math.inf) for seen in (2, 10)]
+    assert plain[0] == plain[1]  # without patience the age does not matter
+    young, old = (misses_survived(seen, tau) for seen in (2, 10))
+    assert plain[1] <= young < old
+
+
 def test_context_lowers_the_target_weight_of_a_lookalike_detection():
     # Without a gate the target's child updated with the look-alike's detection B gets
     # + λ_B0 = −log(1 + e^{ν_1B}) < 0 once a context object sits at B (frame 2 on).
@@ -777,12 +809,20 @@ CONTEXT_CASES = [
     (2, 3, 16, "paper", False, {}),
     (3, 2, 8, "pda", False, dict(max_misses=3.0, context_birth_threshold=0.3)),
     (4, 4, 8, "paper", True, dict(detect_prob=0.7, context_survival=0.9, context_death=0.1)),
+    # objects that wait (τ in frames: dt = 1), the shapes of the cases above
+    (1, 3, 16, "pda", True, dict(gate=50.0, context_patience=5.0)),
+    (2, 3, 16, "paper", False, dict(context_patience=2.0, context_death=0.1)),
 ]
 
 
 @needs_jax_context
 @pytest.mark.parametrize(
-    "case", CONTEXT_CASES, ids=[f"seed{c[0]}-K{c[1]}-{c[3]}" for c in CONTEXT_CASES]
+    "case",
+    CONTEXT_CASES,
+    ids=[
+        f"seed{c[0]}-K{c[1]}-{c[3]}" + ("-wait" if "context_patience" in c[5] else "")
+        for c in CONTEXT_CASES
+    ],
 )
 def test_jax_context_matches_reference_on_crossings(x64, case):
     seed, K, capacity, assoc, init, extra = case
@@ -796,10 +836,15 @@ def test_jax_context_matches_reference_on_crossings(x64, case):
 
 @needs_jax_context
 @needs_jax_rel
-def test_jax_context_with_relative_noise_and_seconds(x64):
+@pytest.mark.parametrize("patience", [math.inf, 0.1])
+def test_jax_context_with_relative_noise_and_seconds(x64, patience):
     dets, gt = crossing_dets(7, num_frames=25)
     p = rel_params(dt=1 / 30, accel_rel_pos=3.0, accel_rel_size=1.0, **CTX)
-    compare(dets, p, capacity=8, init_box=gt[0, 0], context=3)
+    _, want = compare(dets, p.replace(context_patience=patience), capacity=8,
+                      init_box=gt[0, 0], context=3)  # fmt: skip
+    if math.isfinite(patience):  # the case exercises the rule: it changes the existences
+        plain = reference.track(dets, p, capacity=8, init_box=gt[0, 0], context=3)
+        assert not np.allclose(want.context_exist, plain.context_exist, atol=1e-3)
 
 
 @needs_jax_context

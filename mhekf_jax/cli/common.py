@@ -176,6 +176,7 @@ _SET_DOMAIN = {
     "max_hypotheses": (lambda v: v >= 1, ">= 1 (inf = the capacity)"),
     "prune_threshold": (lambda v: 0 <= v < 1, "in [0, 1)"),
     "max_misses": (lambda v: v >= 1, ">= 1 (inf = never reset)"),
+    "context_patience": (lambda v: v > 0, "> 0 (inf = off)"),
 }
 
 

@@ -197,12 +197,24 @@ def association_weights(
     return jnp.where(ok, a, NEG_INF), jnp.log1p(-r * p_d)
 
 
+def patience_factor(age, params):
+    """g(a) = 1 / (1 + a·dt / τ), τ = ``context_patience``, of each object's age a [K] (frames
+    since birth before this frame; an empty slot's −1 counts as 0): the factor by which the
+    two per-frame erosions of a context object's existence shrink with its age (DESIGN
+    "Objects that wait"). 1 for a newborn (a = 0) and for every age when τ = inf."""
+    a = jnp.maximum(age, 0).astype(params.dt.dtype)
+    return 1.0 / (1.0 + a * params.dt / params.context_patience)
+
+
 def predict(ctx: ContextState, model, params):
-    """Step 1: predict every slot with the model; log r̄ = log P_S + log r."""
+    """Step 1: predict every slot with the model; log r̄ = log P_S(a) + log r, with the
+    age-dependent survival P_S(a) = 1 − (1 − P_S)·g(a) of `patience_factor` (exactly P_S
+    when ``context_patience`` is inf)."""
     mean, cov = model.predict(ctx.mean, ctx.cov, params)
-    log_r = jnp.where(
-        jnp.isfinite(ctx.log_exist), ctx.log_exist + jnp.log(params.context_survival), NEG_INF
-    )
+    p_s = params.context_survival
+    g = patience_factor(ctx.age, params)
+    log_s = jnp.where(jnp.isinf(params.context_patience), jnp.log(p_s), jnp.log1p(-(1 - p_s) * g))
+    log_r = jnp.where(jnp.isfinite(ctx.log_exist), ctx.log_exist + log_s, NEG_INF)
     return ctx._replace(mean=mean, cov=cov, log_exist=log_r)
 
 
@@ -238,11 +250,18 @@ def update(
     upd_mean = model.update_mean(ctx_bar.mean, innov, y_sel)
     mean = jnp.where(takes[:, None], upd_mean, ctx_bar.mean)
     cov = jnp.where(_expand(takes, ctx_bar.cov), innov.cov_post, ctx_bar.cov)
-    # JIPDA existence: r = (1 − p∅) + p∅ · r̄ (1 − P_D) / (1 − r̄ P_D)
+    # JIPDA existence: r = (1 − p∅) + p∅ · r̄ L / (1 − r̄ + r̄ L), the miss's likelihood ratio
+    # L = (1 − P_D)^g(a) (DESIGN "Objects that wait"; with τ = inf, L = 1 − P_D: the form
+    # r̄ (1 − P_D) / (1 − r̄ P_D), bit for bit)
     p_d = jnp.clip(params.detect_prob, 0.0, _P_MAX)
     r_bar = jnp.minimum(jnp.exp(ctx_bar.log_exist), _P_MAX)
     p_miss = jnp.exp(log_p[:, -1])
-    r = (1 - p_miss) + p_miss * r_bar * (1 - p_d) / (1 - r_bar * p_d)
+    lr = jnp.exp(patience_factor(ctx_bar.age, params) * jnp.log1p(-p_d))
+    r = (1 - p_miss) + jnp.where(
+        jnp.isinf(params.context_patience),
+        p_miss * r_bar * (1 - p_d) / (1 - r_bar * p_d),
+        p_miss * r_bar * lr / (1 - r_bar + r_bar * lr),
+    )
     keep = alive & (r >= params.context_death)
     log_r = jnp.where(keep, jnp.log(jnp.where(keep, r, 1.0)), NEG_INF)
     age = jnp.where(keep, ctx_bar.age + 1, -1)

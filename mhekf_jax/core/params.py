@@ -76,6 +76,11 @@ class Params(NamedTuple):
             hypotheses and the context objects that exist, but starts neither the target nor
             a context object. At or above ``score_threshold`` (inf, the default) there is
             no such band: the filter of SPEC §3.
+        context_patience: τ (time units of ``dt``; issue 23, "objects that wait"): a context
+            object of age a frames has survival 1 − (1 − P_S)·g and reads a miss as the
+            likelihood ratio (1 − P_D)^g, g = 1 / (1 + a·dt/τ), so a long-lived object
+            survives a longer run of misses than a new one (docs/DESIGN.md, "Objects that
+            wait"). inf (the default) = g = 1: the rules above exactly.
 
     Example:
         >>> p = Params.default((640, 480)).replace(meas_std_pos=4.0)
@@ -111,6 +116,7 @@ class Params(NamedTuple):
     regime_switch: Any
     max_coast: Any
     low_score_threshold: Any
+    context_patience: Any
 
     @classmethod
     def default(cls, image_size=(640, 480), dtype=None, fps: float | None = None) -> Params:
@@ -214,6 +220,7 @@ _OPTIONAL_DEFAULTS = {
     "regime_switch": 0.0,
     "max_coast": math.inf,
     "low_score_threshold": math.inf,
+    "context_patience": math.inf,
 }
 
 DEFAULTS_FILE = Path(__file__).with_name("default_params.json")

@@ -82,6 +82,21 @@ def test_objects_match_the_reference_without_a_target(x64, seed):
     assert (want.context_age[0] == 0).any()
 
 
+def test_objects_that_wait_match_the_reference(x64):
+    # DESIGN "Objects that wait": context_patience in seconds (fps 10), the shapes above
+    dets = crossing(0)
+    p = mk.Params.default(IMAGE, jnp.float64, fps=10.0).replace(context_patience=0.5)
+    got = mk.track_objects(dets, p, objects=5)
+    want = reference.track(dets, p, capacity=1, context=5, target=False)
+    np.testing.assert_allclose(np.asarray(got.box), want.context_box, rtol=1e-8, equal_nan=True)
+    np.testing.assert_allclose(np.asarray(got.exist), want.context_exist, rtol=1e-8, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(got.id), numbered(want.context_age))
+    plain = mk.track_objects(dets, p.replace(context_patience=np.inf), objects=5)
+    # objects wait: more object-frames alive, and fewer ids for the same people
+    assert (np.asarray(got.id) > 0).sum() > (np.asarray(plain.id) > 0).sum()
+    assert np.asarray(got.id).max() <= np.asarray(plain.id).max()
+
+
 def test_ids_are_stable_and_never_reused_on_a_real_sequence():
     dets = mk.load_detections(DATA / "mot15-tud" / "TUD-Campus" / "det" / "det.txt")
     objs = jax.tree.map(np.asarray, mk.track_objects(dets, objects=16))

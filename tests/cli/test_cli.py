@@ -490,6 +490,11 @@ def test_parse_set_reads_inf_and_refuses_nan():
     }
     with pytest.raises(common.CLIError, match="gate"):
         common.parse_set(["gate=nan"])
+    # context_patience: a time, > 0, inf = off (DESIGN "Objects that wait")
+    assert common.parse_set(["context_patience=inf"]) == {"context_patience": float("inf")}
+    assert common.parse_set(["context_patience=1.5"]) == {"context_patience": 1.5}
+    with pytest.raises(common.CLIError, match="context_patience: must be > 0"):
+        common.parse_set(["context_patience=0"])
 
 
 @pytest.mark.parametrize("name", ["main", "common", "process", "sweep"])

@@ -273,6 +273,88 @@ class TestSteps:
         assert int(new.age[0]) == 5 and int(new.det[0]) == -1
 
 
+class TestPatience:
+    """DESIGN "Objects that wait": g(a) = 1 / (1 + a·dt/τ) discounts the hazard and the miss."""
+
+    @staticmethod
+    def _missed(ages, r, p, dtype=jnp.float32):
+        """Objects of these ages and existences, predicted and then missed for sure."""
+        model = mk.models.constant_velocity()
+        k = len(ages)
+        ctx = context.empty(model, k, dtype)
+        ctx = ctx._replace(
+            log_exist=jnp.log(jnp.asarray(r, dtype)), age=jnp.asarray(ages, jnp.int32)
+        )
+        bar = context.predict(ctx, model, p)
+        innov = model.innovate(bar.mean, bar.cov, p)
+        y, starts = jnp.zeros((1, 4), dtype), jnp.zeros((1,), bool)
+        log_p = jnp.log(jnp.tile(jnp.asarray([[0.0, 1.0]], dtype), (k, 1)))
+        return bar, context.update(bar, innov, y, starts, log_p, jnp.zeros((1,), dtype), model, p)
+
+    def test_one_miss_by_hand(self, x64):
+        p = mk.Params.default((640, 480), jnp.float64, fps=10.0).replace(
+            context_survival=0.9, detect_prob=0.8, context_death=1e-9, context_patience=2.0
+        )
+        ages, r = [0, 10, 40], [0.6, 0.6, 0.6]
+        bar, new = self._missed(ages, r, p, jnp.float64)
+        for j, a in enumerate(ages):
+            g = 1 / (1 + a * 0.1 / 2.0)  # t = a·dt, τ = 2 s
+            r_bar = (1 - 0.1 * g) * 0.6
+            odds = r_bar / (1 - r_bar) * 0.2**g  # the miss: odds × (1 − P_D)^g
+            assert math.exp(float(bar.log_exist[j])) == pytest.approx(r_bar, rel=1e-12)
+            assert math.exp(float(new.log_exist[j])) == pytest.approx(odds / (1 + odds), rel=1e-12)
+        np.testing.assert_array_equal(np.asarray(new.age), [1, 11, 41])
+
+    @staticmethod
+    def _misses_survived(ages, p):
+        """Consecutive sure misses each object of these ages (r = 1 − 10⁻⁶) outlives."""
+        model = mk.models.constant_velocity()
+        ctx = context.empty(model, len(ages), jnp.float32)
+        ctx = ctx._replace(
+            log_exist=jnp.log(jnp.full((len(ages),), 1 - 1e-6)),
+            age=jnp.asarray(ages, jnp.int32),
+        )
+        y, starts = jnp.zeros((1, 4)), jnp.zeros((1,), bool)
+        log_p = jnp.log(jnp.tile(jnp.asarray([[0.0, 1.0]]), (len(ages), 1)))
+        survived = np.zeros(len(ages), int)
+        for _ in range(200):
+            bar = context.predict(ctx, model, p)
+            innov = model.innovate(bar.mean, bar.cov, p)
+            ctx = context.update(bar, innov, y, starts, log_p, jnp.zeros((1,)), model, p)
+            alive = np.isfinite(np.asarray(ctx.log_exist))
+            if not alive.any():
+                return survived
+            survived += alive
+        raise AssertionError("never deleted")
+
+    def test_an_old_object_outlives_a_longer_run_of_misses(self):
+        p = mk.Params.default((640, 480), fps=30.0)  # P_S 0.97, P_D 0.8, death 0.05
+        ages = [0, 30, 300]  # newborn, 1 s, 10 s
+        np.testing.assert_array_equal(self._misses_survived(ages, p), [3, 3, 3])
+        got = self._misses_survived(ages, p.replace(context_patience=1.0))
+        assert got[0] == 3 and got[0] < got[1] < got[2], got
+        assert got[2] > 40, got  # a 10 s old object waits about 1.6 s (DESIGN)
+
+    def test_inf_is_the_rule_without_patience_bit_for_bit(self):
+        # τ = inf takes the expressions of steps 1 and 6 as they were before the field
+        p = mk.Params.default((640, 480), fps=30.0).replace(detect_prob=0.7)
+        assert math.isinf(float(p.context_patience))
+        r = jnp.asarray([0.3, 0.77, 0.999], jnp.float32)
+        bar, new = self._missed([0, 5, 500], r, p)
+        want_bar = jnp.log(r) + jnp.log(p.context_survival)
+        np.testing.assert_array_equal(np.asarray(bar.log_exist), np.asarray(want_bar))
+        p_d = jnp.clip(p.detect_prob, 0.0, 1 - 1e-6)
+        r_bar = jnp.minimum(jnp.exp(bar.log_exist), 1 - 1e-6)
+        p_miss = jnp.exp(jnp.log(jnp.ones(3)))
+        want = (1 - p_miss) + p_miss * r_bar * (1 - p_d) / (1 - r_bar * p_d)
+        keep = want >= p.context_death
+        got = np.asarray(new.log_exist)
+        np.testing.assert_array_equal(got[keep], np.asarray(jnp.log(want))[keep])
+        # and a finite but huge τ is the same rule to rounding
+        _, far = self._missed([0, 5, 500], r, p.replace(context_patience=1e30))
+        np.testing.assert_allclose(np.asarray(far.log_exist), got, rtol=1e-6)
+
+
 class TestParamsDefaults:
     def test_spec_default_is_the_spec(self):
         p = mk.Params.spec_default((640, 480))

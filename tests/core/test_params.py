@@ -13,7 +13,7 @@ import mhekf_jax as mk
 def test_params_leaves_are_all_float_arrays():
     p = mk.Params.default((640, 480))
     leaves = jax.tree.leaves(p)
-    assert len(leaves) == len(mk.Params._fields) == 28
+    assert len(leaves) == len(mk.Params._fields) == 29
     assert all(isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating) for x in leaves)
 
 
