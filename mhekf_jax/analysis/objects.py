@@ -431,32 +431,61 @@ def _velocity(t: np.ndarray, c: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(a, c, rcond=None)[0][0]
 
 
-def interpolate(rows, max_frames: int) -> np.ndarray:
-    """Fill each id's gaps of 2 to ``max_frames`` frames with linearly interpolated boxes
-    (score: the mean of the two ends'), sorted by frame then id (offline).
+def interpolate(rows, max_frames: int, coasting=None) -> np.ndarray:
+    """Fill each id's gaps of 2 to ``max_frames`` frames, sorted by frame then id (offline).
+
+    Without ``coasting`` every gap frame gets the box interpolated linearly between the gap's
+    two ends (score: the mean of theirs). ``coasting``: MOT rows of the same ids on frames
+    where the filter kept the object alive without a detection (`mhekf_jax.io.mot_rows` with
+    ``coasting=True``; rows on other frames are ignored): a gap frame with such a row gets the
+    filter's own box (and its existence as the score), and only the frames without one are
+    interpolated, linearly between the nearest filled or reported frames on either side.
+    Coasting rows outside the gaps (before an id's first row, after its last, or in a gap
+    longer than ``max_frames``) are not used.
 
     Example:
         >>> rows = np.array([[1, 1, 0, 0, 10, 20, 1, -1, -1, -1],
         ...                  [4, 1, 3, 0, 10, 20, 0.5, -1, -1, -1]])
         >>> interpolate(rows, 5)[:, :3].tolist()
         [[1.0, 1.0, 0.0], [2.0, 1.0, 1.0], [3.0, 1.0, 2.0], [4.0, 1.0, 3.0]]
+        >>> coast = np.array([[2, 1, 5, 0, 10, 20, 0.9, -1, -1, -1]])
+        >>> interpolate(rows, 5, coasting=coast)[:, :3].tolist()
+        [[1.0, 1.0, 0.0], [2.0, 1.0, 5.0], [3.0, 1.0, 4.0], [4.0, 1.0, 3.0]]
     """
     rows = np.asarray(rows, np.float64)
     if rows.size == 0:
         return rows.reshape(0, 10)
+    coast = _by_id_and_frame(coasting)
     out = [rows]
-    for _, r in _tracklets(rows):
+    for ident, r in _tracklets(rows):
         for a, b in zip(r[:-1], r[1:], strict=True):
             g = int(b[0] - a[0])
-            if 1 < g <= max_frames:
-                w = (np.arange(1, g) / g)[:, None]
-                fill = np.repeat(a[None], g - 1, axis=0)
-                fill[:, 0] = a[0] + np.arange(1, g)
-                fill[:, 2:6] = (1 - w) * a[2:6] + w * b[2:6]
-                fill[:, 6] = 0.5 * (a[6] + b[6])
-                out.append(fill)
-    table = np.concatenate(out)
+            if not 1 < g <= max_frames:
+                continue
+            inside = [
+                coast[ident, f] for f in range(int(a[0]) + 1, int(b[0])) if (ident, f) in coast
+            ]
+            out.extend(inside)
+            anchors = [a, *inside, b]  # reported or coasting, in frame order
+            for p, q in zip(anchors[:-1], anchors[1:], strict=True):
+                n = int(q[0] - p[0])
+                if n > 1:
+                    w = (np.arange(1, n) / n)[:, None]
+                    fill = np.repeat(a[None], n - 1, axis=0)
+                    fill[:, 0] = p[0] + np.arange(1, n)
+                    fill[:, 2:6] = (1 - w) * p[2:6] + w * q[2:6]
+                    fill[:, 6] = 0.5 * (p[6] + q[6])
+                    out.append(fill)
+    table = np.vstack(out)
     return table[np.lexsort((table[:, 1], table[:, 0]))]
+
+
+def _by_id_and_frame(rows) -> dict:
+    """{(id, frame): row} of MOT rows (None: empty)."""
+    if rows is None:
+        return {}
+    rows = np.asarray(rows, np.float64).reshape(-1, 10)
+    return {(int(r[1]), int(r[0])): r for r in rows}
 
 
 def refine(
@@ -466,17 +495,35 @@ def refine(
     max_gap: float = DEFAULT_MAX_GAP,
     max_dist: float = DEFAULT_MAX_DIST,
     fill: bool = True,
+    coasting=None,
 ) -> tuple[np.ndarray, dict[int, int]]:
     """Offline refinement of a MOT table: `link_ids`, then (``fill``) `interpolate` gaps of
     up to ``max_gap`` seconds. Returns ``(rows, old id -> new id)``; apply the map to other
-    outputs of the same run with `relabel`."""
+    outputs of the same run with `relabel`.
+
+    ``coasting``: the same run's rows on the frames its objects coasted (`mhekf_jax.io.mot_rows`
+    with ``coasting=True``, which also holds the reported rows; only gap frames are used),
+    relabelled by the same links: inside a gap the filter's own coasting boxes are used, and
+    only the frames without one are interpolated (`interpolate`). None: interpolation only.
+
+    Example (in a run, ``rows = mot_rows(objs)`` and ``coasting=mot_rows(objs, coasting=True)``):
+        >>> rows = np.array([[1, 1, 0, 0, 10, 20, 1, -1, -1, -1],
+        ...                  [4, 1, 3, 0, 10, 20, 1, -1, -1, -1]])
+        >>> coast = np.array([[3, 1, 1, 0, 10, 20, 0.7, -1, -1, -1]])
+        >>> refine(rows, 1.0, max_gap=5.0, coasting=coast)[0][:, 2].tolist()
+        [0.0, 0.5, 1.0, 3.0]
+    """
     rows = np.asarray(rows, np.float64)
     mapping = link_ids(rows, fps, max_gap=max_gap, max_dist=max_dist)
     out = rows.copy()
     if len(out):
         out[:, 1] = _mapped(out[:, 1].astype(int), mapping)
         if fill:
-            out = interpolate(out, int(math.floor(max_gap * fps)))
+            coast = None
+            if coasting is not None:
+                coast = np.asarray(coasting, np.float64).reshape(-1, 10).copy()
+                coast[:, 1] = _mapped(coast[:, 1].astype(int), mapping)
+            out = interpolate(out, int(math.floor(max_gap * fps)), coasting=coast)
     return out, mapping
 
 

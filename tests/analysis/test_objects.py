@@ -283,6 +283,48 @@ def test_interpolate_fills_gaps_up_to_max_frames():
     assert np.all(np.diff(out[:, 0]) >= 0)
 
 
+def test_interpolate_uses_the_coasting_boxes_inside_gaps():
+    # id 1 reported on frames 1, 2 and 8; the filter coasted it on 3-5 (boxes off the line)
+    # and deleted it on 6-7; id 2 coasted on frame 3 outside any gap of its own; rows of id 1
+    # coasting on frame 12 (after its last row) and reported frames in `coasting` are ignored
+    rows = np.array(walk(1, [1, 2, 8], 0, 4) + walk(2, [1, 2], 300, 4))
+    coast = np.array(
+        walk(1, [1, 2], 0, 4) + walk(1, [3, 4, 5], 100, 1) + walk(1, [12], 0, 0)
+        + walk(2, [3], 300, 4)
+    )  # fmt: skip
+    coast[:, 6] = 0.3
+    out = interpolate(rows, 10, coasting=coast)
+    one = out[out[:, 1] == 1]
+    np.testing.assert_array_equal(one[:, 0], np.arange(1, 9))
+    np.testing.assert_allclose(one[2:5, 2], [100, 101, 102])  # the filter's boxes
+    np.testing.assert_allclose(one[2:5, 6], 0.3)  # and their existence
+    # 6, 7: linear between the last coasting box (frame 5, x 102) and frame 8 (x 28)
+    np.testing.assert_allclose(one[5:7, 2], [102 + (28 - 102) / 3, 102 + 2 * (28 - 102) / 3])
+    np.testing.assert_allclose(one[[0, 1, 7], 2], [0, 4, 28])  # the reported rows as they were
+    assert (out[:, 1] == 2).sum() == 2  # no gap of id 2: its coasting row is not used
+    # without coasting rows (None or none in the gap): the linear fill of before
+    np.testing.assert_array_equal(interpolate(rows, 10, coasting=None), interpolate(rows, 10))
+    np.testing.assert_array_equal(
+        interpolate(rows, 10, coasting=np.zeros((0, 10))), interpolate(rows, 10)
+    )
+    # a gap longer than max_frames stays a gap, coasting boxes or not
+    assert (interpolate(rows, 5, coasting=coast)[:, 1] == 1).sum() == 3
+
+
+def test_refine_relabels_the_coasting_rows_with_the_links():
+    # 1 ends on frame 10 and coasts on 11-12; 5 continues it from frame 16: the gap 11-15 of
+    # the linked id 1 takes 1's coasting boxes, then the line to 5's first box
+    rows = np.array(walk(1, range(1, 11), 0, 4) + walk(5, range(16, 26), 60, 4))
+    coast = np.array(walk(1, [11, 12], 50, 4))
+    out, mapping = refine(rows, fps=10.0, coasting=coast)
+    assert mapping == {1: 1, 5: 1}
+    np.testing.assert_array_equal(out[:, 0], np.arange(1, 26))
+    np.testing.assert_allclose(out[10:12, 2], [50, 54])
+    np.testing.assert_allclose(out[12:15, 2], 54 + (60 - 54) * np.arange(1, 4) / 4)
+    plain, _ = refine(rows, fps=10.0)
+    np.testing.assert_array_equal(refine(rows, fps=10.0, coasting=None)[0], plain)
+
+
 def test_refine_links_then_fills_and_relabels_objects():
     rows = np.array(walk(1, range(1, 11), 0, 4) + walk(5, range(16, 26), 60, 4))
     out, mapping = refine(rows, fps=10.0)
