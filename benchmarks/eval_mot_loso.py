@@ -12,7 +12,12 @@ setting chosen without a sequence scores on it:
 * **Candidates** (`candidates()`, fixed before the first run): the default, and one change
   each of the settings that decide an object's life and its report: ``confirm`` (0.3, 0.8),
   ``context_death`` (0.02, 0.1), ``detect_prob`` (0.6, 0.9), ``context_birth_threshold``
-  (0.8), ``context_survival`` (0.99), and the offline step's ``max_gap`` (1 s, 4 s).
+  (0.8), ``context_survival`` (0.99), and the offline step's ``max_gap`` (1 s, 4 s); added
+  with issue 23's "objects that wait", before their first run: ``context_patience`` (0.3 s,
+  1 s, 3 s; at 30 fps a 10 s old object then outlives 184, 49 and 18 missed frames, a 1 s old
+  one 21, 8 and 5, against 3 at inf), and ``refine`` with the filter's coasting boxes in the
+  gaps (``coasting=mot_rows(objs, coasting=True)``), alone and with patience 1 s (a 4th
+  element True of the candidate).
   Every candidate runs `track_objects(dets, params, objects=32, confirm=...)` and then
   `mhekf_jax.analysis.objects.refine(rows, fps, max_gap=...)`.
 * **Score**: HOTA of the refined table (TrackEval, MOT15 rules, `eval_mot.score`); the
@@ -61,7 +66,7 @@ PEERS = ("trackers BoT-SORT (no CMC)", "trackers BoT-SORT (no CMC) + our offline
 
 
 def candidates() -> dict:
-    """name -> (Params changes, confirm, refine max_gap in seconds)."""
+    """name -> (Params changes, confirm, refine max_gap in seconds[, refine with coasting])."""
     base = ({}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP)
     return {
         "default": base,
@@ -75,6 +80,16 @@ def candidates() -> dict:
         "survival 0.99": ({"context_survival": 0.99}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
         "gap 1 s": ({}, DEFAULT_CONFIRM, 1.0),
         "gap 4 s": ({}, DEFAULT_CONFIRM, 4.0),
+        "patience 0.3 s": ({"context_patience": 0.3}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
+        "patience 1 s": ({"context_patience": 1.0}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
+        "patience 3 s": ({"context_patience": 3.0}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP),
+        "coast boxes": ({}, DEFAULT_CONFIRM, DEFAULT_MAX_GAP, True),
+        "patience 1 s + coast boxes": (
+            {"context_patience": 1.0},
+            DEFAULT_CONFIRM,
+            DEFAULT_MAX_GAP,
+            True,
+        ),
     }
 
 
@@ -88,11 +103,12 @@ def run_ours(name: str, cands: dict) -> dict:
     dets = protocol.detections(name)
     fps = float(info["fps"])
     out = {}
-    for cname, (changes, confirm, gap) in cands.items():
+    for cname, (changes, confirm, gap, *coast) in cands.items():
         params = mk.Params.default(dets.image_size, fps=dets.fps).replace(**changes)
         objs = mk.track_objects(dets, params, objects=OBJECTS, confirm=confirm)
         rows = mk.io.mot_rows(objs)
-        refined, _ = refine(rows, fps, max_gap=gap)
+        coasting = mk.io.mot_rows(objs, coasting=True) if coast and coast[0] else None
+        refined, _ = refine(rows, fps, max_gap=gap, coasting=coasting)
         out[cname] = {
             "online": eval_mot.score(name, rows)["trackeval"],
             "refined": eval_mot.score(name, refined)["trackeval"],
@@ -142,7 +158,13 @@ def main(argv=None) -> int:
         "title": "Multi-object defaults under leave-one-sequence-out (benchmarks/eval_mot_loso.py)",
         "command": "python benchmarks/eval_mot_loso.py " + " ".join(argv or sys.argv[1:]),
         "candidates": {
-            k: {"params": v[0], "confirm": v[1], "max_gap_s": v[2]} for k, v in cands.items()
+            k: {
+                "params": v[0],
+                "confirm": v[1],
+                "max_gap_s": v[2],
+                "coasting": bool(v[3:4] and v[3]),
+            }
+            for k, v in cands.items()
         },  # fmt: skip
         "ours": table,
         "peers": peers,
@@ -176,6 +198,7 @@ def markdown(rep: dict) -> str:
         + "; ".join(
             f"**{k}** params {v['params'] or '{}'}, confirm {v['confirm']:g}, "
             f"max_gap {v['max_gap_s']:g} s"
+            + (", coasting boxes in gaps" if v.get("coasting") else "")
             for k, v in rep["candidates"].items()
         )
         + ".",
