@@ -18,6 +18,8 @@ magnitude. Both stay valid in float32.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -124,7 +126,10 @@ def _finite_where(x, mask):
     return jnp.all(jnp.isfinite(x) | ~m)
 
 
-@jax.jit
+# Compiled with XLA:CPU's optimisation on (a per-computation option, over the suite's LLVM
+# -O0 of tests/conftest.py): 100,000 frames are the one test whose run costs more than its
+# compile (about 16 s -> 6 s on 2 cores). The computation, and so every check, is the same.
+@functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 2})
 def _checked_run(boxes, scores, valid, params, init_box):
     """`track`'s scan (init at ``init_box``, then `step` on frames 1..T-1), checking each
     frame's state and outputs; returns (final state, per-frame checks)."""
