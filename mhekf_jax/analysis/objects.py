@@ -510,7 +510,8 @@ def refine(
         >>> rows = np.array([[1, 1, 0, 0, 10, 20, 1, -1, -1, -1],
         ...                  [4, 1, 3, 0, 10, 20, 1, -1, -1, -1]])
         >>> coast = np.array([[3, 1, 1, 0, 10, 20, 0.7, -1, -1, -1]])
-        >>> refine(rows, 1.0, max_gap=5.0, coasting=coast)[0][:, 2].tolist()
+        >>> out, mapping = refine(rows, 1.0, max_gap=5.0, coasting=coast)
+        >>> out[:, 2].tolist()
         [0.0, 0.5, 1.0, 3.0]
     """
     rows = np.asarray(rows, np.float64)
