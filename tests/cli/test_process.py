@@ -82,7 +82,7 @@ def seq(tmp_path_factory):
 
 
 def test_track_runs_on_one_thread_and_one_device_with_the_same_track(seq):
-    args = ["track", seq / "dets.npz", "--capacity", "8", "-q", "-o"]
+    args = ["track", seq / "dets.npz", "--capacity", "8", "--no-adapt", "-q", "-o"]
     tuned = start(ENTRY, *args, seq / "tuned.json")
     plain = start(ENTRY, *args, seq / "plain.json", TUNE="0")
     got, ref = result(tuned), result(plain)
