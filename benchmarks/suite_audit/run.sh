@@ -20,7 +20,7 @@ T[B11]="tests/cli/test_cli.py::test_track_writes_json_with_the_settings_used"
 T[B12]="tests/test_reference_context.py::test_jax_context_with_calibrated_defaults tests/core/test_context.py::TestParamsDefaults"
 T[B13]="tests/analysis/test_sweep.py::test_single_target_crops_to_the_gt_span"
 T[B14]="tests/core/test_gradients.py tests/core/test_reference_agreement.py"
-for b in B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14; do
+for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14}; do
   if ! patch -p1 -s --dry-run < benchmarks/suite_audit/$b.patch >/dev/null 2>&1; then echo "$b: patch does not apply"; continue; fi
   patch -p1 -s < benchmarks/suite_audit/$b.patch
   t0=$(date +%s)
