@@ -183,6 +183,12 @@ def _vmapped_track(dets, batch, init_box, init_embedding, *, static):
 _track_settings = TopLevel(_vmapped_track, static_argnames=("static",))
 
 
+@jax.jit
+def _pick(tree, i):
+    """Setting i of every array of ``tree``: one program, not one per field."""
+    return jax.tree.map(lambda x: x[i], tree)
+
+
 def track_adaptive(
     dets: Detections,
     params: Params | None = None,
@@ -256,12 +262,11 @@ def track_adaptive(
     outs = _track_settings(dets, batch, init_box, init_embedding, static=static)
     ev = np.asarray(jnp.sum(getattr(outs, field), axis=1), np.float64)
     i, w = choose_setting(ev, settings)
-    best = jax.tree.map(lambda x: x[i], outs)
+    best, chosen = _pick((outs, batch), i)
     if mode == "weighted":
         boxes = np.asarray(outs.map_box, np.float64)  # [S, T, 4]
         all_track = np.asarray(outs.tracking).all(0)
         avg = np.einsum("s,std->td", w, np.where(np.isfinite(boxes), boxes, 0.0))
         mixed = np.where(all_track[:, None], avg, np.asarray(best.map_box, np.float64))
         best = best._replace(map_box=jnp.asarray(mixed, best.map_box.dtype))
-    chosen = jax.tree.map(lambda x: x[i], batch)
     return Adaptive(best, dict(settings[i]), i, settings, ev, w, chosen, evidence)

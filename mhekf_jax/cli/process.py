@@ -52,6 +52,7 @@ from pathlib import Path
 __all__ = [
     "EMITTER_FLAG",
     "FILTERING",
+    "PROGRAMS",
     "SINGLE_SEQUENCE",
     "THREADS_ENV",
     "configure_compile_cache",
@@ -137,6 +138,8 @@ def configure_process(command: str) -> dict[str, object]:
 CACHE_OFF = ("0", "off", "no", "false")
 """Values of ``MHEKF_COMPILE_CACHE`` that turn the command's compilation cache off."""
 
+PROGRAMS = "mhekf-programs"
+"""The subfolder of the compilation cache where the command keeps its traced programs."""
 CACHE_ON = ("", "1", "on", "yes", "true")
 """Values of ``MHEKF_COMPILE_CACHE`` that keep it in `default_cache_dir` (any other is a
 folder)."""
@@ -174,7 +177,7 @@ def configure_compile_cache(command: str, enabled: bool = True) -> str | None:
     import jax
 
     if jax.config.jax_compilation_cache_dir:  # the user's own cache
-        return str(jax.config.jax_compilation_cache_dir)
+        return _keep_programs(str(jax.config.jax_compilation_cache_dir))
     value = settings.COMPILE_CACHE
     folder = default_cache_dir() if value.lower() in CACHE_ON else Path(value).expanduser()
     try:
@@ -184,4 +187,15 @@ def configure_compile_cache(command: str, enabled: bool = True) -> str | None:
     jax.config.update("jax_compilation_cache_dir", str(folder))
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    return str(folder)
+    return _keep_programs(str(folder))
+
+
+def _keep_programs(folder: str) -> str:
+    """Beside the compiled programs, the traced ones: `mhekf_jax.io.programs.ProgramStore` in
+    ``FOLDER/mhekf-programs``, so a second run neither traces nor compiles the filter (JAX's
+    cache only reads its own ``*-cache`` files there). Returns ``folder``."""
+    from mhekf_jax.core.toplevel import CPU_COMPILER_OPTIONS, use_program_store
+    from mhekf_jax.io.programs import ProgramStore
+
+    use_program_store(ProgramStore(Path(folder) / PROGRAMS, CPU_COMPILER_OPTIONS))
+    return folder

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import jax
 
-__all__ = ["CPU_COMPILER_OPTIONS", "TopLevel"]
+__all__ = ["CPU_COMPILER_OPTIONS", "TopLevel", "program_store", "use_program_store"]
 
 CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 """XLA:CPU's elemental code generator for the filter's many small fusions: a first call
@@ -24,6 +24,20 @@ compiles in about 0.6x the time (``benchmarks/results/bench_toplevel.md``). A ja
 longer knows the option compiles with defaults."""
 
 _OPTIONS_KNOWN = [True]  # False once a jaxlib refused the option: plain jit from then on
+_STORE: list = [None]  # the installed program store (`use_program_store`), or None
+
+
+def use_program_store(store) -> None:
+    """Install ``store`` (a `mhekf_jax.io.programs.ProgramStore`, or None to remove it): a
+    `TopLevel` call from the host on the CPU then asks it for the traced program first
+    (``store.call(fun, args, kwargs, static_argnames)``, None meaning "the usual way"). The
+    library never installs one; the ``mhekf`` command does, beside its compilation cache."""
+    _STORE[0] = store
+
+
+def program_store():
+    """The installed program store, or None."""
+    return _STORE[0]
 
 
 def _traced(args, kwargs) -> bool:
@@ -37,6 +51,7 @@ class TopLevel:
 
     def __init__(self, fun, **jit_kwargs):
         self.plain = jax.jit(fun, **jit_kwargs)
+        self.static_argnames = tuple(jit_kwargs.get("static_argnames", ()))
         self.cpu = jax.jit(fun, compiler_options=CPU_COMPILER_OPTIONS, **jit_kwargs)
         self.__wrapped__ = fun
         self.__doc__ = fun.__doc__
@@ -45,6 +60,11 @@ class TopLevel:
     def __call__(self, *args, **kwargs):
         if not _OPTIONS_KNOWN[0] or _traced(args, kwargs) or jax.default_backend() != "cpu":
             return self.plain(*args, **kwargs)
+        store = _STORE[0]
+        if store is not None and _OPTIONS_KNOWN[0]:
+            out = store.call(self.__wrapped__, args, kwargs, self.static_argnames)
+            if out is not None:
+                return out
         try:
             return self.cpu(*args, **kwargs)
         except ValueError as e:  # inside a caller's trace that the arguments do not show
@@ -62,6 +82,8 @@ class TopLevel:
         return self.plain._cache_size() + self.cpu._cache_size()
 
     def __getattr__(self, name):
-        if name in ("plain", "cpu") or name.startswith("__"):  # not set yet (copy, pickle)
+        if name in ("plain", "cpu", "static_argnames") or name.startswith(
+            "__"
+        ):  # not set yet (copy, pickle)
             raise AttributeError(name)
         return getattr(self.plain, name)

@@ -1,8 +1,9 @@
 """The ``mhekf`` command's persistent compilation cache (`mhekf_jax.cli.process`).
 
 Each run is a fresh process, as a user's second ``mhekf track`` is: the first fills the cache
-folder, the second finds every program there (it adds and rewrites nothing) and writes the same
-track; ``--no-compile-cache`` and ``MHEKF_COMPILE_CACHE=0`` keep nothing.
+folder (compiled programs, and the traced ones in its ``mhekf-programs``), the second finds
+every program there (it adds and rewrites nothing) and writes the same track;
+``--no-compile-cache`` and ``MHEKF_COMPILE_CACHE=0`` keep nothing.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import pytest
 
 import mhekf_jax as mk
 from mhekf_jax.cli import process
+from mhekf_jax.core.toplevel import use_program_store
 from mhekf_jax.io import save_detections
 from mhekf_jax.io.tracks import load_track
 
@@ -53,8 +55,11 @@ def test_a_second_run_compiles_nothing_and_writes_the_same_track(dets, tmp_path)
     kept = entries(folder)
     # one target adapts by default: the filter's program is the vmapped one of track_adaptive
     assert any(name.startswith("jit__vmapped_track") for name in kept), sorted(kept)
+    programs = entries(folder / process.PROGRAMS)  # the traced ones (mhekf_jax.io.programs)
+    assert any(name.endswith(".exported") for name in programs), sorted(programs)
     second = mhekf(dets, tmp_path / "b.json", tmp_path)
     assert entries(folder) == kept  # every program found: nothing compiled, nothing rewritten
+    assert entries(folder / process.PROGRAMS) == programs  # nothing traced again
     for name in ("map_box", "tracking", "n_active", "det_index"):
         np.testing.assert_array_equal(getattr(first, name), getattr(second, name), err_msg=name)
 
@@ -91,3 +96,4 @@ def test_on_values_mean_the_default_folder_not_a_folder_named_so(tmp_path, monke
         assert not (tmp_path / value).exists()
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+        use_program_store(None)  # configure_compile_cache installed one for the process

@@ -1,0 +1,102 @@
+"""Traced programs kept on disk (`mhekf_jax.io.programs`): what a stored program returns is
+what the call returns without a store, field for field; what has no stable spelling, or a
+file that cannot be read, goes the usual way."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import mhekf_jax as mk
+from mhekf_jax.core.filter import make_config
+from mhekf_jax.core.toplevel import CPU_COMPILER_OPTIONS, program_store, use_program_store
+from mhekf_jax.io import programs
+from mhekf_jax.io.programs import ProgramStore, Unstable, stable_spelling
+
+pytest.importorskip("flatbuffers")  # jax.export's serialization
+
+
+@pytest.fixture
+def store_in(tmp_path):
+    """Install a fresh store on ``tmp_path / name``; none after the test."""
+
+    def install(name="programs"):
+        store = ProgramStore(tmp_path / name, CPU_COMPILER_OPTIONS)
+        use_program_store(store)
+        return store
+
+    yield install
+    use_program_store(None)
+
+
+def _run():
+    dets, gt = mk.synthetic.make_scenario("clutter", seed=4, num_frames=12, max_detections=5)
+    return mk.track(dets, capacity=4, context=2, init_box=gt[0])
+
+
+def _same(a, b):
+    for name in a._fields:
+        x, y = getattr(a, name), getattr(b, name)
+        assert (x is None) == (y is None), name
+        if x is not None:
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)
+
+
+def test_a_stored_program_gives_the_same_track_and_a_new_store_loads_it(store_in):
+    usual = _run()
+    first = store_in()
+    stored = _run()
+    files = sorted(first.folder.glob("*.exported"))
+    assert len(files) == 1 and len(first._loaded) == 1 and not first._refused
+    second = store_in()  # as a new process would: nothing in memory, the file on disk
+    stamp = files[0].stat().st_mtime_ns
+    loaded = _run()
+    assert len(second._loaded) == 1 and files[0].stat().st_mtime_ns == stamp  # read, not written
+    assert sorted(second.folder.glob("*.exported")) == files
+    _same(usual, stored)
+    _same(usual, loaded)
+
+
+def test_an_unreadable_file_is_traced_again_and_replaced(store_in):
+    usual = _run()
+    store = store_in()
+    _run()
+    (path,) = store.folder.glob("*.exported")
+    path.write_bytes(b"not a program")
+    store_in()
+    _same(usual, _run())
+    assert path.read_bytes() != b"not a program"
+
+
+def test_another_library_source_is_another_program(store_in, monkeypatch):
+    store = store_in()
+    _run()
+    monkeypatch.setattr(programs, "_SOURCE_HASH", ["an edited library"])
+    store_in()
+    _run()
+    assert len(list(store.folder.glob("*.exported"))) == 2
+
+
+def test_no_store_unless_one_is_installed():
+    assert program_store() is None  # the library never installs one
+
+
+def test_stable_spelling_has_no_addresses_and_refuses_what_has_none():
+    spelled = stable_spelling(make_config(capacity=16, context=16))
+    assert "0x" not in spelled and "constant_velocity" in spelled and "capacity=16" in spelled
+    assert stable_spelling({"b": (1.0, "x"), "a": None}) == "dict('a':None,'b':tuple(1.0,'x'))"
+    for bad in (lambda x: x, object()):
+        with pytest.raises(Unstable):
+            stable_spelling(bad)
+
+
+def test_a_local_model_goes_the_usual_way(store_in):
+    base = mk.models.constant_velocity(separable=False)
+    local = dataclasses.replace(base, f=lambda m, dt: base.f(m, dt))  # this test's own
+    dets, gt = mk.synthetic.make_scenario("easy", seed=1, num_frames=8, max_detections=3)
+    usual = mk.track(dets, capacity=2, model=local, init_box=gt[0], context=0)
+    store = store_in()
+    _same(usual, mk.track(dets, capacity=2, model=local, init_box=gt[0], context=0))
+    assert not store.folder.exists() or not list(store.folder.glob("*.exported"))
