@@ -61,7 +61,7 @@ class TopLevel:
         if not _OPTIONS_KNOWN[0] or _traced(args, kwargs) or jax.default_backend() != "cpu":
             return self.plain(*args, **kwargs)
         store = _STORE[0]
-        if store is not None and _OPTIONS_KNOWN[0]:
+        if store is not None:
             out = store.call(self.__wrapped__, args, kwargs, self.static_argnames)
             if out is not None:
                 return out
@@ -82,8 +82,7 @@ class TopLevel:
         return self.plain._cache_size() + self.cpu._cache_size()
 
     def __getattr__(self, name):
-        if name in ("plain", "cpu", "static_argnames") or name.startswith(
-            "__"
-        ):  # not set yet (copy, pickle)
+        not_set_yet = ("plain", "cpu", "static_argnames")  # (copy, pickle)
+        if name in not_set_yet or name.startswith("__"):
             raise AttributeError(name)
         return getattr(self.plain, name)

@@ -26,6 +26,7 @@ call go the usual way: the store never changes what a call returns, only how lon
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import pickle
 from pathlib import Path
@@ -96,6 +97,7 @@ def _is_array(x) -> bool:
     return isinstance(x, jax.Array | np.ndarray) and not getattr(x, "weak_type", False)
 
 
+@functools.cache
 def _jaxlib_version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
