@@ -100,6 +100,12 @@ def candidates() -> dict:
         # second round (after the first table): the lost rule at the first round's best rate
         "r(.33 1 3)/.2 coast2": _regimes((1 / 3, 1.0, 3.0), 0.2, 2.0),
         "r(.33 1 3)/.2 coast5": _regimes((1 / 3, 1.0, 3.0), 0.2, 5.0),
+        # sixth round (issue 22, after the fifth's table): the log-size model, whose box-
+        # relative size noise is the same in log units at every size, in its blocks layout
+        "default log_size": (
+            lambda size, fps: mk.Params.default(size, fps=fps),
+            {"capacity": 16, "context": 16, "model": "log_size"},
+        ),
     }
 
 
@@ -113,7 +119,10 @@ def adaptive_candidates() -> dict:
     review); the "m(1 2)" ones, a grid that never sharpens the measurement noise, in a fifth,
     after an exploration of grids on the per-case evidence of every sequence (issue 22: a
     sharper measurement noise is what lets the target's evidence prefer a hop onto another
-    person). The hindsight lines (best setting per case by IoU) are ceilings, not candidates.
+    person); the "log_size" ones in a sixth, after the fifth's table and a scratch run of the
+    log-size model (blocks layout) on every sequence (its size noise does not shrink with a
+    shrinking box, the failure seen on "zoom"). The hindsight lines (best setting per case by
+    IoU) are ceilings, not candidates.
     """
     base = lambda size, fps: mk.Params.default(size, fps=fps)  # noqa: E731
     cap16, cap64 = {"capacity": 16, "context": 16}, {"capacity": 64, "context": 16}
@@ -126,6 +135,9 @@ def adaptive_candidates() -> dict:
         "adapt target m(1 2)": (base, cap16, "target", m2),
         "adapt frame m(1 2)": (base, cap16, "frame", m2),
         "adapt target cap64 m(1 2)": (base, cap64, "target", m2),
+        # sixth round: the same choice with the log-size model
+        "adapt target m(1 2) log_size": (base, {**cap16, "model": "log_size"}, "target", m2),
+        "adapt target cap64 m(1 2) log_size": (base, {**cap64, "model": "log_size"}, "target", m2),
     }
 
 
@@ -337,9 +349,11 @@ def markdown(rep: dict, seqs: list[str]) -> str:
             "capacity 64 (`mhekf track`'s). The 9-setting ones were added in a third round "
             "(cap64 in a fourth), after the fixed candidates' table had been seen, the m(1 2) "
             "ones in a fifth, after an exploration of grids on every sequence's per-case "
-            "evidence, so their held-out numbers are leave-one-out among candidates chosen "
-            "with those tables in view. **hindsight of ...** is the best setting of that grid "
-            "per case by IoU: a ceiling, not a tracker (never chosen). "
+            "evidence, the **log_size** ones (and the fixed **default log_size**: the log-size "
+            "model, `mhekf_jax.models.log_size`) in a sixth, after a scratch run of that model "
+            "on every sequence, so their held-out numbers are leave-one-out among candidates "
+            "chosen with those tables in view. **hindsight of ...** is the best setting of "
+            "that grid per case by IoU: a ceiling, not a tracker (never chosen). "
             "How often each setting was kept: "
             + "; ".join(
                 f"{c}: " + ", ".join(f"{k} {n}" for k, n in v.items() if n)

@@ -53,9 +53,23 @@ def predict(mean, blocks, dt, accel_var):
     return jnp.concatenate([p + dt * v, v], -1), jnp.stack([a2, b2, c2], -1)
 
 
-def innovate(mean_bar, blocks_bar, meas_var) -> Innovation:
-    """S_j = a_j + r_j, gains (Kp, Kv) and the Joseph-form updated blocks."""
+def innovate(mean_bar, blocks_bar, meas_var, y_pred=None, jac=None) -> Innovation:
+    """S_j = a_j + r_j, gains (Kp, Kv) and the Joseph-form updated blocks.
+
+    With ``jac`` [..., 4], the derivative J_j of a measurement h that acts on each
+    coordinate's position alone (H_j = [J_j, 0]; `mhekf_jax.core.models.log_size`: J =
+    (1, 1, w, h)) and ``y_pred`` = h(μ̄): S_j = J_j² a_j + r_j, Kp_j = J_j a_j / S_j,
+    Kv_j = J_j b_j / S_j and the Joseph form (I − K H) P (I − K H)ᵀ + K r Kᵀ of that H.
+    """
     a, b, c = blocks_bar[..., 0], blocks_bar[..., 1], blocks_bar[..., 2]
+    if jac is not None:
+        s = jac * jac * a + meas_var
+        kp, kv = jac * a / s, jac * b / s
+        one_kp, kvj = 1 - kp * jac, kv * jac
+        a_post = one_kp * one_kp * a + kp * kp * meas_var
+        b_post = one_kp * (b - kvj * a) + kp * kv * meas_var
+        c_post = kvj * kvj * a - 2 * kvj * b + c + kv * kv * meas_var
+        return Innovation(y_pred, s, kp, kv, jnp.stack([a_post, b_post, c_post], -1))
     s = a + meas_var
     kp, kv = a / s, b / s
     one_kp = 1 - kp
@@ -78,8 +92,9 @@ def log_likelihood(innov: Innovation, y):
 
 
 def update_mean(mean_bar, innov: Innovation, y):
-    """μ = μ̄ + K ν with ν = y − μ̄[:4]: positions move by Kp ν, velocities by Kv ν."""
-    nu = y - mean_bar[..., :4]
+    """μ = μ̄ + K ν with ν = y − ŷ (ŷ = μ̄[:4] for the linear h): positions move by Kp ν,
+    velocities by Kv ν."""
+    nu = y - innov.y_pred
     return mean_bar + jnp.concatenate([innov.gain_pos * nu, innov.gain_vel * nu], -1)
 
 
@@ -97,10 +112,12 @@ def empty(capacity: int, dtype):
     return jnp.stack([one, jnp.zeros_like(one), one], -1)
 
 
-def observe(mean, blocks):
-    """The box μ[:4] [..., 4] and its covariance diag(a_j) [..., 4, 4]."""
+def observe(mean, blocks, jac=None):
+    """The box μ[:4] [..., 4] and its covariance diag(a_j) [..., 4, 4] (diag(J_j² a_j) with
+    the measurement derivative ``jac`` of `innovate`, whose box the caller computes)."""
     boxes = mean[..., :4]
-    return boxes, blocks[..., 0][..., None] * jnp.eye(4, dtype=boxes.dtype)
+    var = blocks[..., 0] if jac is None else jac * jac * blocks[..., 0]
+    return boxes, var[..., None] * jnp.eye(4, dtype=boxes.dtype)
 
 
 def to_dense(blocks):

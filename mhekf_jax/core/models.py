@@ -70,14 +70,18 @@ class Model:
     def __post_init__(self):
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
-        cv = (_cv_f, _cv_h, _cv_q, _cv_r, _cv_init)
         mine = (self.f, self.h, self.process_noise, self.meas_noise, self.init)
-        if self.layout == "blocks" and (mine != cv or self.state_dim != 8):
+        if self.layout == "blocks" and (mine not in _BLOCK_MODELS or self.state_dim != 8):
             raise ValueError(
-                f"model {self.name!r}: layout='blocks' is exact only for the constant-velocity "
-                "f, h, process_noise, meas_noise and init of mhekf_jax.core.models; a model "
-                "with other functions needs layout='dense'"
+                f"model {self.name!r}: layout='blocks' is exact only for the f, h, "
+                "process_noise, meas_noise and init of this module's constant_velocity and "
+                "log_size; a model with other functions needs layout='dense'"
             )
+
+    @property
+    def _log_blocks(self) -> bool:
+        # the blocks layout of `log_size`: per-coordinate Jacobians (1, 1, w, h) of h
+        return self.layout == "blocks" and self.h is _ls_h
 
     @property
     def separable(self) -> bool:
@@ -97,6 +101,10 @@ class Model:
 
     def birth(self, y, params):
         """Birth state (μ, P0) of boxes y [..., 4] (SPEC §3 "Birth")."""
+        if self._log_blocks:  # `_ls_init` in blocks: sizes and their variances in log units
+            jac = _ls_jac(y)
+            mean, cov = blocks.birth(y, meas_var(params, y) / jac**2, vel_var(params, y) / jac**2)
+            return mean.at[..., 2:4].set(jnp.log(jac[..., 2:4])), cov
         if self.layout == "blocks":
             return blocks.birth(y, meas_var(params, y), vel_var(params, y))
         if y.ndim == 1:
@@ -112,7 +120,11 @@ class Model:
         m_r² of its motion regime (docs/DESIGN.md, "Motion regimes"); None is Q itself.
         """
         if self.layout == "blocks":
-            var = accel_var(params, mean[..., :4])
+            if self._log_blocks:  # `_ls_q` in blocks
+                box = _ls_box(mean)
+                var = accel_var(params, box) / _ls_jac(box) ** 2
+            else:
+                var = accel_var(params, mean[..., :4])
             if noise_scale is not None:
                 var = var * noise_scale[..., None]
             return blocks.predict(mean, cov, params.dt, var)
@@ -129,6 +141,9 @@ class Model:
         Returns a per-slot pytree (leading axis H) with a ``cov_post`` field:
         `mhekf_jax.core.gaussian.Innovation` or `mhekf_jax.core.blocks.Innovation`.
         """
+        if self._log_blocks:  # R of `_cv_r` at h(μ̄), H = ∂h/∂μ = diag(1, 1, w, h) per block
+            box = _ls_box(mean_bar)
+            return blocks.innovate(mean_bar, cov_bar, meas_var(params, box), box, box_jac(box))
         if self.layout == "blocks":
             return blocks.innovate(mean_bar, cov_bar, meas_var(params, mean_bar[..., :4]))
         r = self.meas_noise_at(mean_bar, params).astype(cov_bar.dtype)
@@ -158,6 +173,9 @@ class Model:
 
     def observe(self, mean, cov):
         """Each slot's box h(μ) [H, 4] and its covariance H Σ Hᵀ [H, 4, 4]."""
+        if self._log_blocks:
+            box = _ls_box(mean)
+            return box, blocks.observe(mean, cov, box_jac(box))[1]
         if self.layout == "blocks":
             return blocks.observe(mean, cov)
         return jax.vmap(gaussian.observe, in_axes=(0, 0, None))(mean, cov, self.h)
@@ -247,15 +265,6 @@ def vel_var(params, box):
     return _abs_rel_var(v, r, box)
 
 
-def _cv_f(mu, dt):
-    # F = [[I4, dt I4], [0, I4]]
-    return jnp.concatenate([mu[:4] + dt * mu[4:], mu[4:]])
-
-
-def _cv_h(mu):
-    return mu[:4]
-
-
 def _cv_q(mu, params):
     return white_noise_accel_q_var(params.dt, accel_var(params, mu[:4]))
 
@@ -318,6 +327,23 @@ def _ls_h(mu):
     return jnp.concatenate([mu[:2], jnp.exp(mu[2:4])])
 
 
+def _ls_box(mean):
+    """h(μ) of `log_size` for means [..., 8]: (cx, cy, exp(log w), exp(log h))."""
+    return jnp.concatenate([mean[..., :2], jnp.exp(mean[..., 2:4])], -1)
+
+
+def box_jac(box):
+    """The diagonal of ∂h/∂μ of `log_size` per coordinate at the box h(μ) [..., 4]:
+    (1, 1, w, h) (the derivative of exp(log w) is w)."""
+    return jnp.concatenate([jnp.ones_like(box[..., :2]), box[..., 2:4]], -1)
+
+
+def _ls_jac(box):
+    """(1, 1, w, h) with w, h floored at `MIN_SIZE`: the factors `_ls_q` and `_ls_init`
+    divide the size variances by (px² → log units)."""
+    return box_jac(floor_size(box))
+
+
 def _ls_q(mu, params):
     # the size variances are in px²; divide by the current size² for log units.
     box = _ls_h(mu)
@@ -335,20 +361,33 @@ def _ls_init(y, params):
 
 
 @functools.cache
-def log_size() -> Model:
+def log_size(separable: bool = True) -> Model:
     """Nonlinear model: state (cx, cy, log w, log h, v_cx, v_cy, v_logw, v_logh).
 
     Motion is constant velocity in that state; the measurement
     h(μ) = (cx, cy, exp(log w), exp(log h)) is nonlinear, so boxes keep a positive size and
     the filter's H = ∂h/∂μ varies with the state. Size noise (px) is converted to log units
     by the current size (first order); R is that of `constant_velocity` at the predicted box.
+    A box-relative noise is then the same in log units at every size, so a shrinking box
+    does not make its own size ever more certain.
+
+    ``separable=True`` (default) stores the exact per-coordinate 2x2 blocks, as
+    `constant_velocity` does: F, Q and R are per coordinate and ∂h/∂μ = diag(1, 1, w, h) on
+    the positions, so the blocks stay blocks (`mhekf_jax.core.blocks.innovate` with its
+    Jacobian); ``separable=False`` stores full 8x8 matrices with Jacobians by `jax.jacfwd`,
+    with the same results.
 
     Example:
         >>> m = log_size()
         >>> [round(v, 3) for v in m.h(jnp.array([1.0, 2.0, 0.0, 0.0, 0, 0, 0, 0])).tolist()]
         [1.0, 2.0, 1.0, 1.0]
     """
-    return Model("log_size", _cv_f, _ls_h, _ls_q, _cv_r, _ls_init, 8, "dense")
+    name = "log_size" if separable else "log_size_general"
+    return Model(name, _cv_f, _ls_h, _ls_q, _cv_r, _ls_init, 8, "blocks" if separable else "dense")
+
+
+# the (f, h, process_noise, meas_noise, init) the blocks layout is exact for
+_BLOCK_MODELS = ((_cv_f, _cv_h, _cv_q, _cv_r, _cv_init), (_cv_f, _ls_h, _ls_q, _cv_r, _ls_init))
 
 
 def custom(

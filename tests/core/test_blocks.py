@@ -126,6 +126,39 @@ class BlocksTest(chex.TestCase):
             assert np.linalg.eigvalsh(post).min() > 0
 
     @chex.variants(with_jit=True, without_jit=True)
+    def test_innovate_with_a_jacobian(self):
+        # H = [diag(J), 0] (log_size's ∂h/∂μ, J = (1, 1, w, h)): the dense EKF in NumPy
+        jac = np.array([[1.0, 1.0, 40.0, 90.0], [1.0, 1.0, 7.0, 3.0], [1.0, 1.0, 0.5, 200.0]])
+        y_pred = self.mean[:, :4] + 1.0
+        innov = self.variant(blocks.innovate)(
+            jnp.asarray(self.mean), jnp.asarray(self.bl), jnp.asarray(MEAS**2),
+            jnp.asarray(y_pred), jnp.asarray(jac),
+        )  # fmt: skip
+        for k, p in enumerate(_np_dense(self.bl)):
+            hk = np.hstack([np.diag(jac[k]), np.zeros((4, 4))])
+            s = hk @ p @ hk.T + R
+            gain = p @ hk.T @ np.linalg.inv(s)
+            i_kh = np.eye(8) - gain @ hk
+            joseph = i_kh @ p @ i_kh.T + gain @ R @ gain.T
+            chex.assert_trees_all_close(innov.y_pred[k], y_pred[k])
+            chex.assert_trees_all_close(innov.s[k], np.diag(s), rtol=1e-12)
+            chex.assert_trees_all_close(innov.gain_pos[k], np.diag(gain[:4]), rtol=1e-12)
+            chex.assert_trees_all_close(innov.gain_vel[k], np.diag(gain[4:]), rtol=1e-12)
+            post = np.asarray(blocks.to_dense(innov.cov_post[k]))
+            chex.assert_trees_all_close(post, joseph, rtol=1e-10, atol=1e-10)
+        # the update moves by K (y − ŷ), ŷ the given h(μ̄), not μ̄[:4]
+        ys = y_pred + 2.0
+        want = self.mean + np.concatenate([innov.gain_pos, innov.gain_vel], -1) * 2.0
+        got = blocks.update_mean(jnp.asarray(self.mean), innov, jnp.asarray(ys))
+        chex.assert_trees_all_close(got, want, rtol=1e-12)
+        box, box_cov = blocks.observe(
+            jnp.asarray(self.mean), jnp.asarray(self.bl), jnp.asarray(jac)
+        )
+        for k, p in enumerate(_np_dense(self.bl)):
+            hk = np.hstack([np.diag(jac[k]), np.zeros((4, 4))])
+            chex.assert_trees_all_close(box_cov[k], hk @ p @ hk.T, rtol=1e-12)
+
+    @chex.variants(with_jit=True, without_jit=True)
     def test_log_likelihood_and_d2(self):
         def fn(m, bl, r, y):
             return blocks.log_likelihood(blocks.innovate(m, bl, r), y)
@@ -248,6 +281,48 @@ class BlocksTest(chex.TestCase):
             mb.observe(a_mean, a_cov), md.observe(b_mean, b_cov), rtol=1e-12
         )
 
+    def test_model_interface_log_size_blocks_equals_dense(self):
+        """The two layouts of `log_size` through the Model interface (birth included)."""
+        p = mk.Params.default((640, 480), jnp.float64, fps=10.0)
+        mb, md = models.log_size(), models.log_size(separable=False)
+        assert mb.layout == "blocks" and md.layout == "dense"
+        y = jnp.asarray(np.abs(self.y) + np.array([0, 0, 5.0, 9.0]))
+        bm, bc = mb.birth(y, p)
+        dm, dc = md.birth(y, p)
+        chex.assert_trees_all_close(bm, dm, rtol=1e-12)
+        chex.assert_trees_all_close(mb.to_dense(bc), dc, rtol=1e-12, atol=1e-14)
+        mean = self.mean.copy()
+        mean[:, 2:4] = np.log(np.abs(mean[:, 2:4]) / 4)  # log sizes, a log-size velocity
+        mean[:, 6:8] = 0.3
+        mean, bl = jnp.asarray(mean), jnp.asarray(self.bl) / np.array([1, 1, 400, 400])[:, None]
+        a_mean, a_cov = mb.predict(mean, bl, p)
+        b_mean, b_cov = md.predict(mean, blocks.to_dense(bl), p)
+        chex.assert_trees_all_close(a_mean, b_mean, rtol=1e-12)
+        chex.assert_trees_all_close(mb.to_dense(a_cov), b_cov, rtol=1e-10, atol=1e-12)
+        ia, ib = mb.innovate(a_mean, a_cov, p), md.innovate(b_mean, b_cov, p)
+        chex.assert_trees_all_close(mb.to_dense(ia.cov_post), ib.cov_post, rtol=1e-9, atol=1e-12)
+        chex.assert_trees_all_close(mb.log_likelihood(ia, y), md.log_likelihood(ib, y), rtol=1e-9)
+        ys = jnp.stack([y[0]] * 3)
+        chex.assert_trees_all_close(
+            mb.update_mean(a_mean, ia, ys), md.update_mean(b_mean, ib, ys), rtol=1e-9
+        )
+        chex.assert_trees_all_close(
+            mb.observe(a_mean, a_cov), md.observe(b_mean, b_cov), rtol=1e-10
+        )
+
+
+def test_log_size_layouts_track_alike(x64):
+    # a whole run with context objects and regimes: the blocks layout is the dense filter
+    dets, gt = mk.synthetic.make_scenario("zoom", seed=3, num_frames=60)
+    p = mk.Params.default((640, 480), jnp.float64, fps=30.0)
+    kw = dict(init_box=gt[0], capacity=8, context=4, regimes=(0.5, 1.0, 2.0))
+    a = mk.track(dets, p, model=models.log_size(), **kw)
+    b = mk.track(dets, p, model=models.log_size(separable=False), **kw)
+    np.testing.assert_array_equal(a.tracking, b.tracking)
+    np.testing.assert_allclose(a.map_box, b.map_box, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(a.context_box, b.context_box, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(a.log_evidence, b.log_evidence, rtol=1e-9, atol=1e-9)
+
 
 def _other_f(mu, dt):
     return jnp.concatenate([mu[:4] + 2 * dt * mu[4:], mu[4:]])
@@ -260,8 +335,10 @@ def test_blocks_layout_refuses_non_cv_functions():
         dataclasses.replace(cv, f=_other_f)
     with pytest.raises(ValueError, match="blocks"):
         dataclasses.replace(cv, h=lambda mu: mu[:4])
+    with pytest.raises(ValueError, match="blocks"):  # log_size's h with cv's noise and birth
+        dataclasses.replace(cv, h=models.log_size().h)
     with pytest.raises(ValueError, match="blocks"):
-        dataclasses.replace(models.log_size(), layout="blocks")
+        dataclasses.replace(models.log_size(), process_noise=cv.process_noise)
     with pytest.raises(ValueError):
         dataclasses.replace(cv, layout="sparse")
     # the same replacement with the dense layout is accepted
@@ -273,5 +350,6 @@ def test_custom_models_use_the_dense_layout():
     assert m.layout == "dense" and not m.separable
     mean, cov = m.empty(3, jnp.float32)
     chex.assert_shape(cov, (3, 8, 8))
-    assert models.log_size().layout == "dense"
+    assert models.log_size(separable=False).layout == "dense"
+    assert models.log_size().layout == "blocks"
     assert models.constant_velocity().separable

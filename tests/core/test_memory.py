@@ -16,7 +16,7 @@ import mhekf_jax as mk
 from mhekf_jax.analysis import objects as objects_lib
 from mhekf_jax.analysis import sweep as sweep_lib
 from mhekf_jax.core import filter as filter_lib
-from mhekf_jax.core import memory
+from mhekf_jax.core import memory, models
 from mhekf_jax.core.detections import bucket_size
 from mhekf_jax.core.params import Params, grid_params
 
@@ -41,7 +41,7 @@ def _track_shapes(t, m):
     "capacity, context, m, t, outputs, has_init, model",
     [
         (256, 0, 8, 30, None, True, None),  # blocks, every output, the init frame's copy
-        (512, 0, 30, 10, ("map_box",), False, "log_size"),  # dense layout, one output
+        (512, 0, 30, 10, ("map_box",), False, models.log_size(separable=False)),  # dense
     ],
     ids=["blocks-all-outputs-init", "dense-map-box-only"],
 )
