@@ -111,8 +111,10 @@ def candidates() -> dict:
 
 def adaptive_candidates() -> dict:
     """name -> (params_fn, static keywords, rule of `robust.run_adaptive`, measurement-noise
-    multipliers): the sequence-level choice of `mhekf_jax.track_adaptive` over a grid of
-    process noise x `ACCEL` and measurement noise x the given multipliers, per case, by the
+    multipliers[, size multipliers]): the sequence-level choice of `mhekf_jax.track_adaptive`
+    over a grid of process noise x `ACCEL`, measurement noise x the given multipliers and
+    (the "s(...)" ones) the size's process noise x the size multipliers as well (1 when
+    absent), per case, by the
     target's evidence Σ log Z_t ("target") or by the evidence of every object Σ E_t ("frame");
     "cap64" is at `mhekf track`'s capacity. The (0.5, 1, 2) ones were added in a third round,
     after the fixed candidates' table had been seen (the capacity-64 one in a fourth, after a
@@ -121,8 +123,11 @@ def adaptive_candidates() -> dict:
     sharper measurement noise is what lets the target's evidence prefer a hop onto another
     person); the "log_size" ones in a sixth, after the fifth's table and a scratch run of the
     log-size model (blocks layout) on every sequence (its size noise does not shrink with a
-    shrinking box, the failure seen on "zoom"). The hindsight lines (best setting per case by
-    IoU) are ceilings, not candidates.
+    shrinking box, the failure seen on "zoom"); the "s(...)" ones in a seventh, after a
+    scratch run of size axes (1, 2, 4, 8, 16) on every sequence (the size of a dancer or of
+    a zooming box lagged its detections: the grid scaled the size's process noise only with
+    the position's). The hindsight lines (best setting per case by IoU) are ceilings, not
+    candidates.
     """
     base = lambda size, fps: mk.Params.default(size, fps=fps)  # noqa: E731
     cap16, cap64 = {"capacity": 16, "context": 16}, {"capacity": 64, "context": 16}
@@ -138,6 +143,12 @@ def adaptive_candidates() -> dict:
         # sixth round: the same choice with the log-size model
         "adapt target m(1 2) log_size": (base, {**cap16, "model": "log_size"}, "target", m2),
         "adapt target cap64 m(1 2) log_size": (base, {**cap64, "model": "log_size"}, "target", m2),
+        # seventh round: a size axis, the size's process noise x s on top of the process x a
+        "adapt target m(1 2) s(1 4)": (base, cap16, "target", m2, (1.0, 4.0)),
+        "adapt target m(1 2) s(1 8)": (base, cap16, "target", m2, (1.0, 8.0)),
+        "adapt target m(1 2) s(1 4 16)": (base, cap16, "target", m2, (1.0, 4.0, 16.0)),
+        "adapt target cap64 m(1 2) s(1 8)": (base, cap64, "target", m2, (1.0, 8.0)),
+        "adapt target cap64 m(1 2) s(1 4 16)": (base, cap64, "target", m2, (1.0, 4.0, 16.0)),
     }
 
 
@@ -196,11 +207,11 @@ def main(argv=None) -> int:
         adaptive = {k: v for k, v in adaptive.items() if k in keep}
     ceilings = {}
     by_static: dict = {}
-    for name, (params_fn, kwargs, rule, meas) in adaptive.items():
-        key = (params_fn, robust._static_key(kwargs), meas)
+    for name, (params_fn, kwargs, rule, meas, *size) in adaptive.items():
+        key = (params_fn, robust._static_key(kwargs), meas, tuple(size[0]) if size else (1.0,))
         by_static.setdefault(key, []).append((name, rule))
-    for (params_fn, static, meas), members in by_static.items():
-        grid = settings_grid(ACCEL, meas)
+    for (params_fn, static, meas, size), members in by_static.items():
+        grid = settings_grid(ACCEL, meas, size)
         res = robust.run_adaptive(seq_cases, params_fn, dict(static), grid, per_case=True)
         t = res["target"].pop("_timing")
         for name, rule in members:
@@ -343,7 +354,9 @@ def markdown(rep: dict, seqs: list[str]) -> str:
         lines += [
             "Adaptive candidates (`mhekf_jax.track_adaptive`'s sequence-level choice, per case, "
             "over scalings of the default's noise, process x `ACCEL` (0.25, 1, 4) x meas (0.5, "
-            "1, 2), 9 settings, or, the **m(1 2)** ones, x meas (1, 2), 6 settings): **adapt "
+            "1, 2), 9 settings, or, the **m(1 2)** ones, x meas (1, 2), 6 settings, and the "
+            "**s(...)** ones x the size's process noise x s on top of the process x a, 12 or "
+            "18 settings): **adapt "
             "target** keeps the setting with the largest Σ log Z_t (the target's evidence), "
             "**adapt frame** the largest Σ E_t (every object's evidence), **cap64** ones run at "
             "capacity 64 (`mhekf track`'s). The 9-setting ones were added in a third round "
@@ -351,6 +364,7 @@ def markdown(rep: dict, seqs: list[str]) -> str:
             "ones in a fifth, after an exploration of grids on every sequence's per-case "
             "evidence, the **log_size** ones (and the fixed **default log_size**: the log-size "
             "model, `mhekf_jax.models.log_size`) in a sixth, after a scratch run of that model "
+            "on every sequence, the s(...) ones in a seventh, after a scratch run of size axes "
             "on every sequence, so their held-out numbers are leave-one-out among candidates "
             "chosen with those tables in view. **hindsight of ...** is the best setting of "
             "that grid per case by IoU: a ceiling, not a tracker (never chosen). "

@@ -454,7 +454,7 @@ def run_adaptive(
     """The sequence-level choice of `mhekf_jax.track_adaptive`, scored on every case.
 
     Each case runs once per setting of ``settings`` (default
-    `mhekf_jax.analysis.adapt.settings_grid()`, the library's 9; each one
+    `mhekf_jax.analysis.adapt.settings_grid()`, the library's default grid; each one
     `mhekf_jax.analysis.adapt.scale_noise` of the case's `Params`), and for each rule of
     `mhekf_jax.analysis.adapt.EVIDENCES` the setting `adapt.choose_setting` keeps ("target":
     the largest Σ_t log Z_t, the library's default; "frame": the largest Σ_t E_t) is scored.
@@ -474,11 +474,14 @@ def run_adaptive(
     static = _static_key(track_kwargs or {})
     t0 = time.perf_counter()
     flat = _flat_cases(cases_by_seq, params_fn)
-    items = [(c, scale_noise(p, s["accel"], s["meas"])) for _, _, c, p in flat for s in settings]
+    items = [(c, scale_noise(p, **s)) for _, _, c, p in flat for s in settings]
     vals, buckets, calls = _run_flat(items, static, with_evidence=True)
     vals = vals.reshape(len(flat), len(settings), 4)
     rows = np.arange(len(flat))
-    labels = [f"{s['accel']:g}x{s['meas']:g}" for s in settings]
+    labels = [
+        f"{s['accel']:g}x{s['meas']:g}" + (f"s{s['size']:g}" if s.get("size", 1.0) != 1 else "")
+        for s in settings
+    ]
     out = {}
     columns = {"target": TARGET_EV, "frame": FRAME_EV}  # the sums of `_run_flat`
     for rule in EVIDENCES:

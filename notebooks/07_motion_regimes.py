@@ -158,7 +158,8 @@ for name, r in (("hindsight (labels)", best), ("by Σ Z_t", by_z), ("by Σ E_t",
 
 # %% [markdown]
 # `mhekf_jax.track_adaptive` (what `mhekf track` runs for one target) makes that choice for
-# you over a grid of process- and measurement-noise scalings: by $\sum Z_t$ by default, by
+# you over a grid of scalings of the process noise, of the size's process noise on top of it
+# and of the measurement noise: by $\sum Z_t$ by default, by
 # $\sum E_t$ with `evidence="frame"`. Across the project's 22 sequences, leave-one-sequence-out
 # cross-validation chose the target's evidence for every sequence, as it chose the regimes
 # above (`benchmarks/eval_robust.py`, numbers in `benchmarks/results/eval_robust.md`).

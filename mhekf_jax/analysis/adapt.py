@@ -3,7 +3,8 @@
 One fixed noise cannot fit cars, animals and walkers at 7 to 30 fps, but the sequence's own
 evidence knows what it needs (issue 22). `track_adaptive` runs the filter once per setting of
 a small grid of scalings of the process noise (``accel``: every ``accel_*`` standard
-deviation times a) and of the measurement noise (``meas``: every ``meas_*`` one times m), all
+deviation times a), of the size's process noise on top of it (``size``: ``accel_*_size``
+times s as well) and of the measurement noise (``meas``: every ``meas_*`` one times m), all
 settings in one `jax.vmap` of `mhekf_jax.track` (one compilation, one scan), and keeps the
 track of the setting with the largest summed evidence. Two rules (`EVIDENCES`):
 
@@ -18,7 +19,8 @@ track of the setting with the largest summed evidence. Two rules (`EVIDENCES`):
 
 `benchmarks/eval_robust.py` scores both ("adapt target", "adapt frame") beside the fixed
 configurations under leave-one-sequence-out cross-validation; it chose "target" for every one
-of its 22 sequences, and the default grid (`ACCEL` x `MEAS`, 3 x 2 = 6 settings) for 21.
+of its 22 sequences, and the default grid (`ACCEL` x `MEAS` x `SIZE`, 3 x 2 x 3 = 18
+settings) for most of them (the results file gives each sequence's choice).
 ``mode="weighted"`` instead reports the evidence-weighted average of the settings' MAP boxes
 (the posterior over settings under a uniform prior, which is usually all but one-hot:
 evidences differ by tens of nats).
@@ -29,11 +31,12 @@ this call by default for one target (``--no-adapt`` runs the filter once).
 Example:
     >>> import mhekf_jax as mk
     >>> dets, gt = mk.synthetic.make_scenario("clutter", seed=0, num_frames=40)
-    >>> res = track_adaptive(dets, capacity=8, init_box=gt[0], accel=(0.5, 2.0), meas=(1.0,))
+    >>> res = track_adaptive(dets, capacity=8, init_box=gt[0], accel=(0.5, 2.0), meas=(1.0,),
+    ...                      size=(1.0, 4.0))
     >>> len(res.settings), res.track.map_box.shape
-    (2, (40, 4))
+    (4, (40, 4))
     >>> sorted(res.setting)
-    ['accel', 'meas']
+    ['accel', 'meas', 'size']
 """
 
 from __future__ import annotations
@@ -59,6 +62,7 @@ __all__ = [
     "DEFAULT_EVIDENCE",
     "EVIDENCES",
     "MEAS",
+    "SIZE",
     "Adaptive",
     "choose_setting",
     "scale_noise",
@@ -68,6 +72,8 @@ __all__ = [
 
 ACCEL_FIELDS = ("accel_std_pos", "accel_std_size", "accel_rel_pos", "accel_rel_size")
 """The `Params` fields the ``accel`` multiplier scales (the process-noise stds)."""
+SIZE_FIELDS = ("accel_std_size", "accel_rel_size")
+"""The `Params` fields the ``size`` multiplier scales as well (the size's process noise)."""
 MEAS_FIELDS = ("meas_std_pos", "meas_std_size", "meas_rel_pos", "meas_rel_size")
 """The `Params` fields the ``meas`` multiplier scales (the measurement-noise stds)."""
 
@@ -82,6 +88,18 @@ evidence then grows by hundreds of nats while its IoU falls to near 0), and leav
 sequence-out cross-validation chose this grid over (0.5, 1, 2) for 21 of its 22 sequences
 (`benchmarks/results/eval_robust.md`, "adapt target m(1 2)": mean IoU on the five real
 sequences 0.506 against 0.485, overall 0.722 against 0.719)."""
+
+SIZE = (1.0, 4.0, 16.0)
+"""Default multipliers of the size's process-noise stds in `track_adaptive`, on top of
+``accel`` (issue 22).
+
+The grid scaled the size's process noise only with the position's, and a box whose size
+changes fast (a dancer, a zooming object) lagged its own detections: on DAVIS breakdance
+the track's height stayed 150 px above a detected 280 px. Leave-one-sequence-out
+cross-validation chose this axis over none, (1, 4) and (1, 8)
+(`benchmarks/results/eval_robust.md`, "adapt target m(1 2) s(1 4 16)": mean IoU over the 22
+sequences 0.744 against 0.722 without it; the nine real trajectories 0.841 against 0.818; the
+five real MOT15 sequences 0.497 against 0.506, TUD-Campus 0.519 against 0.574)."""
 
 MODES = ("best", "weighted")
 """The choices of ``track_adaptive(mode=...)``."""
@@ -100,7 +118,7 @@ class Adaptive(NamedTuple):
     Attributes:
         track: the `Track` of the chosen setting (``mode="weighted"``: its ``map_box`` is the
             evidence-weighted average of the settings' MAP boxes on frames where all track).
-        setting: the chosen setting, ``{"accel": a, "meas": m}``.
+        setting: the chosen setting, ``{"accel": a, "meas": m, "size": s}``.
         index: its index in ``settings``.
         settings: every setting of the grid, in order.
         log_evidence: [S] each setting's summed evidence (Σ_t E_t, or Σ_t log Z_t with
@@ -120,20 +138,28 @@ class Adaptive(NamedTuple):
     evidence: str = DEFAULT_EVIDENCE
 
 
-def scale_noise(params: Params, accel, meas) -> Params:
-    """``params`` with every process-noise std times ``accel`` and every measurement-noise std
-    times ``meas`` (absolute and box-relative parts alike; scalars or arrays that broadcast).
+def scale_noise(params: Params, accel, meas, size=1.0) -> Params:
+    """``params`` with every process-noise std times ``accel``, the size's process-noise stds
+    times ``size`` as well, and every measurement-noise std times ``meas`` (absolute and
+    box-relative parts alike; scalars or arrays that broadcast).
 
     Example:
-        >>> p = scale_noise(Params.default(), 2.0, 0.5)
+        >>> p = scale_noise(Params.default(), 2.0, 0.5, size=3.0)
         >>> float(p.accel_rel_pos / Params.default().accel_rel_pos)
         2.0
+        >>> float(p.accel_rel_size / Params.default().accel_rel_size)
+        6.0
     """
-    accel, meas = jnp.asarray(accel), jnp.asarray(meas)
-    return params._replace(
-        **{f: getattr(params, f) * accel.astype(getattr(params, f).dtype) for f in ACCEL_FIELDS},
-        **{f: getattr(params, f) * meas.astype(getattr(params, f).dtype) for f in MEAS_FIELDS},
-    )
+    accel, meas, size = jnp.asarray(accel), jnp.asarray(meas), jnp.asarray(size)
+
+    def times(f, x):
+        v = getattr(params, f)
+        return v * x.astype(v.dtype)
+
+    out = {f: times(f, accel) for f in ACCEL_FIELDS}
+    out.update({f: out[f] * size.astype(out[f].dtype) for f in SIZE_FIELDS})
+    out.update({f: times(f, meas) for f in MEAS_FIELDS})
+    return params._replace(**out)
 
 
 def choose_setting(log_evidence, settings: Sequence[dict]) -> tuple[int, np.ndarray]:
@@ -141,7 +167,7 @@ def choose_setting(log_evidence, settings: Sequence[dict]) -> tuple[int, np.ndar
     evidence, and the posterior over settings (softmax of the evidence, uniform prior).
 
     Ties (a sequence without detections gives every setting the same evidence) go to the
-    setting nearest the base noise (smallest |log a| + |log m|, then the first); a
+    setting nearest the base noise (smallest |log a| + |log m| + |log s|, then the first); a
     non-finite evidence counts as −∞, and if no setting has a finite one the nearest to the
     base is kept with a uniform posterior. `benchmarks/robust.py` applies the same rule.
 
@@ -154,7 +180,9 @@ def choose_setting(log_evidence, settings: Sequence[dict]) -> tuple[int, np.ndar
     """
     ev = np.asarray(log_evidence, np.float64)
     ev = np.where(np.isfinite(ev), ev, -np.inf)
-    dist = np.array([abs(math.log(s["accel"])) + abs(math.log(s["meas"])) for s in settings])
+    dist = np.array(
+        [sum(abs(math.log(s.get(k, 1.0))) for k in ("accel", "meas", "size")) for s in settings]
+    )
     top = np.max(ev)
     tied = ev == top if np.isfinite(top) else np.ones(ev.shape, bool)
     i = int(np.flatnonzero(tied)[np.argmin(dist[tied])])
@@ -164,16 +192,21 @@ def choose_setting(log_evidence, settings: Sequence[dict]) -> tuple[int, np.ndar
     return i, w / w.sum()
 
 
-def settings_grid(accel: Sequence[float] = ACCEL, meas: Sequence[float] = MEAS) -> list[dict]:
-    """The settings of `track_adaptive`, ``{"accel": a, "meas": m}`` for every a, m (a
-    first), checked positive and finite."""
-    for name, values in (("accel", accel), ("meas", meas)):
+def settings_grid(
+    accel: Sequence[float] = ACCEL, meas: Sequence[float] = MEAS, size: Sequence[float] = SIZE
+) -> list[dict]:
+    """The settings of `track_adaptive`, ``{"accel": a, "meas": m, "size": s}`` for every
+    a, m, s (a slowest, s fastest), checked positive and finite."""
+    for name, values in (("accel", accel), ("meas", meas), ("size", size)):
         vals = [float(v) for v in values]
         if not vals or not all(np.isfinite(v) and v > 0 for v in vals):
             raise ValueError(
                 f"{name} must be a non-empty list of positive multipliers, got {values!r}"
             )
-    return [{"accel": float(a), "meas": float(m)} for a, m in itertools.product(accel, meas)]
+    return [
+        {"accel": float(a), "meas": float(m), "size": float(s)}
+        for a, m, s in itertools.product(accel, meas, size)
+    ]
 
 
 def _vmapped_track(dets, batch, init_box, init_embedding, *, static):
@@ -207,6 +240,7 @@ def track_adaptive(
     *,
     accel: Sequence[float] = ACCEL,
     meas: Sequence[float] = MEAS,
+    size: Sequence[float] = SIZE,
     mode: str = "best",
     evidence: str = DEFAULT_EVIDENCE,
     **track_kwargs,
@@ -218,8 +252,10 @@ def track_adaptive(
         params: the base `Params` (default ``Params.default(dets.image_size, fps=dets.fps)``);
             unbatched.
         accel: multipliers of the process-noise stds (``accel_std_*``, ``accel_rel_*``).
-        meas: multipliers of the measurement-noise stds (``meas_std_*``, ``meas_rel_*``); the
-            grid is their full product, ``len(accel) * len(meas)`` settings in one vmap.
+        meas: multipliers of the measurement-noise stds (``meas_std_*``, ``meas_rel_*``).
+        size: multipliers of the size's process-noise stds (``accel_std_size``,
+            ``accel_rel_size``), on top of ``accel``; the grid is the full product,
+            ``len(accel) * len(meas) * len(size)`` settings in one vmap.
         mode: "best" (the track of the setting with the largest evidence) or "weighted".
         evidence: what is summed over frames to compare settings, a key of `EVIDENCES`:
             "target" (log Z_t, the target alone; `DEFAULT_EVIDENCE`) or "frame" (E_t, every
@@ -244,7 +280,7 @@ def track_adaptive(
         params = Params.default(dets.image_size, fps=dets.fps)
     if params.batch_shape != ():
         raise ValueError("track_adaptive needs an unbatched Params")
-    settings = settings_grid(accel, meas)
+    settings = settings_grid(accel, meas, size)
     n = len(settings)
     outputs = track_kwargs.pop("outputs", None)
     if outputs is not None:
@@ -252,7 +288,8 @@ def track_adaptive(
         outputs = tuple(dict.fromkeys((*outputs, field, "map_box", "tracking")))
     a = np.array([s["accel"] for s in settings])
     m = np.array([s["meas"] for s in settings])
-    batch = scale_noise(params.stack(n), a, m)
+    z = np.array([s["size"] for s in settings])
+    batch = scale_noise(params.stack(n), a, m, z)
     regimes = resolve_regimes(track_kwargs.pop("regimes", None))
     if not memory.is_traced(dets.boxes, params):
         need = memory.track_memory(

@@ -42,10 +42,14 @@ import re
 from pathlib import Path
 
 from mhekf_jax.analysis.adapt import (
+    ACCEL,
     ACCEL_FIELDS,
     DEFAULT_EVIDENCE,
     EVIDENCES,
+    MEAS,
     MEAS_FIELDS,
+    SIZE,
+    settings_grid,
     track_adaptive,
 )
 from mhekf_jax.cli.common import (
@@ -165,7 +169,10 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         "--adapt",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="choose the noise scaling by the sequence's own evidence: a grid of 6 settings "
+        help="choose the noise scaling by the sequence's own evidence: a grid of "
+        f"{len(settings_grid())} settings (process noise x {', '.join(f'{v:g}' for v in ACCEL)}; "
+        f"the size's x {', '.join(f'{v:g}' for v in SIZE)} on top; measurement noise x "
+        f"{', '.join(f'{v:g}' for v in MEAS)}) "
         "in one vmapped run, the chosen one printed and kept in the metadata (default: on for "
         "one target, unless --set gives a noise field and --adapt-evidence is not given; off "
         "with --all or a multi-query file; --no-adapt runs the filter once, at the noise "
@@ -294,7 +301,8 @@ def run(args) -> int:
             )
             out, params = adaptive.track, adaptive.params
             prog.note(
-                f"adapt: chose process noise x{adaptive.setting['accel']:g}, measurement "
+                f"adapt: chose process noise x{adaptive.setting['accel']:g} (the size's "
+                f"x{adaptive.setting['accel'] * adaptive.setting['size']:g}), measurement "
                 f"noise x{adaptive.setting['meas']:g} by the {adaptive.evidence} evidence "
                 f"(posterior "
                 f"{float(adaptive.weights[adaptive.index]):.2f} over "

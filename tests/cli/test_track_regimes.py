@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mhekf_jax as mk
-from mhekf_jax.analysis.adapt import scale_noise
+from mhekf_jax.analysis.adapt import scale_noise, settings_grid
 from mhekf_jax.cli.main import main
 from mhekf_jax.io import save_detections
 from mhekf_jax.io.tracks import load_track
@@ -67,7 +67,8 @@ def test_adapt_reports_the_chosen_setting(dets_file, capsys, cli_env):
     assert rc == 0
     adapt = json.loads(out.read_text())["metadata"]["adapt"]
     ev = np.asarray(adapt["log_evidence"])
-    assert len(adapt["settings"]) == 6 and adapt["chosen"] == adapt["settings"][int(ev.argmax())]
+    assert adapt["settings"] == settings_grid()  # the library's default grid
+    assert adapt["chosen"] == adapt["settings"][int(ev.argmax())]
 
 
 @pytest.mark.parametrize(
@@ -83,7 +84,7 @@ def test_adapt_evidence_sums_that_evidence(dets_file, capsys, cli_env, evidence,
     p = mk.Params.default(dets.image_size, fps=dets.fps)
     want = []
     for s in adapt["settings"]:  # each setting by a plain call
-        tr = mk.track(dets, scale_noise(p, s["accel"], s["meas"]), capacity=8, context=2)
+        tr = mk.track(dets, scale_noise(p, **s), capacity=8, context=2)
         want.append(float(np.sum(np.asarray(getattr(tr, field), np.float64))))
     np.testing.assert_allclose(adapt["log_evidence"], want, rtol=1e-4, atol=1e-2)
 
@@ -108,7 +109,7 @@ def test_no_detections_keeps_the_base_noise(tmp_path, capsys, cli_env):
     assert run(capsys, tmp_path / "empty.npz", *args)[0] == 0
     adapt = json.loads(out.read_text())["metadata"]["adapt"]
     assert len(set(adapt["log_evidence"])) == 1
-    assert adapt["chosen"] == {"accel": 1.0, "meas": 1.0}
+    assert adapt["chosen"] == {"accel": 1.0, "meas": 1.0, "size": 1.0}
 
 
 def test_one_target_adapts_by_default_and_no_adapt_runs_the_filter_once(dets_file, capsys, cli_env):
@@ -123,7 +124,7 @@ def test_one_target_adapts_by_default_and_no_adapt_runs_the_filter_once(dets_fil
     # the adapted track is the chosen setting's own track
     p = mk.Params.default(dets.image_size, fps=dets.fps)
     c = meta_on["adapt"]["chosen"]
-    own = mk.track(dets, scale_noise(p, c["accel"], c["meas"]), capacity=8, context=2)
+    own = mk.track(dets, scale_noise(p, **c), capacity=8, context=2)
     own_box = np.where(np.asarray(own.tracking)[:, None], np.asarray(own.map_box), np.nan)
     np.testing.assert_allclose(np.asarray(load_track(on).map_box), own_box, rtol=1e-5, atol=1e-3)
     plain = mk.track(dets, capacity=8, context=2)  # the default Params, once

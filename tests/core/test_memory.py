@@ -15,6 +15,7 @@ import pytest
 import mhekf_jax as mk
 from mhekf_jax.analysis import objects as objects_lib
 from mhekf_jax.analysis import sweep as sweep_lib
+from mhekf_jax.analysis.adapt import settings_grid
 from mhekf_jax.core import filter as filter_lib
 from mhekf_jax.core import memory, models
 from mhekf_jax.core.detections import bucket_size
@@ -211,9 +212,10 @@ def test_cli_track_with_a_huge_capacity_exits_2_with_one_line(
     rc = cli.main(argv)
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert rc == 2, err
-    # one target adapts by default: its 6 noise settings are counted
+    # one target adapts by default: its noise settings are counted
+    n = len(settings_grid())
     assert err.startswith("mhekf track: error: track_adaptive needs ~")
-    assert "6 noise settings x capacity 100000000 x 12 frames" in err
+    assert f"{n} noise settings x capacity 100000000 x 12 frames" in err
     assert "is available: lower --capacity" in err
     assert not out.exists()
     rc = cli.main(

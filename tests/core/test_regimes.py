@@ -189,13 +189,15 @@ def test_adaptive_keeps_the_setting_of_largest_evidence(evidence, field):
     dets, gt = mk.synthetic.make_scenario("clutter", seed=2, num_frames=40)
     p = mk.Params.default(dets.image_size, fps=dets.fps)
     kw = dict(capacity=8, init_box=gt[0], context=4, regimes=(1.0,))
-    res = track_adaptive(dets, p, accel=(0.25, 4.0), meas=(0.5, 2.0), evidence=evidence, **kw)
+    res = track_adaptive(
+        dets, p, accel=(0.25, 4.0), meas=(0.5,), size=(1.0, 8.0), evidence=evidence, **kw
+    )
     assert [s for s in res.settings] == [
-        {"accel": a, "meas": m} for a in (0.25, 4.0) for m in (0.5, 2.0)
+        {"accel": a, "meas": 0.5, "size": z} for a in (0.25, 4.0) for z in (1.0, 8.0)
     ]
     ev = []
     for s in res.settings:  # each setting by a plain call
-        out = mk.track(dets, scale_noise(p, s["accel"], s["meas"]), **kw)
+        out = mk.track(dets, scale_noise(p, s["accel"], s["meas"], s["size"]), **kw)
         ev.append(float(jnp.sum(getattr(out, field))))
     np.testing.assert_allclose(res.log_evidence, ev, rtol=1e-4, atol=1e-2)
     assert res.index == int(np.argmax(ev))
