@@ -20,26 +20,21 @@ import argparse
 import datetime
 import json
 import platform
-import statistics
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+for _p in (str(ROOT), str(ROOT / "benchmarks")):
+    if _p not in sys.path:
+        sys.path.insert(0, _p)
 
 import jax  # noqa: E402
+from harness import first_and_median  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
 from mhekf_jax.io import atomic_write_text  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
-
-
-def timed(fn):
-    t = time.perf_counter()
-    jax.block_until_ready(fn())
-    return time.perf_counter() - t
 
 
 def main(argv=None) -> int:
@@ -61,12 +56,7 @@ def main(argv=None) -> int:
             )
 
         calls = {k: call(r) for k, r in settings.items()}
-        first = {k: timed(f) for k, f in calls.items()}
-        runs = {k: [] for k in calls}
-        for _ in range(reps):
-            for k, f in calls.items():
-                runs[k].append(timed(f))
-        med = {k: statistics.median(v) for k, v in runs.items()}
+        first, med = first_and_median(calls, reps)
         keys = list(calls)
         rows.append(
             {

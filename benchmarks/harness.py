@@ -96,6 +96,29 @@ def repeat_timed(fn, *, min_repeats: int = 5, max_repeats: int = 1000, budget_s:
     return times
 
 
+def first_and_median(calls: dict, reps: int) -> tuple[dict, dict]:
+    """Side by side in one process: each call's first wall time (its compile included), then
+    ``reps`` alternating rounds of every call; returns ({name: first s}, {name: median s}).
+
+    ``calls`` maps a name to a function of no arguments returning JAX arrays (waited for).
+    """
+    import statistics
+
+    import jax
+
+    def timed(fn):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        return time.perf_counter() - t0
+
+    first = {k: timed(f) for k, f in calls.items()}
+    runs: dict[str, list[float]] = {k: [] for k in calls}
+    for _ in range(reps):
+        for k, f in calls.items():
+            runs[k].append(timed(f))
+    return first, {k: statistics.median(v) for k, v in runs.items()}
+
+
 def summarize(times_s, per: float = 1.0, *, keep_times: bool = True) -> dict:
     """Median, quartiles, IQR, min and max of ``times_s / per`` in µs, with the raw times.
 
