@@ -16,8 +16,9 @@ detection an appearance embedding, the colour histogram of its crop
 settings chosen on data: `mhekf_jax.analysis.objects.APPEARANCE` with ``--all``,
 `mhekf_jax.appearance.TARGET_APPEARANCE` for one target (``--set`` overrides either).
 
-One target is tracked by `mhekf_jax.track_adaptive` unless ``--no-adapt``: the filter under 9
-scalings of its noise in one vmapped scan, the track of the scaling with the largest
+One target is tracked by `mhekf_jax.track_adaptive` unless ``--no-adapt``: the filter under
+the 18 scalings of its noise of `mhekf_jax.analysis.adapt.settings_grid` (process, the size's
+process and measurement noise) in one vmapped scan, the track of the scaling with the largest
 evidence kept (``--adapt-evidence``), the choice printed and written to the metadata
 (``adapt``: the chosen setting, every setting's evidence and the unscaled ``base_params``;
 ``params`` are the ones the track was made with). A ``--set`` of a noise field keeps the

@@ -1,4 +1,6 @@
-"""The constant-velocity model's exact covariance layout: four independent 2x2 blocks.
+"""The constant-velocity model's exact covariance layout: four independent 2x2 blocks (also
+exact for `mhekf_jax.core.models.log_size`, whose measurement Jacobian is per coordinate:
+`innovate`'s ``jac``).
 
 With F = [[I, dt I], [0, I]], H = [I 0], diagonal R and per-coordinate Q (SPEC §2), a covariance
 that starts block-diagonal per coordinate j — the (position_j, velocity_j) pair — stays so
@@ -32,10 +34,10 @@ class Innovation(NamedTuple):
     they are computed once per parent (SPEC §3 step 2).
     """
 
-    y_pred: jnp.ndarray  # ŷ = μ̄[:4] [..., 4]
-    s: jnp.ndarray  # S_j = a_j + r_j [..., 4]
-    gain_pos: jnp.ndarray  # Kp_j = a_j / S_j [..., 4]
-    gain_vel: jnp.ndarray  # Kv_j = b_j / S_j [..., 4]
+    y_pred: jnp.ndarray  # ŷ = μ̄[:4] [..., 4] (h(μ̄) with a Jacobian, see `innovate`)
+    s: jnp.ndarray  # S_j = a_j + r_j [..., 4] (J_j² a_j + r_j)
+    gain_pos: jnp.ndarray  # Kp_j = a_j / S_j [..., 4] (J_j a_j / S_j)
+    gain_vel: jnp.ndarray  # Kv_j = b_j / S_j [..., 4] (J_j b_j / S_j)
     cov_post: jnp.ndarray  # Joseph-form updated blocks [..., 4, 3]
 
 

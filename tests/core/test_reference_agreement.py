@@ -75,11 +75,12 @@ def test_synthetic_presets_match_reference(x64, preset, assoc, seed):
     compare(dets, p, capacity=32, assoc=assoc, init_box=gt[0] if seed else None)
 
 
-@pytest.mark.parametrize("assoc", ["pda", "paper"])
-def test_log_size_model_matches_reference(x64, assoc):
+@pytest.mark.parametrize(("assoc", "separable"), [("pda", True), ("paper", False)])
+def test_log_size_model_matches_reference(x64, assoc, separable):
+    # both layouts of log_size (its 2x2 blocks, the default, and dense 8x8) against the reference
     dets, gt = random_dets(21, num_frames=15, num_det=4)
     p = mk.Params.default(IMAGE).replace(prune_threshold=1e-4)
-    compare(dets, p, capacity=8, assoc=assoc, model=mk.models.log_size())
+    compare(dets, p, capacity=8, assoc=assoc, model=mk.models.log_size(separable=separable))
 
 
 @pytest.mark.parametrize("assoc", ["pda", "paper"])

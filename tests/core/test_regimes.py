@@ -100,8 +100,8 @@ def test_regimes_match_reference(x64, case):
 def test_dense_layout_regimes_match_reference(x64):
     dets, gt = random_dets(11, num_frames=10, num_det=3)
     p = spec(regime_switch=0.5, prune_threshold=0.02)
-    compare(dets, p, capacity=64, model=mk.models.log_size(), context=0, regimes=(0.5, 1.0, 2.0),
-            init_box=gt[0])  # fmt: skip
+    compare(dets, p, capacity=64, model=mk.models.log_size(separable=False), context=0,
+            regimes=(0.5, 1.0, 2.0), init_box=gt[0])  # fmt: skip
 
 
 def gap_dets(gap=(8, 20), num_frames=26):
