@@ -102,9 +102,8 @@ class Model:
     def birth(self, y, params):
         """Birth state (μ, P0) of boxes y [..., 4] (SPEC §3 "Birth")."""
         if self._log_blocks:  # `_ls_init` in blocks: sizes and their variances in log units
-            jac = _ls_jac(y)
-            mean, cov = blocks.birth(y, meas_var(params, y) / jac**2, vel_var(params, y) / jac**2)
-            return mean.at[..., 2:4].set(jnp.log(jac[..., 2:4])), cov
+            mean, cov = blocks.birth(y, *_ls_birth_var(y, params))
+            return mean.at[..., 2:4].set(jnp.log(floor_size(y)[..., 2:4])), cov
         if self.layout == "blocks":
             return blocks.birth(y, meas_var(params, y), vel_var(params, y))
         if y.ndim == 1:
@@ -121,8 +120,7 @@ class Model:
         """
         if self.layout == "blocks":
             if self._log_blocks:  # `_ls_q` in blocks
-                box = _ls_box(mean)
-                var = accel_var(params, box) / _ls_jac(box) ** 2
+                var = _ls_accel_var(mean, params)
             else:
                 var = accel_var(params, mean[..., :4])
             if noise_scale is not None:
@@ -142,7 +140,7 @@ class Model:
         `mhekf_jax.core.gaussian.Innovation` or `mhekf_jax.core.blocks.Innovation`.
         """
         if self._log_blocks:  # R of `_cv_r` at h(μ̄), H = ∂h/∂μ = diag(1, 1, w, h) per block
-            box = _ls_box(mean_bar)
+            box = _ls_h(mean_bar)
             return blocks.innovate(mean_bar, cov_bar, meas_var(params, box), box, box_jac(box))
         if self.layout == "blocks":
             return blocks.innovate(mean_bar, cov_bar, meas_var(params, mean_bar[..., :4]))
@@ -174,7 +172,7 @@ class Model:
     def observe(self, mean, cov):
         """Each slot's box h(μ) [H, 4] and its covariance H Σ Hᵀ [H, 4, 4]."""
         if self._log_blocks:
-            box = _ls_box(mean)
+            box = _ls_h(mean)
             return box, blocks.observe(mean, cov, box_jac(box))[1]
         if self.layout == "blocks":
             return blocks.observe(mean, cov)
@@ -324,12 +322,8 @@ def linear_matrices(params, box=None) -> dict:
 
 
 def _ls_h(mu):
-    return jnp.concatenate([mu[:2], jnp.exp(mu[2:4])])
-
-
-def _ls_box(mean):
     """h(μ) of `log_size` for means [..., 8]: (cx, cy, exp(log w), exp(log h))."""
-    return jnp.concatenate([mean[..., :2], jnp.exp(mean[..., 2:4])], -1)
+    return jnp.concatenate([mu[..., :2], jnp.exp(mu[..., 2:4])], -1)
 
 
 def box_jac(box):
@@ -339,25 +333,33 @@ def box_jac(box):
 
 
 def _ls_jac(box):
-    """(1, 1, w, h) with w, h floored at `MIN_SIZE`: the factors `_ls_q` and `_ls_init`
-    divide the size variances by (px² → log units)."""
+    """(1, 1, w, h) with w, h floored at `MIN_SIZE`: the factors that turn the size
+    variances of `log_size`'s noise and birth from px² into log units."""
     return box_jac(floor_size(box))
 
 
-def _ls_q(mu, params):
-    # the size variances are in px²; divide by the current size² for log units.
+def _ls_accel_var(mu, params):
+    """σ_a² per coordinate [..., 4] of `log_size` at the prior means [..., 8]: those of the
+    box h(μ), the sizes' divided by the current size² (log units)."""
     box = _ls_h(mu)
-    size = jnp.maximum(box[2:4], MIN_SIZE)
-    var = accel_var(params, box)
-    return white_noise_accel_q_var(params.dt, jnp.concatenate([var[:2], var[2:] / size**2]))
+    return accel_var(params, box) / _ls_jac(box) ** 2
+
+
+def _ls_birth_var(y, params):
+    """(σ_meas², σ_v²) per coordinate [..., 4] of a `log_size` birth at boxes y [..., 4], the
+    sizes' in log units."""
+    jac2 = _ls_jac(y) ** 2
+    return meas_var(params, y) / jac2, vel_var(params, y) / jac2
+
+
+def _ls_q(mu, params):
+    return white_noise_accel_q_var(params.dt, _ls_accel_var(mu, params))
 
 
 def _ls_init(y, params):
-    size = jnp.maximum(y[2:4], MIN_SIZE)
-    mu = jnp.concatenate([y[:2], jnp.log(size), jnp.zeros(4, y.dtype)])
-    meas, vel = meas_var(params, y), vel_var(params, y)
-    var = jnp.concatenate([meas[:2], meas[2:] / size**2, vel[:2], vel[2:] / size**2])
-    return mu.astype(y.dtype), jnp.diag(var).astype(y.dtype)
+    meas, vel = _ls_birth_var(y, params)
+    mu = jnp.concatenate([y[:2], jnp.log(floor_size(y)[2:4]), jnp.zeros(4, y.dtype)])
+    return mu.astype(y.dtype), jnp.diag(jnp.concatenate([meas, vel])).astype(y.dtype)
 
 
 @functools.cache
