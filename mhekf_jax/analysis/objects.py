@@ -432,6 +432,14 @@ def link_ids(
     return out
 
 
+def _unit_rows(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(each row of ``mat`` [n, D] divided by its length, exactly 0 where that is 0; [n]
+    whether it is nonzero)."""
+    norm = np.linalg.norm(mat, axis=1)
+    nonzero = norm > 0
+    return mat / np.where(nonzero, norm, 1.0)[:, None], nonzero
+
+
 def _appearance_cosines(ids: np.ndarray, appearance: Mapping[int, np.ndarray]):
     """([n] whether each tracklet has a nonzero vector, [n, n] cosines of their vectors)."""
     vecs = [appearance.get(int(i)) for i in ids]
@@ -445,9 +453,7 @@ def _appearance_cosines(ids: np.ndarray, appearance: Mapping[int, np.ndarray]):
                     f"appearance[{int(ids[j])}] must be {dim} finite numbers, got shape {v.shape}"
                 )
             mat[j] = v
-    norm = np.linalg.norm(mat, axis=1)
-    seen = norm > 0
-    unit = mat / np.where(seen, norm, 1.0)[:, None]
+    unit, seen = _unit_rows(mat)
     return seen, unit @ unit.T
 
 
@@ -482,16 +488,11 @@ def tracklet_appearance(objs: Objects, dets: Detections) -> dict[int, np.ndarray
             f"(embeddings {emb.shape[0]} frames x {emb.shape[1]} slots)"
         )
     t, k = np.nonzero(took)
-    e = emb[t, det[t, k]]
-    norm = np.linalg.norm(e, axis=1, keepdims=True)
-    e = np.where(norm > 0, e / np.where(norm > 0, norm, 1.0), 0.0)
-    out = {}
-    for ident in np.unique(ids[t, k]):
-        total = e[ids[t, k] == ident].sum(0)
-        size = np.linalg.norm(total)
-        if size > 0:
-            out[int(ident)] = total / size
-    return out
+    e, _ = _unit_rows(emb[t, det[t, k]])
+    idents = np.unique(ids[t, k])
+    sums = np.array([e[ids[t, k] == i].sum(0) for i in idents]).reshape(len(idents), e.shape[1])
+    means, nonzero = _unit_rows(sums)
+    return {int(i): m for i, m, ok in zip(idents, means, nonzero, strict=True) if ok}
 
 
 def _tracklets(rows: np.ndarray):
