@@ -18,26 +18,18 @@ Run from the repository root::
 
 from __future__ import annotations
 
-import argparse
-import datetime
-import json
-import platform
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-for _p in (str(ROOT), str(ROOT / "benchmarks")):
+HERE = Path(__file__).resolve().parent
+for _p in (str(HERE.parent), str(HERE)):
     if _p not in sys.path:
         sys.path.insert(0, _p)
 
-import jax  # noqa: E402
-from harness import first_and_median  # noqa: E402
+import harness as hz  # noqa: E402
 
-import mhekf_jax as mk  # noqa: E402
 from mhekf_jax.core import models  # noqa: E402
-from mhekf_jax.io import atomic_write_text  # noqa: E402
 
-RESULTS = ROOT / "benchmarks" / "results"
 MODELS = {
     "cv": models.constant_velocity(),
     "log_size": models.log_size(),
@@ -45,48 +37,20 @@ MODELS = {
 }
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    args = ap.parse_args(argv)
+def main() -> int:
+    args, command, _ = hz.cli(__doc__.splitlines()[0])
     frames, reps = (60, 3) if args.quick else (200, 7)
-    rows = []
-    for m in (8, 16, 32):
-        cfg = mk.synthetic.get_config("zoom").replace(num_frames=frames, max_detections=m)
-        world = mk.synthetic.simulate(cfg, seed=0)
-        dets, gt = world.detections, world.gt_boxes
-        p = mk.Params.default(dets.image_size, fps=dets.fps)
-
-        def call(model, d=dets, params=p, box=gt[0]):
-            return lambda: mk.track(
-                d, params, capacity=16, context=16, init_box=box, model=model, outputs=("map_box",)
-            )
-
-        calls = {k: call(mod) for k, mod in MODELS.items()}
-        first, med = first_and_median(calls, reps)
-        rows.append(
-            {
-                "M": m,
-                "T": frames,
-                "us_per_frame": {k: 1e6 * med[k] / frames for k in calls},
-                "compile_s": {k: first[k] - med[k] for k in calls},
-                "ratio_to_cv": {k: med[k] / med["cv"] for k in calls},
-            }
-        )
-        print(rows[-1], flush=True)
-    info = {
-        "command": "python benchmarks/bench_models.py" + (" --quick" if args.quick else ""),
-        "machine": f"{platform.processor() or platform.machine()}, {jax.devices()[0].platform}",
-        "jax": jax.__version__,
-        "date": datetime.datetime.now().isoformat(timespec="seconds"),
-        "rows": rows,
-    }
+    variants = {k: {"model": mod} for k, mod in MODELS.items()}
+    rows = hz.track_variants("zoom", variants, frames=frames, reps=reps)
+    for r in rows:
+        r["ratio_to_cv"] = {k: v / r["us_per_frame"]["cv"] for k, v in r["us_per_frame"].items()}
+    machine = hz.machine_info()
     lines = [
         "# The cost of the motion models (benchmarks/bench_models.py)",
         "",
-        f"Command: `{info['command']}`; {info['machine']}, JAX {info['jax']}, {info['date']}. "
-        "Capacity 16, context 16, the default regimes, `Params.default`, the 'zoom' world, "
-        f"T = {frames}, median of {reps} alternating repetitions.",
+        f"{hz.run_line(command, machine)} Capacity 16, context 16, the default regimes, "
+        f"`Params.default`, the 'zoom' world, T = {frames}, median of {reps} alternating "
+        "repetitions.",
         "",
         "| M | model | µs/frame | ratio to cv | compile (s) |",
         "|---|---|---|---|---|",
@@ -97,9 +61,8 @@ def main(argv=None) -> int:
                 f"| {r['M']} | {k} | {r['us_per_frame'][k]:.1f} | {r['ratio_to_cv'][k]:.2f} | "
                 f"{r['compile_s'][k]:.2f} |"
             )
-    suffix = "_quick" if args.quick else ""
-    atomic_write_text(RESULTS / f"bench_models{suffix}.md", "\n".join(lines) + "\n")
-    atomic_write_text(RESULTS / f"bench_models{suffix}.json", json.dumps(info, indent=2) + "\n")
+    payload = dict(command=command, machine=machine, rows=rows)
+    hz.write_results(hz.result_name(__file__, args.quick), payload, "\n".join(lines), args.out)
     return 0
 
 

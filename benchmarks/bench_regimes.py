@@ -16,73 +16,37 @@ Run from the repository root::
 
 from __future__ import annotations
 
-import argparse
-import datetime
-import json
-import platform
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-for _p in (str(ROOT), str(ROOT / "benchmarks")):
+HERE = Path(__file__).resolve().parent
+for _p in (str(HERE.parent), str(HERE)):
     if _p not in sys.path:
         sys.path.insert(0, _p)
 
-import jax  # noqa: E402
-from harness import first_and_median  # noqa: E402
+import harness as hz  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
-from mhekf_jax.io import atomic_write_text  # noqa: E402
-
-RESULTS = ROOT / "benchmarks" / "results"
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    args = ap.parse_args(argv)
+def main() -> int:
+    args, command, _ = hz.cli(__doc__.splitlines()[0])
     frames, reps = (100, 3) if args.quick else (400, 9)
-    rows = []
-    for m in (8, 16, 32):
-        cfg = mk.synthetic.get_config("clutter").replace(num_frames=frames, max_detections=m)
-        world = mk.synthetic.simulate(cfg, seed=0)
-        dets, gt = world.detections, world.gt_boxes
-        p = mk.Params.default(dets.image_size, fps=dets.fps)
-        settings = {"R=1": (1.0,), f"R={len(mk.DEFAULT_REGIMES)}": mk.DEFAULT_REGIMES}
-
-        def call(r, d=dets, params=p, box=gt[0]):
-            return lambda: mk.track(
-                d, params, capacity=16, context=16, init_box=box, regimes=r, outputs=("map_box",)
-            )
-
-        calls = {k: call(r) for k, r in settings.items()}
-        first, med = first_and_median(calls, reps)
-        keys = list(calls)
-        rows.append(
-            {
-                "M": m,
-                "T": frames,
-                "us_per_frame": {k: 1e6 * med[k] / frames for k in keys},
-                "compile_s": {k: first[k] - med[k] for k in keys},
-                "ratio_per_frame": med[keys[1]] / med[keys[0]],
-                "ratio_compile": (first[keys[1]] - med[keys[1]]) / (first[keys[0]] - med[keys[0]]),
-            }
-        )
-        print(rows[-1], flush=True)
-    info = {
-        "command": "python benchmarks/bench_regimes.py" + (" --quick" if args.quick else ""),
-        "machine": f"{platform.processor() or platform.machine()}, {jax.devices()[0].platform}",
-        "jax": jax.__version__,
-        "date": datetime.datetime.now().isoformat(timespec="seconds"),
-        "regimes": list(mk.DEFAULT_REGIMES),
-        "rows": rows,
+    variants = {
+        "R=1": {"regimes": (1.0,)},
+        f"R={len(mk.DEFAULT_REGIMES)}": {"regimes": mk.DEFAULT_REGIMES},
     }
+    rows = hz.track_variants("clutter", variants, frames=frames, reps=reps)
+    for r in rows:
+        (a, b), (c, d) = r["us_per_frame"].values(), r["compile_s"].values()
+        r.update(ratio_per_frame=b / a, ratio_compile=d / c)
+    machine = hz.machine_info()
     lines = [
         "# The cost of the motion regimes (benchmarks/bench_regimes.py)",
         "",
-        f"Command: `{info['command']}`; {info['machine']}, JAX {info['jax']}, {info['date']}. "
-        f"Default regimes {info['regimes']}; capacity 16, context 16, `Params.default`, "
-        f"the 'clutter' world, median of {reps} alternating repetitions.",
+        f"{hz.run_line(command, machine)} Default regimes {list(mk.DEFAULT_REGIMES)}; "
+        "capacity 16, context 16, `Params.default`, the 'clutter' world, median of "
+        f"{reps} alternating repetitions.",
         "",
         "| M | µs/frame R=1 | µs/frame R=3 | ratio | compile R=1 (s) | compile R=3 (s) | ratio |",
         "|---|---|---|---|---|---|---|",
@@ -93,9 +57,8 @@ def main(argv=None) -> int:
             f"| {r['M']} | {a[0]:.1f} | {a[1]:.1f} | {r['ratio_per_frame']:.2f} | "
             f"{b[0]:.2f} | {b[1]:.2f} | {r['ratio_compile']:.2f} |"
         )
-    suffix = "_quick" if args.quick else ""
-    atomic_write_text(RESULTS / f"bench_regimes{suffix}.md", "\n".join(lines) + "\n")
-    atomic_write_text(RESULTS / f"bench_regimes{suffix}.json", json.dumps(info, indent=2) + "\n")
+    payload = dict(command=command, machine=machine, regimes=list(mk.DEFAULT_REGIMES), rows=rows)
+    hz.write_results(hz.result_name(__file__, args.quick), payload, "\n".join(lines), args.out)
     return 0
 
 

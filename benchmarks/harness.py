@@ -3,6 +3,9 @@
 
 - `make_detections`: synthetic [T, M] detections, every slot valid and used;
 - `repeat_timed` / `summarize`: wall times of repeated calls, median, IQR, min, max;
+- `first_and_median` / `track_variants`: calls side by side in one process (first call and
+  the median of alternating rounds), and `mhekf_jax.track` under variants of its keywords on
+  a synthetic world at M = 8, 16, 32 (`bench_regimes`, `bench_models`);
 - `machine_info`: CPU model, cores, load average, Python/JAX/jaxlib versions, git commit;
 - `run_case`: one case in a fresh ``python`` process (own ``PYTHONPATH`` and environment), its
   JSON result collected through a file, peak RSS recorded;
@@ -117,6 +120,49 @@ def first_and_median(calls: dict, reps: int) -> tuple[dict, dict]:
         for k, f in calls.items():
             runs[k].append(timed(f))
     return first, {k: statistics.median(v) for k, v in runs.items()}
+
+
+def track_variants(
+    preset: str, variants: dict, *, frames: int, reps: int, ms=(8, 16, 32)
+) -> list[dict]:
+    """`mhekf_jax.track` (capacity 16, context 16, `Params.default`, ``outputs=("map_box",)``)
+    under each variant's extra keywords ({name: kwargs}), side by side by `first_and_median`,
+    on the synthetic ``preset`` world (seed 0) of ``frames`` frames with M detection slots for
+    each M of ``ms``. One row per M: ``us_per_frame`` (median) and ``compile_s`` (the first
+    call less the median) per variant."""
+    import functools
+
+    import mhekf_jax as mk
+
+    rows = []
+    for m in ms:
+        cfg = mk.synthetic.get_config(preset).replace(num_frames=frames, max_detections=m)
+        world = mk.synthetic.simulate(cfg, seed=0)
+        dets, gt = world.detections, world.gt_boxes
+        p = mk.Params.default(dets.image_size, fps=dets.fps)
+        base = dict(capacity=16, context=16, init_box=gt[0], outputs=("map_box",))
+        calls = {
+            k: functools.partial(mk.track, dets, p, **base, **kw) for k, kw in variants.items()
+        }
+        first, med = first_and_median(calls, reps)
+        rows.append(
+            {
+                "M": m,
+                "T": frames,
+                "us_per_frame": {k: 1e6 * med[k] / frames for k in calls},
+                "compile_s": {k: first[k] - med[k] for k in calls},
+            }
+        )
+        log(f"M={m}: {rows[-1]}")
+    return rows
+
+
+def run_line(command: str, machine: dict) -> str:
+    """ "Command: `...`; <cpu>, <cores> cores, JAX <version>, <date>." for a report's header."""
+    return (
+        f"Command: `{command}`; {machine['cpu']}, {machine['cores']} cores, JAX "
+        f"{machine['jax']}, {machine['date']}."
+    )
 
 
 def summarize(times_s, per: float = 1.0, *, keep_times: bool = True) -> dict:
