@@ -81,6 +81,10 @@ MODELS = {"cv": "constant_velocity", "log_size": "log_size"}
 TRACK_SUFFIXES = (".json", ".txt", ".csv")
 
 
+def _listed(values) -> str:
+    return ", ".join(f"{v:g}" for v in values)
+
+
 def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add ``track`` to ``subparsers`` (``common``: the options every command has)."""
     p = subparsers.add_parser(
@@ -171,9 +175,8 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         action=argparse.BooleanOptionalAction,
         default=None,
         help="choose the noise scaling by the sequence's own evidence: a grid of "
-        f"{len(settings_grid())} settings (process noise x {', '.join(f'{v:g}' for v in ACCEL)}; "
-        f"the size's x {', '.join(f'{v:g}' for v in SIZE)} on top; measurement noise x "
-        f"{', '.join(f'{v:g}' for v in MEAS)}) "
+        f"{len(settings_grid())} settings (process noise x {_listed(ACCEL)}; the size's x "
+        f"{_listed(SIZE)} on top; measurement noise x {_listed(MEAS)}) "
         "in one vmapped run, the chosen one printed and kept in the metadata (default: on for "
         "one target, unless --set gives a noise field and --adapt-evidence is not given; off "
         "with --all or a multi-query file; --no-adapt runs the filter once, at the noise "
