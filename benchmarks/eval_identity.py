@@ -27,6 +27,12 @@ the rule picks on both sequences (what the library's defaults for detections wit
 are set to: `mhekf_jax.analysis.objects.APPEARANCE`, ``DEFAULT_MIN_COS`` and
 ``DEFAULT_APPEARANCE_MAX_DIST``).
 
+Also in the same run, outside the grid and its choice: what ``mhekf track --all --video``
+writes, `mhekf_jax.track_objects_adaptive(dets, objects=32)` with the library's defaults for
+embeddings (the noise scaling of the largest frame evidence among the 18 of
+`mhekf_jax.analysis.adapt.settings_grid`) and `refine` with the default colour rule (added
+with issue 22's choice for every instance).
+
 Peers in the same run (from `benchmarks/eval_mot.py`, library defaults, no appearance: none
 of them takes embeddings through its public API): trackers SORT / ByteTrack / OC-SORT /
 BoT-SORT (no CMC), supervision ByteTrack, motpy, norfair; BoT-SORT also through our `refine`.
@@ -122,6 +128,16 @@ def run_ours(name: str, dets, fps: float) -> dict:
     return out
 
 
+def run_adaptive(name: str, dets, fps: float) -> dict:
+    """``mhekf track --all --video``'s tables: `track_objects_adaptive` at the defaults for
+    embeddings, online and through `refine` with the default colour rule."""
+    res = mk.track_objects_adaptive(dets, objects=OBJECTS)
+    rows = mk.io.mot_rows(res.objects)
+    app = tracklet_appearance(res.objects, dets)
+    refined, _ = refine(rows, fps, appearance=app)
+    return {"setting": res.setting, "online": scores(name, rows), "refine": scores(name, refined)}
+
+
 def link_label(li: int) -> str:
     link = LINKS[li]
     return "motion only" if link is None else f"colour: cos >= {link[0]:g}, cost < {link[1]:g}"
@@ -171,11 +187,12 @@ def main(argv=None) -> int:
     started = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     t_start = time.perf_counter()
     seqs = list(protocol.TUD)
-    per_seq, peer_res = {}, {}
+    per_seq, peer_res, adaptive = {}, {}, {}
     for name in seqs:
         fps = float(protocol.seqinfo(name)["fps"])
         dets = with_video_histograms(name)
         per_seq[name] = run_ours(name, dets, fps)
+        adaptive[name] = run_adaptive(name, dets, fps)
         eval_mot.log(f"{name}: {len(per_seq[name])} settings")
         if not args.no_peers:
             for peer in eval_mot.peers():
@@ -203,6 +220,7 @@ def main(argv=None) -> int:
         "chosen_on_both": list(chosen_all),
         "loso": {s: {**v, "setting": list(v["setting"])} for s, v in loso.items()},
         "peers": peer_res,
+        "adaptive": adaptive,
         "cost_us_per_frame": cost_point(),
     }
     args.out.mkdir(parents=True, exist_ok=True)
@@ -265,6 +283,15 @@ def markdown(rep: dict, per_seq: dict, seqs: list[str]) -> str:
             _row(f"**ours, held out ({held}), online**", lo["online"]),
             _row(f"**ours, held out ({held}) + refine ({link_label(li)})**", lo["refine"]),
         ]
+        ad = rep.get("adaptive", {}).get(s)
+        if ad:
+            st = ad["setting"]
+            what = f"x{st['accel']:g} / x{st['meas']:g} / x{st['size']:g}"
+            lines += [
+                _row(f"`mhekf track --all --video --online` (adaptive: {what})", ad["online"]),
+                _row(f"`mhekf track --all --video` (adaptive: {what}, refine colour rule)",
+                     ad["refine"]),
+            ]  # fmt: skip
         for name, pr in rep["peers"].get(s, {}).items():
             lines.append(_row(name, pr))
         lines.append("")

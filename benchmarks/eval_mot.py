@@ -112,6 +112,8 @@ METRICS = ("HOTA", "DetA", "AssA", "IDF1", "MOTA", "IDSW", "FP", "FN")
 PERCENT = ("HOTA", "DetA", "AssA", "IDF1", "MOTA")
 OURS = "mhekf-jax (ours, online)"
 OURS_REFINED = "mhekf-jax (ours) + offline refine"
+OURS_ADAPT = "mhekf-jax adaptive (ours, online)"
+OURS_ADAPT_REFINED = "mhekf-jax adaptive (ours) + offline refine"
 REFINE = (
     "then `mhekf_jax.analysis.objects.refine(rows, fps)`: tracklets linked across gaps of up "
     "to 2 s, gaps filled by linear interpolation (offline)"
@@ -197,6 +199,7 @@ class Peer:
     how: str
     output: str  # which box it reports
     refine: bool = False  # then `mhekf_jax.analysis.objects.refine` runs on its table
+    adapt: bool = False  # ours: `track_objects_adaptive` (what `mhekf track --all` runs)
 
 
 DET_BOX = "the matched detection's box, for tracks it confirmed"
@@ -229,6 +232,14 @@ def peers() -> list[Peer]:
         Peer(OURS_REFINED, ("mhekf-jax",), ("mhekf_jax",), None,
              f"mhekf_jax.track_objects(dets, params=None, objects={OBJECTS}), {REFINE}",
              "as ours, linked and gap-filled", refine=True),
+        Peer(OURS_ADAPT, ("mhekf-jax",), ("mhekf_jax",), None,
+             f"mhekf_jax.track_objects_adaptive(dets, params=None, objects={OBJECTS}).objects "
+             "(the noise scaling of the largest frame evidence among 18)",
+             "as ours", adapt=True),
+        Peer(OURS_ADAPT_REFINED, ("mhekf-jax",), ("mhekf_jax",), None,
+             f"mhekf_jax.track_objects_adaptive(dets, params=None, objects={OBJECTS}).objects, "
+             f"{REFINE} (what `mhekf track --all` writes)",
+             "as ours, linked and gap-filled", refine=True, adapt=True),
         Peer("trackers BoT-SORT (no CMC) + our offline refine", tr,
              ("trackers:BoTSORTTracker",), trackers_factory("BoTSORTTracker", enable_cmc=False),
              f"trackers.BoTSORTTracker(frame_rate=fps, enable_cmc=False), {REFINE}",
@@ -280,12 +291,14 @@ def time_ours(call, t_len: int, *, min_repeats: int = 5, budget_s: float = 1.0):
     return out, first, times
 
 
-def ours_call(dets, **kw):
+def ours_call(dets, adapt: bool = False, **kw):
     import jax
 
     import mhekf_jax as mk
 
     def call():
+        if adapt:
+            return jax.block_until_ready(mk.track_objects_adaptive(dets, **kw).objects)
         return jax.block_until_ready(mk.track_objects(dets, **kw))
 
     return call
@@ -302,7 +315,8 @@ def run_sequence(peer: Peer, name: str, repeats: int) -> dict:
             if peer.make is None:
                 import mhekf_jax as mk
 
-                objs, first, times = time_ours(ours_call(dets, params=None, objects=OBJECTS), t_len)
+                call = ours_call(dets, peer.adapt, params=None, objects=OBJECTS)
+                objs, first, times = time_ours(call, t_len)
                 rows = mk.io.mot_rows(objs)
                 res["checks"] = {}
                 res["first_call_s"] = first

@@ -25,7 +25,7 @@ from mhekf_jax.analysis import appearance, multi
 from mhekf_jax.analysis.adapt import track_adaptive
 from mhekf_jax.analysis.fit import fit
 from mhekf_jax.analysis.multi import stack_detections, track_many
-from mhekf_jax.analysis.objects import Objects, track_objects
+from mhekf_jax.analysis.objects import Objects, track_objects, track_objects_adaptive
 from mhekf_jax.analysis.smooth import smooth
 from mhekf_jax.analysis.sweep import sweep
 from mhekf_jax.core import models
@@ -100,6 +100,7 @@ __all__ = [
     "track",
     "track_adaptive",
     "track_objects",
+    "track_objects_adaptive",
     "track_many",
     "trackio",
     "video",

@@ -26,7 +26,9 @@ settings) for most of them (the results file gives each sequence's choice).
 evidences differ by tens of nats).
 
 It needs no labels: it is a filter option, not a fit to ground truth. `mhekf track` makes
-this call by default for one target (``--no-adapt`` runs the filter once).
+this call by default for one target (``--no-adapt`` runs the filter once);
+`mhekf_jax.analysis.objects.track_objects_adaptive` makes the same choice for every instance
+by the frame's evidence (``mhekf track --all``).
 
 Example:
     >>> import mhekf_jax as mk

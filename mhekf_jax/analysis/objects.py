@@ -45,6 +45,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from mhekf_jax.analysis.adapt import (
+    ACCEL,
+    MEAS,
+    SIZE,
+    choose_setting,
+    scale_noise,
+    settings_grid,
+)
 from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections, bucket_size, pad_slots
 from mhekf_jax.core.filter import (
@@ -75,7 +83,9 @@ __all__ = [
     "link_ids",
     "refine",
     "relabel",
+    "AdaptiveObjects",
     "track_objects",
+    "track_objects_adaptive",
     "tracklet_appearance",
 ]
 
@@ -280,6 +290,155 @@ def track_objects(
         config=config,
         has_init=has_init,
     )
+
+
+class AdaptiveObjects(NamedTuple):
+    """What `track_objects_adaptive` returns.
+
+    Attributes:
+        objects: the `Objects` of the chosen setting.
+        setting: the chosen setting, ``{"accel": a, "meas": m, "size": s}``.
+        index: its index in ``settings``.
+        settings: every setting of the grid, in order (`mhekf_jax.analysis.adapt.settings_grid`).
+        log_evidence: [S] each setting's Σ_t E_t, the frame's evidence summed over frames.
+        weights: [S] the posterior over settings, softmax of ``log_evidence``.
+        params: the chosen `Params`.
+    """
+
+    objects: Objects
+    setting: dict
+    index: int
+    settings: list[dict]
+    log_evidence: np.ndarray
+    weights: np.ndarray
+    params: Params
+
+
+def _objects_settings_fn(
+    boxes, scores, valid, batch, init_box, embeddings, init_template, *, config, has_init
+):
+    """`_track_arrays` with the frame's evidence, under every setting of ``batch``."""
+
+    def one(p):
+        return _track_arrays(
+            boxes, scores, valid, p, init_box, config=config, has_init=has_init,
+            outputs=_OUTPUTS + ("frame_log_evidence",), embeddings=embeddings,
+            init_template=init_template,
+        )  # fmt: skip
+
+    return jax.vmap(one)(batch)
+
+
+_objects_settings = TopLevel(
+    _objects_settings_fn,
+    light=lambda kw: True,  # always context objects
+    static_argnames=("config", "has_init"),
+)
+
+
+@functools.partial(jax.jit, static_argnames=("has_init",))
+def _pick_and_assemble(out, batch, i, confirm, has_init):
+    chosen = jax.tree.map(lambda x: x[i], (out, batch))
+    return _assemble(chosen[0], confirm, has_init), chosen[1]
+
+
+def track_objects_adaptive(
+    dets,
+    params: Params | None = None,
+    *,
+    accel=ACCEL,
+    meas=MEAS,
+    size=SIZE,
+    objects: int = DEFAULT_OBJECTS,
+    capacity: int = 16,
+    init_box=None,
+    confirm: float = DEFAULT_CONFIRM,
+    assoc: str = "pda",
+    model=None,
+    topk: str = "auto",
+    init_embedding=None,
+) -> AdaptiveObjects:
+    """`track_objects` with the noise scaling the sequence's frame evidence prefers.
+
+    The sequence-level choice of `mhekf_jax.track_adaptive` (issue 22) for every instance:
+    the filter runs under every setting of the grid ``accel`` x ``meas`` x ``size`` (the
+    same default grid, `mhekf_jax.analysis.adapt.settings_grid`; the scaling of
+    `mhekf_jax.analysis.adapt.scale_noise` applies to every object), all settings in one
+    `jax.vmap` (one compilation, one scan), and keeps the objects of the setting with the
+    largest Σ_t E_t, `Track.frame_log_evidence`: the evidence of every object, the target
+    (with ``init_box``), the context objects and clutter together (docs/DESIGN.md, "The
+    frame's evidence"). Ties and non-finite evidences follow
+    `mhekf_jax.analysis.adapt.choose_setting`. It needs no labels; the grid and the rule
+    were checked by leave-one-sequence-out cross-validation in
+    `benchmarks/eval_mot_loso.py` (`benchmarks/results/eval_mot_loso.md`).
+
+    Args:
+        dets: the sequence's `Detections` (one query).
+        params: the base `Params` (default as for `track_objects`); unbatched.
+        accel: multipliers of the process-noise stds, as for `mhekf_jax.track_adaptive`.
+        meas: multipliers of the measurement-noise stds, likewise.
+        size: multipliers of the size's process-noise stds on top of ``accel``, likewise.
+        objects: K, the object columns (static), as for `track_objects`.
+        capacity: as for `track_objects` (used only with ``init_box``).
+        init_box: as for `track_objects`: column 0 is then the target.
+        confirm: as for `track_objects`, applied to the chosen setting's objects.
+        assoc: as for `track_objects`.
+        model: as for `track_objects`.
+        topk: as for `track_objects`.
+        init_embedding: as for `track_objects`.
+
+    Returns:
+        An `AdaptiveObjects`: the objects, the chosen setting and every setting's evidence.
+
+    Raises:
+        mhekf_jax.core.memory.InsufficientMemoryError: the S settings together would not fit.
+
+    Example:
+        >>> import mhekf_jax as mk
+        >>> dets, gt = mk.synthetic.make_scenario("distractors", seed=0, num_frames=30)
+        >>> res = track_objects_adaptive(dets, objects=8, accel=(0.5, 2.0), meas=(1.0,),
+        ...                              size=(1.0,))
+        >>> len(res.settings), res.objects.box.shape
+        (2, (30, 8, 4))
+    """
+    from mhekf_jax.analysis.multi import MultiDetections
+
+    if isinstance(objects, bool) or not isinstance(objects, int | np.integer) or objects < 1:
+        raise ValueError(f"objects must be a positive integer, got {objects!r}")
+    objects = int(objects)
+    if isinstance(dets, MultiDetections):
+        raise TypeError("track_objects_adaptive takes one query's Detections")
+    if not isinstance(dets, Detections):
+        raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
+    params = _with_appearance(_check_params(params, dets), params is None, dets)
+    if params.batch_shape != ():
+        raise ValueError("track_objects_adaptive needs an unbatched Params")
+    settings = settings_grid(accel, meas, size)
+    n = len(settings)
+    dets = dets.padded()
+    init_box = _check_init_box(init_box)
+    has_init = init_box is not None and dets.num_frames > 0
+    if init_box is not None and objects < 2:
+        raise ValueError("with init_box, objects must be >= 2 (the target and a context object)")
+    config = _objects_config(objects, capacity, has_init, assoc, model, topk)
+    emb_dim = None if dets.embeddings is None else dets.embeddings.shape[-1]
+    need = memory.objects_memory(
+        dets.num_frames, dets.max_detections, objects=objects, capacity=capacity,
+        has_init=has_init, model=config.model, emb_dim=emb_dim, dtype=jnp.result_type(params.dt),
+    )  # fmt: skip
+    memory.check_memory(memory.scaled(need, n, "track_objects_adaptive", f"{n} noise settings"))
+    a, m, z = (np.array([s[k] for s in settings]) for k in ("accel", "meas", "size"))
+    batch = scale_noise(params.stack(n), a, m, z)
+    out = _objects_settings(
+        dets.boxes, dets.scores, dets.valid, batch,
+        _NO_BOX if init_box is None else init_box, dets.embeddings,
+        _check_init_embedding(init_embedding, dets, init_box), config=config, has_init=has_init,
+    )  # fmt: skip
+    ev = np.asarray(jnp.sum(out.frame_log_evidence, axis=1), np.float64)
+    i, w = choose_setting(ev, settings)
+    confirm = jnp.asarray(confirm, jnp.result_type(params.dt))
+    objs, chosen = _pick_and_assemble(out, batch, i, confirm, has_init)
+    return AdaptiveObjects(objs, dict(settings[i]), i, settings, ev, w, chosen)
 
 
 def _with_appearance(params, default: bool, dets):

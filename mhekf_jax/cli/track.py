@@ -23,11 +23,13 @@ evidence kept (``--adapt-evidence``), the choice printed and written to the meta
 (``adapt``: the chosen setting, every setting's evidence and the unscaled ``base_params``;
 ``params`` are the ones the track was made with). A ``--set`` of a noise field keeps the
 noise as given (no adapting) unless ``--adapt`` or ``--adapt-evidence`` is passed too.
-``--all`` and multi-query files run the filter once.
+``--all`` makes the same choice for every instance by the frame's evidence
+(`mhekf_jax.analysis.objects.track_objects_adaptive`; ``--no-adapt``: `track_objects`
+once); a multi-query file runs the filter once.
 
-With ``--all`` every instance is tracked (`mhekf_jax.track_objects`): ``tracks.txt`` gets the
-MOTChallenge results ``frame,id,x,y,w,h,score,-1,-1,-1`` of the confirmed objects and
-``tracks.json`` (same stem) every object with its existence. Unless ``--online``, the table
+With ``--all`` every instance is tracked (as above): ``tracks.txt`` gets the MOTChallenge
+results ``frame,id,x,y,w,h,score,-1,-1,-1`` of the confirmed objects and ``tracks.json``
+(same stem) every object with its existence. Unless ``--online``, the table
 is refined offline (`mhekf_jax.analysis.objects.refine`: tracklets of one object linked
 across gaps of up to ``--max-gap`` seconds, by colour as well as motion with ``--video``
 (`mhekf_jax.analysis.objects.tracklet_appearance`), the gaps filled by interpolation; the
@@ -178,9 +180,9 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         f"{len(settings_grid())} settings (process noise x {_listed(ACCEL)}; the size's x "
         f"{_listed(SIZE)} on top; measurement noise x {_listed(MEAS)}) "
         "in one vmapped run, the chosen one printed and kept in the metadata (default: on for "
-        "one target, unless --set gives a noise field and --adapt-evidence is not given; off "
-        "with --all or a multi-query file; --no-adapt runs the filter once, at the noise "
-        "--set gives or the defaults)",
+        "one target and with --all (there by the frame's evidence), unless --set gives a noise "
+        "field and --adapt-evidence is not given; off for a multi-query file; --no-adapt runs "
+        "the filter once, at the noise --set gives or the defaults)",
     )
     p.add_argument(
         "--adapt-evidence",
@@ -233,17 +235,19 @@ def run(args) -> int:
     from mhekf_jax.io.tracks import save_track
 
     multi_query = _is_multi_query(args.dets)
-    single = not (args.all or multi_query)
-    if not single and (args.adapt or args.adapt_evidence or args.regimes is not None):
+    if multi_query and (args.adapt or args.adapt_evidence or args.regimes is not None):
+        raise CLIError("--regimes, --adapt and --adapt-evidence are for a single-query file")
+    if args.all and (args.adapt_evidence or args.regimes is not None):
         raise CLIError(
-            "--regimes, --adapt and --adapt-evidence are for a single-query run without --all"
+            "--regimes and --adapt-evidence are for one target (--all adapts by the frame's "
+            "evidence)"
         )
     if args.adapt is False and args.adapt_evidence is not None:
         raise CLIError("--adapt-evidence needs --adapt (it is on by default)")
     changes = parse_set(args.set)
     if args.adapt is None:  # a noise the user gave is kept as given, unless asked to adapt
         asked = args.adapt_evidence is not None
-        args.adapt = single and (asked or not (set(changes) & NOISE_FIELDS))
+        args.adapt = not multi_query and (asked or not (set(changes) & NOISE_FIELDS))
     multi_only = (args.objects, args.confirm, args.max_gap, args.online or None)
     if not args.all and any(v is not None for v in multi_only):
         raise CLIError("--objects, --confirm, --online and --max-gap need --all")
@@ -304,14 +308,7 @@ def run(args) -> int:
                 dets, params, evidence=args.adapt_evidence or DEFAULT_EVIDENCE, **kw
             )
             out, params = adaptive.track, adaptive.params
-            prog.note(
-                f"adapt: chose process noise x{adaptive.setting['accel']:g} (the size's "
-                f"x{adaptive.setting['accel'] * adaptive.setting['size']:g}), measurement "
-                f"noise x{adaptive.setting['meas']:g} by the {adaptive.evidence} evidence "
-                f"(posterior "
-                f"{float(adaptive.weights[adaptive.index]):.2f} over "
-                f"{len(adaptive.settings)} settings)"
-            )
+            prog.note(_adapt_note(adaptive, adaptive.evidence))
         else:
             out = mk.track(dets, params, **kw)
     meta = {
@@ -329,13 +326,7 @@ def run(args) -> int:
         "regimes": list(args.regimes or mk.DEFAULT_REGIMES),
     }
     if adaptive is not None:
-        meta["adapt"] = {
-            "chosen": adaptive.setting,
-            "evidence": adaptive.evidence,
-            "settings": adaptive.settings,
-            "log_evidence": [float(v) for v in adaptive.log_evidence],
-            "base_params": base_params.to_dict(),
-        }
+        meta["adapt"] = _adapt_meta(adaptive, adaptive.evidence, base_params)
     lost = np.asarray(out.lost)
     meta["lost_frames"] = np.flatnonzero(lost).tolist()
     save_track(out, args.output, metadata=meta)
@@ -399,6 +390,28 @@ def _regimes_arg(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def _adapt_note(adaptive, evidence: str) -> str:
+    """The progress line of a sequence-level choice (`track_adaptive` or
+    `track_objects_adaptive`)."""
+    s = adaptive.setting
+    return (
+        f"adapt: chose process noise x{s['accel']:g} (the size's x{s['accel'] * s['size']:g}), "
+        f"measurement noise x{s['meas']:g} by the {evidence} evidence (posterior "
+        f"{float(adaptive.weights[adaptive.index]):.2f} over {len(adaptive.settings)} settings)"
+    )
+
+
+def _adapt_meta(adaptive, evidence: str, base_params) -> dict:
+    """The metadata's ``adapt`` entry: the choice, every setting's evidence, the base noise."""
+    return {
+        "chosen": adaptive.setting,
+        "evidence": evidence,
+        "settings": adaptive.settings,
+        "log_evidence": [float(v) for v in adaptive.log_evidence],
+        "base_params": base_params.to_dict(),
+    }
+
+
 def _track_all(args, dets, params, init_box) -> int:
     """``--all``: every instance, MOT results + JSON (written atomically, as a pair: an
     interrupted run leaves both old files or both new ones, never one of each)."""
@@ -421,17 +434,26 @@ def _track_all(args, dets, params, init_box) -> int:
         f"{dets.num_frames} frames, up to {dets.max_detections} detections each; "
         f"every instance: {k} objects, confirm at {confirm:g}, model {args.model}"
     )
-    with _refused_if_too_big("--objects" + (" (or --capacity)" if init_box is not None else "")):
-        objs = mk.track_objects(
-            dets,
-            params,
-            objects=k,
-            capacity=args.capacity,
-            init_box=init_box,
-            confirm=confirm,
-            assoc=args.assoc,
-            model=MODELS[args.model],
-        )
+    others = ["--capacity"] if init_box is not None else []
+    others += ["--no-adapt"] if args.adapt else []
+    knob = "--objects" + (f" (or {', or '.join(others)})" if others else "")
+    kw = dict(
+        objects=k,
+        capacity=args.capacity,
+        init_box=init_box,
+        confirm=confirm,
+        assoc=args.assoc,
+        model=MODELS[args.model],
+    )
+    adaptive = None
+    with _refused_if_too_big(knob):
+        if args.adapt:
+            base_params = params
+            adaptive = objlib.track_objects_adaptive(dets, params, **kw)
+            objs, params = adaptive.objects, adaptive.params
+            Progress("mhekf track", quiet=args.quiet).note(_adapt_note(adaptive, "frame"))
+        else:
+            objs = mk.track_objects(dets, params, **kw)
     objs = jax_to_numpy(objs)
     rows = mot_rows(objs)
     offline = None
@@ -460,6 +482,8 @@ def _track_all(args, dets, params, init_box) -> int:
         "init_box": init_box,
         "detections": os.path.abspath(args.dets),
     }
+    if adaptive is not None:
+        meta["adapt"] = _adapt_meta(adaptive, "frame", base_params)
     with atomic_paths(json_path, mot_path) as (json_tmp, mot_tmp):  # both or neither
         save_objects(objs, json_tmp, metadata=meta)
         save_mot_rows(rows, mot_tmp)

@@ -405,3 +405,71 @@ def test_refine_links_then_fills_and_relabels_objects():
         np.ones((2, 2), bool), np.ones((2, 2), bool), np.zeros((2, 2), int),
     )  # fmt: skip
     np.testing.assert_array_equal(relabel(objs, mapping).id, [[1, 1], [1, -1]])
+
+
+# ---------------------------------------------------------------------------------------------
+# the sequence-level choice for every instance (issue 22's evidence, issue 23's objects)
+
+
+def test_adaptive_objects_keep_the_setting_of_largest_frame_evidence():
+    from mhekf_jax.analysis.adapt import scale_noise
+    from mhekf_jax.analysis.objects import _OUTPUTS, _objects_config
+    from mhekf_jax.core.filter import _NO_BOX, _track_arrays
+
+    dets = crossing(3)
+    p = mk.Params.default(IMAGE, fps=10.0)
+    res = mk.track_objects_adaptive(
+        dets, p, objects=4, accel=(0.25, 4.0), meas=(1.0, 2.0), size=(1.0, 8.0)
+    )
+    assert res.settings == [
+        {"accel": a, "meas": m, "size": z} for a in (0.25, 4.0) for m in (1.0, 2.0)
+        for z in (1.0, 8.0)
+    ]  # fmt: skip
+    padded = dets.padded()
+    config = _objects_config(4, 16, False, "pda", None, "auto")
+    ev, ids = [], []
+    for s in res.settings:  # each setting by a plain, unbatched call
+        q = scale_noise(p, s["accel"], s["meas"], s["size"])
+        out = _track_arrays(
+            padded.boxes, padded.scores, padded.valid, q, _NO_BOX, config=config,
+            has_init=False, outputs=_OUTPUTS + ("frame_log_evidence",), embeddings=None,
+            init_template=None,
+        )  # fmt: skip
+        ev.append(float(jnp.sum(out.frame_log_evidence)))
+        ids.append(np.asarray(mk.track_objects(dets, q, objects=4).id))
+    np.testing.assert_allclose(res.log_evidence, ev, rtol=1e-5, atol=1e-3)
+    assert len(set(np.round(ev, 1))) > 1  # the settings differ, so the choice means something
+    assert res.index == int(np.argmax(ev))
+    assert res.setting == res.settings[res.index]
+    np.testing.assert_allclose(res.weights.sum(), 1.0)
+    one = mk.track_objects(dets, res.params, objects=4)
+    np.testing.assert_array_equal(np.asarray(res.objects.id), ids[res.index])
+    np.testing.assert_array_equal(np.asarray(res.objects.id), np.asarray(one.id))
+    np.testing.assert_array_equal(np.asarray(res.objects.confirmed), np.asarray(one.confirmed))
+    np.testing.assert_allclose(
+        np.asarray(res.objects.box), np.asarray(one.box), rtol=1e-5, equal_nan=True
+    )
+    want = float(p.accel_rel_pos) * res.setting["accel"]
+    np.testing.assert_allclose(float(res.params.accel_rel_pos), want, rtol=1e-6)
+
+
+def test_adaptive_objects_with_a_target_and_its_arguments_checked():
+    dets = crossing(1, num_frames=12)
+    p = mk.Params.default(IMAGE, fps=10.0)
+    box = [float(v) for v in np.asarray(dets.boxes[0, 0])]
+    res = mk.track_objects_adaptive(dets, p, objects=4, init_box=box, capacity=4,
+                                    accel=(1.0,), meas=(1.0,), size=(1.0, 4.0))  # fmt: skip
+    one = mk.track_objects(dets, res.params, objects=4, init_box=box, capacity=4)
+    np.testing.assert_array_equal(np.asarray(res.objects.id), np.asarray(one.id))
+    assert int(res.objects.id[0, 0]) == 1
+    with pytest.raises(ValueError, match="objects must be >= 2"):
+        mk.track_objects_adaptive(dets, objects=1, init_box=box)
+    with pytest.raises(ValueError, match="accel must be a non-empty list"):
+        mk.track_objects_adaptive(dets, objects=4, accel=())
+    with pytest.raises(ValueError, match="unbatched"):
+        mk.track_objects_adaptive(dets, p.stack(2), objects=4)
+    with pytest.raises(TypeError, match="Detections"):
+        mk.track_objects_adaptive(np.zeros((4, 2, 4)))
+    stacked = mk.stack_detections([dets, dets], queries=["a", "b"])
+    with pytest.raises(TypeError, match="one query"):
+        mk.track_objects_adaptive(stacked)

@@ -81,8 +81,18 @@ CASES = {
         ".json",
         False,
     ),
-    "all-old-pair": (["--all", "--objects", "3", "--online"], ["t.txt", "t.json"], ".txt", True),
-    "all-no-pair": (["--all", "--objects", "3", "--online"], ["t.txt", "t.json"], ".txt", False),
+    "all-old-pair": (
+        ["--all", "--objects", "3", "--online", "--no-adapt"],
+        ["t.txt", "t.json"],
+        ".txt",
+        True,
+    ),
+    "all-no-pair": (
+        ["--all", "--objects", "3", "--online", "--no-adapt"],
+        ["t.txt", "t.json"],
+        ".txt",
+        False,
+    ),
 }
 
 

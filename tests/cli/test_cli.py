@@ -365,6 +365,10 @@ def test_track_all_writes_mot_and_json_and_render_draws_every_id(files, tmp_path
     doc = json.loads((tmp_path / "tracks.json").read_text())
     assert doc["format"] == "mhekf-objects" and doc["metadata"]["objects"] == 6
     assert len(doc["frames"]) == T and "linked, gaps filled" in out
+    adapt = doc["metadata"]["adapt"]  # every instance adapts by default, by the frame's evidence
+    assert adapt["evidence"] == "frame" and len(adapt["settings"]) == 18
+    assert adapt["chosen"] == adapt["settings"][int(np.argmax(adapt["log_evidence"]))]
+    assert "by the frame evidence" in err
     rc, out, err = run(
         [
             "render",
@@ -532,7 +536,7 @@ def test_track_multi_query_file_writes_one_track_per_query(files, tmp_path, caps
     rc, _, err = run(
         ["track", tmp_path / "multi.npz", "-o", tmp_path / "y.json", "--adapt"], capsys
     )
-    assert rc == 2 and "for a single-query run without --all" in err
+    assert rc == 2 and "for a single-query file" in err
     rc, _, err = run(
         ["track", tmp_path / "multi.npz", "-o", tmp_path / "x.json", "--init-box", "1,2,3,4"],
         capsys,
@@ -561,7 +565,7 @@ def test_track_video_gives_every_detection_its_colour_and_the_chosen_weight(
     dets = mk.io.load_detections(files / "dets.npz")
     frames = (f[..., ::-1] for f in open_video(video))
     coloured = attach_color_histograms(dets, frames)
-    objs = mk.track_objects(coloured, objects=6)
+    objs = mk.track_objects_adaptive(coloured, objects=6).objects  # --all adapts by default
     app = tracklet_appearance(objs, coloured)
     rows, _ = refine(mk.io.mot_rows(objs), float(dets.fps), appearance=app)
     got = np.loadtxt(out_txt, delimiter=",", ndmin=2)

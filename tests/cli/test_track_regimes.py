@@ -137,8 +137,8 @@ def test_one_target_adapts_by_default_and_no_adapt_runs_the_filter_once(dets_fil
     ("flags", "message"),
     [
         (("--no-adapt", "--adapt-evidence", "frame"), "--adapt-evidence needs --adapt"),
-        (("--all", "--adapt"), "for a single-query run without --all"),
-        (("--all", "--adapt-evidence", "target"), "for a single-query run without --all"),
+        (("--all", "--adapt-evidence", "target"), "--all adapts by the frame's evidence"),
+        (("--all", "--regimes", "0.5,1"), "are for one target"),
     ],
 )
 def test_adapt_flags_are_checked(dets_file, capsys, cli_env, flags, message):

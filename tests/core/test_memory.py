@@ -223,7 +223,15 @@ def test_cli_track_with_a_huge_capacity_exits_2_with_one_line(
         + ["--objects", "1000000000", "--online"]
     )
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert rc == 2 and "track_objects needs ~" in err and "lower --objects" in err
+    # every instance adapts by default too: its noise settings are counted
+    assert rc == 2 and err.startswith("mhekf track: error: track_objects_adaptive needs ~")
+    assert f"{n} noise settings" in err and "lower --objects (or --no-adapt)" in err, err
+    rc = cli.main(
+        ["track", str(tmp_path / "dets.npz"), "--all", "-o", str(tmp_path / "a.txt")]
+        + ["--objects", "1000000000", "--online", "--no-adapt"]
+    )
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert rc == 2 and "track_objects needs ~" in err and err.endswith("lower --objects"), err
     # any other command whose library call is refused: exit 2 and the flag (cli.main's handler)
     demo_out = tmp_path / "demo"
     rc = cli.main(
