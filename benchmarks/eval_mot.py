@@ -30,6 +30,11 @@ mhekf-jax (ours, online)      `mhekf_jax.track_objects(dets, params=None, object
 mhekf-jax (ours) + offline    the same table, then `mhekf_jax.analysis.objects.refine(rows,
 refine                        fps)` (tracklets linked across gaps of up to 2 s, gaps filled by
                               linear interpolation: offline, it uses later frames)
+mhekf-jax adaptive (ours,     `mhekf_jax.track_objects_adaptive(dets, params=None,
+online)                       objects=32).objects`: the noise scaling of the largest frame
+                              evidence among 18 (issue 22's choice for every instance)
+mhekf-jax adaptive (ours) +   the same, then `refine`: what ``mhekf track --all`` writes
+offline refine
 trackers BoT-SORT (no CMC)    BoT-SORT's table through the same `refine`: is a gain the
 + our offline refine          filter's or the offline step's?
 ============================  ===============================================================

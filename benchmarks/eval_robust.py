@@ -115,7 +115,8 @@ def adaptive_candidates() -> dict:
     over a grid of process noise x `ACCEL`, measurement noise x the given multipliers and
     (the "s(...)" ones) the size's process noise x the size multipliers as well (1 when
     absent), per case, by the
-    target's evidence Σ log Z_t ("target") or by the evidence of every object Σ E_t ("frame");
+    target's evidence Σ log Z_t ("target"), by the evidence of every object Σ E_t ("frame") or
+    by Σ log Z_t + 0.5 Σ E_t ("blend");
     "cap64" is at `mhekf track`'s capacity. The (0.5, 1, 2) ones were added in a third round,
     after the fixed candidates' table had been seen (the capacity-64 one in a fourth, after a
     review); the "m(1 2)" ones, a grid that never sharpens the measurement noise, in a fifth,
@@ -126,8 +127,11 @@ def adaptive_candidates() -> dict:
     shrinking box, the failure seen on "zoom"); the "s(...)" ones in a seventh, after a
     scratch run of size axes (1, 2, 4, 8, 16) on every sequence (the size of a dancer or of
     a zooming box lagged its detections: the grid scaled the size's process noise only with
-    the position's). The hindsight lines (best setting per case by IoU) are ceilings, not
-    candidates.
+    the position's); the "blend" ones in an eighth (issue 22, after the seventh's table and a
+    scratch run of rules on the per-case evidence of every sequence at both capacities: the
+    target's Σ log Z_t plus `mhekf_jax.analysis.adapt.FRAME_WEIGHT` times Σ E_t, weights 0
+    to 1 explored, 0.5 kept). The hindsight lines (best setting per case by IoU) are
+    ceilings, not candidates.
     """
     base = lambda size, fps: mk.Params.default(size, fps=fps)  # noqa: E731
     cap16, cap64 = {"capacity": 16, "context": 16}, {"capacity": 64, "context": 16}
@@ -149,6 +153,10 @@ def adaptive_candidates() -> dict:
         "adapt target m(1 2) s(1 4 16)": (base, cap16, "target", m2, (1.0, 4.0, 16.0)),
         "adapt target cap64 m(1 2) s(1 8)": (base, cap64, "target", m2, (1.0, 8.0)),
         "adapt target cap64 m(1 2) s(1 4 16)": (base, cap64, "target", m2, (1.0, 4.0, 16.0)),
+        # eighth round: the blend rule on the seventh's grid (the same runs: no new settings)
+        "adapt blend m(1 2) s(1 4 16)": (base, cap16, "blend", m2, (1.0, 4.0, 16.0)),
+        "adapt frame m(1 2) s(1 4 16)": (base, cap16, "frame", m2, (1.0, 4.0, 16.0)),
+        "adapt blend cap64 m(1 2) s(1 4 16)": (base, cap64, "blend", m2, (1.0, 4.0, 16.0)),
     }
 
 
@@ -358,14 +366,17 @@ def markdown(rep: dict, seqs: list[str]) -> str:
             "**s(...)** ones x the size's process noise x s on top of the process x a, 12 or "
             "18 settings): **adapt "
             "target** keeps the setting with the largest Σ log Z_t (the target's evidence), "
-            "**adapt frame** the largest Σ E_t (every object's evidence), **cap64** ones run at "
+            "**adapt frame** the largest Σ E_t (every object's evidence), **adapt blend** the "
+            "largest Σ log Z_t + 0.5 Σ E_t, **cap64** ones run at "
             "capacity 64 (`mhekf track`'s). The 9-setting ones were added in a third round "
             "(cap64 in a fourth), after the fixed candidates' table had been seen, the m(1 2) "
             "ones in a fifth, after an exploration of grids on every sequence's per-case "
             "evidence, the **log_size** ones (and the fixed **default log_size**: the log-size "
             "model, `mhekf_jax.models.log_size`) in a sixth, after a scratch run of that model "
             "on every sequence, the s(...) ones in a seventh, after a scratch run of size axes "
-            "on every sequence, so their held-out numbers are leave-one-out among candidates "
+            "on every sequence, the blend ones (and adapt frame on the 18-setting grid) in an "
+            "eighth, after a scratch run of rules on every sequence's per-case evidence, "
+            "so their held-out numbers are leave-one-out among candidates "
             "chosen with those tables in view. **hindsight of ...** is the best setting of "
             "that grid per case by IoU: a ceiling, not a tracker (never chosen). "
             "How often each setting was kept: "

@@ -457,7 +457,8 @@ def run_adaptive(
     `mhekf_jax.analysis.adapt.settings_grid()`, the library's default grid; each one
     `mhekf_jax.analysis.adapt.scale_noise` of the case's `Params`), and for each rule of
     `mhekf_jax.analysis.adapt.EVIDENCES` the setting `adapt.choose_setting` keeps ("target":
-    the largest Σ_t log Z_t, the library's default; "frame": the largest Σ_t E_t) is scored.
+    the largest Σ_t log Z_t; "frame": the largest Σ_t E_t; "blend": the largest
+    Σ_t log Z_t + `adapt.FRAME_WEIGHT` · Σ_t E_t) is scored.
     "hindsight" is the best setting per case by mean IoU: a ceiling, not a tracker. Returns
     {rule: {sequence: {"mean_iou", "auc", "n", ...}}}; each rule's result also holds
     ``"_chosen"`` (how often each setting was kept, and with ``per_case`` each sequence's
@@ -466,6 +467,7 @@ def run_adaptive(
     from mhekf_jax.analysis.adapt import (
         EVIDENCES,
         choose_setting,
+        rule_score,
         scale_noise,
         settings_grid,
     )
@@ -483,10 +485,10 @@ def run_adaptive(
         for s in settings
     ]
     out = {}
-    columns = {"target": TARGET_EV, "frame": FRAME_EV}  # the sums of `_run_flat`
+    columns = {"log_evidence": TARGET_EV, "frame_log_evidence": FRAME_EV}  # `_run_flat`'s
     for rule in EVIDENCES:
-        col = columns[rule]
-        pick = np.array([choose_setting(vals[r, :, col], settings)[0] for r in rows], int)
+        score = rule_score({f: vals[..., c] for f, c in columns.items()}, rule)  # [cases, S]
+        pick = np.array([choose_setting(score[r], settings)[0] for r in rows], int)
         out[rule] = _per_sequence(
             cases_by_seq, flat, vals[rows, pick, IOU], vals[rows, pick, AUC], per_case
         )

@@ -144,7 +144,7 @@ for regimes, rate, iou, z, e in rows:
 # included; the frame's evidence $\sum E_t$ also charges every other object's fit, but a
 # setting scales every object's noise, so on a crowded frame the crowd's fit dominates it.
 # Below, the row each score picks and its mean IoU, beside the best row in hindsight (on one
-# person the three often agree; `benchmarks/eval_robust.py` compares both rules over 22
+# person the three often agree; `benchmarks/eval_robust.py` compares the rules over 22
 # sequences).
 
 # %%
@@ -159,13 +159,15 @@ for name, r in (("hindsight (labels)", best), ("by Σ Z_t", by_z), ("by Σ E_t",
 # %% [markdown]
 # `mhekf_jax.track_adaptive` (what `mhekf track` runs for one target) makes that choice for
 # you over a grid of scalings of the process noise, of the size's process noise on top of it
-# and of the measurement noise: by $\sum Z_t$ by default, by
-# $\sum E_t$ with `evidence="frame"`. Across the project's 22 sequences, leave-one-sequence-out
-# cross-validation chose the target's evidence for every sequence, as it chose the regimes
-# above (`benchmarks/eval_robust.py`, numbers in `benchmarks/results/eval_robust.md`).
+# and of the measurement noise: by default by the blend $\sum Z_t + \frac12 \sum E_t$ (the
+# target's fit decides, and a setting that buys it by taking a neighbour's detections pays half
+# of what it costs the frame), by $\sum Z_t$ with `evidence="target"`, by $\sum E_t$ with
+# `evidence="frame"`. Across the project's 22 sequences, leave-one-sequence-out
+# cross-validation chose the blend for every sequence, as it chose the regimes above
+# (`benchmarks/eval_robust.py`, numbers in `benchmarks/results/eval_robust.md`).
 
 # %%
-for evidence in ("target", "frame"):
+for evidence in ("blend", "target", "frame"):
     res = mk.track_adaptive(dets, params, capacity=16, init_box=case.init_box, evidence=evidence)
     s = mk.evaluate(res.track.map_box, gt, tracking=res.track.tracking)
     print(

@@ -47,9 +47,12 @@ from jaxtyping import Array, Bool, Float, Int
 
 from mhekf_jax.analysis.adapt import (
     ACCEL,
+    EVIDENCES,
     MEAS,
     SIZE,
+    _pick,
     choose_setting,
+    rule_score,
     scale_noise,
     settings_grid,
 )
@@ -315,16 +318,19 @@ class AdaptiveObjects(NamedTuple):
 
 
 def _objects_settings_fn(
-    boxes, scores, valid, batch, init_box, embeddings, init_template, *, config, has_init
+    boxes, scores, valid, batch, init_box, confirm, embeddings, init_template, *, config, has_init
 ):
-    """`_track_arrays` with the frame's evidence, under every setting of ``batch``."""
+    """The `Objects` and the summed frame evidence [S] of every setting of ``batch`` (each
+    setting's tables assembled inside the vmap, so its raw scan outputs are never kept)."""
 
     def one(p):
-        return _track_arrays(
+        out = _track_arrays(
             boxes, scores, valid, p, init_box, config=config, has_init=has_init,
-            outputs=_OUTPUTS + ("frame_log_evidence",), embeddings=embeddings,
+            outputs=_OUTPUTS + tuple(EVIDENCES[_EVIDENCE]), embeddings=embeddings,
             init_template=init_template,
         )  # fmt: skip
+        sums = {f: jnp.sum(getattr(out, f)) for f in EVIDENCES[_EVIDENCE]}
+        return _assemble(out, confirm, has_init), sums
 
     return jax.vmap(one)(batch)
 
@@ -336,10 +342,7 @@ _objects_settings = TopLevel(
 )
 
 
-@functools.partial(jax.jit, static_argnames=("has_init",))
-def _pick_and_assemble(out, batch, i, confirm, has_init):
-    chosen = jax.tree.map(lambda x: x[i], (out, batch))
-    return _assemble(chosen[0], confirm, has_init), chosen[1]
+_EVIDENCE = "frame"  # the rule of `track_objects_adaptive`, a key of `adapt.EVIDENCES`
 
 
 def track_objects_adaptive(
@@ -426,18 +429,19 @@ def track_objects_adaptive(
         dets.num_frames, dets.max_detections, objects=objects, capacity=capacity,
         has_init=has_init, model=config.model, emb_dim=emb_dim, dtype=jnp.result_type(params.dt),
     )  # fmt: skip
-    memory.check_memory(memory.scaled(need, n, "track_objects_adaptive", f"{n} noise settings"))
+    label = f"{n} noise settings"
+    memory.check_memory(memory.scaled(need, n, "track_objects_adaptive", label, shared_inputs=True))
     a, m, z = (np.array([s[k] for s in settings]) for k in ("accel", "meas", "size"))
     batch = scale_noise(params.stack(n), a, m, z)
-    out = _objects_settings(
+    confirm = jnp.asarray(confirm, jnp.result_type(params.dt))
+    every, sums = _objects_settings(
         dets.boxes, dets.scores, dets.valid, batch,
-        _NO_BOX if init_box is None else init_box, dets.embeddings,
+        _NO_BOX if init_box is None else init_box, confirm, dets.embeddings,
         _check_init_embedding(init_embedding, dets, init_box), config=config, has_init=has_init,
     )  # fmt: skip
-    ev = np.asarray(jnp.sum(out.frame_log_evidence, axis=1), np.float64)
+    ev = rule_score(sums, _EVIDENCE)
     i, w = choose_setting(ev, settings)
-    confirm = jnp.asarray(confirm, jnp.result_type(params.dt))
-    objs, chosen = _pick_and_assemble(out, batch, i, confirm, has_init)
+    objs, chosen = _pick((every, batch), i)
     return AdaptiveObjects(objs, dict(settings[i]), i, settings, ev, w, chosen)
 
 

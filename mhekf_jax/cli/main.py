@@ -6,8 +6,8 @@
     mhekf detect VIDEO --query TEXT [--detector NAME] -o DETS
     mhekf track  DETS -o TRACK [--capacity N] [--assoc pda|paper] [--set name=value ...]
                  [--init-box x,y,w,h | --init-from-gt GT] [--model cv|log_size]
-                 [--no-adapt | --adapt-evidence target|frame]
-    mhekf track  DETS --all -o tracks.txt [--objects K] [--online] [--max-gap S]
+                 [--no-adapt | --adapt-evidence target|frame|blend]
+    mhekf track  DETS --all -o tracks.txt [--objects K] [--online] [--max-gap S] [--no-adapt]
     mhekf render VIDEO DETS TRACK -o OUT.mp4 [--side-by-side] [--gt GT] [--trajectory PNG]
     mhekf render VIDEO DETS TRACKS --all -o OUT.mp4
     mhekf eval   TRACK --gt GT [--id N] [--dets DETS] [--json OUT]

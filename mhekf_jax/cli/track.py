@@ -6,8 +6,9 @@ multi-query file).
     mhekf track DETS -o TRACK [--capacity N] [--context K] [--assoc pda|paper]
                 [--set name=value ...]
                 [--init-box x,y,w,h | --init-from-gt GT] [--model cv|log_size]
-                [--adapt | --no-adapt] [--adapt-evidence target|frame] [--regimes M,...]
-    mhekf track DETS --all -o tracks.txt [--objects K] [--confirm R]
+                [--adapt | --no-adapt] [--adapt-evidence target|frame|blend]
+                [--regimes M,...]
+    mhekf track DETS --all -o tracks.txt [--objects K] [--confirm R] [--no-adapt]
     mhekf track DETS [--all] --video VIDEO ...
 
 ``--video`` (a video file or a folder of frames, frame t for detection frame t) gives every
@@ -22,7 +23,8 @@ process and measurement noise) in one vmapped scan, the track of the scaling wit
 evidence kept (``--adapt-evidence``), the choice printed and written to the metadata
 (``adapt``: the chosen setting, every setting's evidence and the unscaled ``base_params``;
 ``params`` are the ones the track was made with). A ``--set`` of a noise field keeps the
-noise as given (no adapting) unless ``--adapt`` or ``--adapt-evidence`` is passed too.
+noise as given (no adapting) unless ``--adapt`` (or, for one target, ``--adapt-evidence``) is
+passed too.
 ``--all`` makes the same choice for every instance by the frame's evidence
 (`mhekf_jax.analysis.objects.track_objects_adaptive`; ``--no-adapt``: `track_objects`
 once); a multi-query file runs the filter once.
@@ -49,6 +51,7 @@ from mhekf_jax.analysis.adapt import (
     ACCEL_FIELDS,
     DEFAULT_EVIDENCE,
     EVIDENCES,
+    FRAME_WEIGHT,
     MEAS,
     MEAS_FIELDS,
     SIZE,
@@ -188,8 +191,9 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         "--adapt-evidence",
         choices=tuple(EVIDENCES),
         default=None,
-        help="what --adapt compares: the target's own evidence or that of every object in "
-        f"the frame (default: {DEFAULT_EVIDENCE}, the choice of benchmarks/eval_robust.py)",
+        help="what --adapt compares: the target's own evidence, that of every object in "
+        f"the frame, or the target's plus {FRAME_WEIGHT:g} x the frame's (blend) (default: "
+        f"{DEFAULT_EVIDENCE}, the choice of benchmarks/eval_robust.py)",
     )
     multi = p.add_argument_group("every instance (--all)")
     multi.add_argument(
@@ -393,10 +397,15 @@ def _regimes_arg(text: str) -> tuple[float, ...]:
 def _adapt_note(adaptive, evidence: str) -> str:
     """The progress line of a sequence-level choice (`track_adaptive` or
     `track_objects_adaptive`)."""
+    import numpy as np
+
     s = adaptive.setting
+    ev = np.asarray(adaptive.log_evidence, np.float64)
+    if not np.isfinite(ev).any() or np.ptp(ev[np.isfinite(ev)]) == 0:
+        return f"adapt: no evidence tells the {len(ev)} settings apart: kept the base noise"
     return (
         f"adapt: chose process noise x{s['accel']:g} (the size's x{s['accel'] * s['size']:g}), "
-        f"measurement noise x{s['meas']:g} by the {evidence} evidence (posterior "
+        f"measurement noise x{s['meas']:g} by the {evidence} evidence (softmax weight "
         f"{float(adaptive.weights[adaptive.index]):.2f} over {len(adaptive.settings)} settings)"
     )
 

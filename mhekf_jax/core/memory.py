@@ -265,19 +265,25 @@ def track_memory(
     )
 
 
-def scaled(estimate: MemoryEstimate, n: int, what: str, label: str) -> MemoryEstimate:
-    """``n`` independent copies of a computation in one call (a vmapped batch of queries).
+def scaled(
+    estimate: MemoryEstimate, n: int, what: str, label: str, *, shared_inputs: bool = False
+) -> MemoryEstimate:
+    """``n`` independent copies of a computation in one call (a vmapped batch of queries);
+    with ``shared_inputs`` the copies read one set of inputs (a vmap over settings only, as
+    in `mhekf_jax.track_adaptive`), so only the outputs and the temporaries are scaled.
 
     Example:
         >>> one = track_memory(100, 10, capacity=64, context=16)
         >>> scaled(one, 3, "track_many", "3 queries").outputs == 3 * one.outputs
+        True
+        >>> scaled(one, 3, "track_adaptive", "3 settings", shared_inputs=True).inputs == one.inputs
         True
     """
     n = int(n)
     return dataclasses.replace(
         estimate,
         what=what,
-        inputs=n * estimate.inputs,
+        inputs=estimate.inputs if shared_inputs else n * estimate.inputs,
         outputs=n * estimate.outputs,
         temp=n * estimate.temp,
         sizes=f"{label} x {estimate.sizes}",

@@ -79,7 +79,8 @@ class Track(NamedTuple):
             the target, the context objects and clutter (the Bethe approximation at the
             belief-propagation messages; docs/DESIGN.md, "The frame's evidence"); its sum is
             what `fit`'s unlabelled objective and `sweep`'s ``log_evidence`` ranking compare
-            (`track_adaptive` compares Σ log Z_t by default, Σ E_t with ``evidence="frame"``).
+            (`track_adaptive` compares Σ log Z_t + 0.5 Σ E_t by default, Σ log Z_t or Σ E_t
+            with ``evidence="target"`` or ``"frame"``; `track_objects_adaptive` Σ E_t).
         lost: [T] the target is lost: the frame of a ``max_coast`` or ``max_misses`` reset and
             the frames without track after it, until the target is born again.
         regime: [T, H] each surviving slot's motion regime (an index into the filter's

@@ -60,3 +60,21 @@ def test_a_tie_goes_to_the_setting_nearest_the_base_noise_size_included():
     grid = [{"accel": 1.0, "meas": 1.0, "size": 4.0}, {"accel": 0.5, "meas": 1.0, "size": 1.0}]
     assert choose_setting(np.array([-3.0, -3.0]), grid)[0] == 1
     assert choose_setting(np.array([-2.0, -3.0]), grid)[0] == 0
+
+
+def test_the_rules_sum_their_fields_with_their_weights():
+    from mhekf_jax.analysis.adapt import EVIDENCES, FRAME_WEIGHT, rule_score
+
+    sums = {"log_evidence": np.array([-10.0, -4.0]), "frame_log_evidence": np.array([-2.0, -20.0])}
+    np.testing.assert_allclose(rule_score(sums, "target"), [-10.0, -4.0])
+    np.testing.assert_allclose(rule_score(sums, "frame"), [-2.0, -20.0])
+    np.testing.assert_allclose(rule_score(sums, "blend"), [-11.0, -14.0])  # FRAME_WEIGHT 0.5
+    assert FRAME_WEIGHT == 0.5 and set(EVIDENCES) == {"target", "frame", "blend"}
+    # the blend can disagree with the target alone: here the target's best spoils the frame
+    assert (
+        choose_setting(rule_score(sums, "target"), settings_grid((1.0, 2.0), (1.0,), (1.0,)))[0]
+        == 1
+    )
+    assert (
+        choose_setting(rule_score(sums, "blend"), settings_grid((1.0, 2.0), (1.0,), (1.0,)))[0] == 0
+    )

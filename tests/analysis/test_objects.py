@@ -454,11 +454,33 @@ def test_adaptive_objects_keep_the_setting_of_largest_frame_evidence():
 
 
 def test_adaptive_objects_with_a_target_and_its_arguments_checked():
-    dets = crossing(1, num_frames=12)
+    from mhekf_jax.analysis.adapt import scale_noise
+    from mhekf_jax.analysis.objects import _OUTPUTS, _objects_config
+    from mhekf_jax.core.filter import _track_arrays
+
+    dets = crossing(1, num_frames=16)
     p = mk.Params.default(IMAGE, fps=10.0)
     box = [float(v) for v in np.asarray(dets.boxes[0, 0])]
     res = mk.track_objects_adaptive(dets, p, objects=4, init_box=box, capacity=4,
-                                    accel=(1.0,), meas=(1.0,), size=(1.0, 4.0))  # fmt: skip
+                                    accel=(0.25, 4.0), meas=(1.0, 2.0), size=(1.0,))  # fmt: skip
+    padded = dets.padded()
+    config = _objects_config(4, 4, True, "pda", None, "auto")
+    ev, boxes = [], []
+    for s in res.settings:  # each setting by a plain call, the target included
+        q = scale_noise(p, s["accel"], s["meas"], s["size"])
+        out = _track_arrays(
+            padded.boxes, padded.scores, padded.valid, q, jnp.asarray(box), config=config,
+            has_init=True, outputs=_OUTPUTS + ("frame_log_evidence",), embeddings=None,
+            init_template=None,
+        )  # fmt: skip
+        ev.append(float(jnp.sum(out.frame_log_evidence)))
+        boxes.append(np.asarray(mk.track_objects(dets, q, objects=4, init_box=box, capacity=4).box))
+    np.testing.assert_allclose(res.log_evidence, ev, rtol=1e-5, atol=1e-3)
+    assert res.index == int(np.argmax(ev))
+    # the settings' tracks differ, so a wrong pick would show in the boxes
+    assert any(not np.allclose(b, boxes[res.index], equal_nan=True) for b in boxes)
+    np.testing.assert_allclose(np.asarray(res.objects.box), boxes[res.index], rtol=1e-5,
+                               atol=1e-3, equal_nan=True)  # fmt: skip
     one = mk.track_objects(dets, res.params, objects=4, init_box=box, capacity=4)
     np.testing.assert_array_equal(np.asarray(res.objects.id), np.asarray(one.id))
     assert int(res.objects.id[0, 0]) == 1

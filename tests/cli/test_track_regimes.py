@@ -72,9 +72,14 @@ def test_adapt_reports_the_chosen_setting(dets_file, capsys, cli_env):
 
 
 @pytest.mark.parametrize(
-    ("evidence", "field"), [("target", "log_evidence"), ("frame", "frame_log_evidence")]
+    ("evidence", "weights"),
+    [
+        ("target", {"log_evidence": 1.0}),
+        ("frame", {"frame_log_evidence": 1.0}),
+        ("blend", {"log_evidence": 1.0, "frame_log_evidence": 0.5}),
+    ],
 )
-def test_adapt_evidence_sums_that_evidence(dets_file, capsys, cli_env, evidence, field):
+def test_adapt_evidence_sums_that_evidence(dets_file, capsys, cli_env, evidence, weights):
     out = dets_file / f"{evidence}.json"
     args = ("-o", out, "--capacity", 8, "--context", 2, "--adapt-evidence", evidence)
     assert run(capsys, dets_file / "dets.npz", *args)[0] == 0
@@ -85,7 +90,12 @@ def test_adapt_evidence_sums_that_evidence(dets_file, capsys, cli_env, evidence,
     want = []
     for s in adapt["settings"]:  # each setting by a plain call
         tr = mk.track(dets, scale_noise(p, **s), capacity=8, context=2)
-        want.append(float(np.sum(np.asarray(getattr(tr, field), np.float64))))
+        want.append(
+            sum(
+                w * float(np.sum(np.asarray(getattr(tr, f), np.float64)))
+                for f, w in weights.items()
+            )
+        )
     np.testing.assert_allclose(adapt["log_evidence"], want, rtol=1e-4, atol=1e-2)
 
 
@@ -120,7 +130,7 @@ def test_one_target_adapts_by_default_and_no_adapt_runs_the_filter_once(dets_fil
     assert run(capsys, dets_file / "dets.npz", *args)[0] == 0
     meta_on = json.loads(on.read_text())["metadata"]
     meta_off = json.loads(off.read_text())["metadata"]
-    assert meta_on["adapt"]["evidence"] == "target" and "adapt" not in meta_off
+    assert meta_on["adapt"]["evidence"] == "blend" and "adapt" not in meta_off
     # the adapted track is the chosen setting's own track
     p = mk.Params.default(dets.image_size, fps=dets.fps)
     c = meta_on["adapt"]["chosen"]

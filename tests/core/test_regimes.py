@@ -183,9 +183,14 @@ def test_regimes_are_checked(bad):
 
 
 @pytest.mark.parametrize(
-    ("evidence", "field"), [("frame", "frame_log_evidence"), ("target", "log_evidence")]
+    ("evidence", "weights"),
+    [
+        ("frame", {"frame_log_evidence": 1.0}),
+        ("target", {"log_evidence": 1.0}),
+        ("blend", {"log_evidence": 1.0, "frame_log_evidence": 0.5}),
+    ],
 )
-def test_adaptive_keeps_the_setting_of_largest_evidence(evidence, field):
+def test_adaptive_keeps_the_setting_of_largest_evidence(evidence, weights):
     dets, gt = mk.synthetic.make_scenario("clutter", seed=2, num_frames=40)
     p = mk.Params.default(dets.image_size, fps=dets.fps)
     kw = dict(capacity=8, init_box=gt[0], context=4, regimes=(1.0,))
@@ -198,7 +203,7 @@ def test_adaptive_keeps_the_setting_of_largest_evidence(evidence, field):
     ev = []
     for s in res.settings:  # each setting by a plain call
         out = mk.track(dets, scale_noise(p, s["accel"], s["meas"], s["size"]), **kw)
-        ev.append(float(jnp.sum(getattr(out, field))))
+        ev.append(sum(w * float(jnp.sum(getattr(out, f))) for f, w in weights.items()))
     np.testing.assert_allclose(res.log_evidence, ev, rtol=1e-4, atol=1e-2)
     assert res.index == int(np.argmax(ev))
     best = mk.track(dets, res.params, **kw)
