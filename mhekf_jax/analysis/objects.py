@@ -373,7 +373,9 @@ def track_objects_adaptive(
     frame's evidence"). Ties and non-finite evidences follow
     `mhekf_jax.analysis.adapt.choose_setting`. It needs no labels; the grid and the rule
     were checked by leave-one-sequence-out cross-validation in
-    `benchmarks/eval_mot_loso.py` (`benchmarks/results/eval_mot_loso.md`).
+    `benchmarks/eval_mot_loso.py` (`benchmarks/results/eval_mot_loso.md`). The choice is made
+    on the host (the evidences are read back), so this call is not traceable: under a
+    caller's ``jax.jit`` or ``jax.vmap``, use `track_objects` with the settings wanted.
 
     Args:
         dets: the sequence's `Detections` (one query).
