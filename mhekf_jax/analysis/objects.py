@@ -255,9 +255,7 @@ def track_objects(
     """
     from mhekf_jax.analysis.multi import MultiDetections
 
-    if isinstance(objects, bool) or not isinstance(objects, int | np.integer) or objects < 1:
-        raise ValueError(f"objects must be a positive integer, got {objects!r}")
-    objects = int(objects)
+    objects = _check_objects(objects)
     if isinstance(dets, MultiDetections):
         return _track_objects_many(
             dets, params, objects, capacity, init_box, confirm, assoc, model, topk
@@ -266,21 +264,12 @@ def track_objects(
         raise TypeError(
             f"dets must be a mhekf_jax.Detections or MultiDetections, got {type(dets).__name__}"
         )
-    params = _with_appearance(_check_params(params, dets), params is None, dets)
-    dets = dets.padded()  # M to its bucket (`mhekf_jax.core.detections.bucket_size`)
-    init_box = _check_init_box(init_box)
-    has_init = init_box is not None and dets.num_frames > 0
-    if init_box is not None and objects < 2:
-        raise ValueError("with init_box, objects must be >= 2 (the target and a context object)")
-    config = _objects_config(objects, capacity, has_init, assoc, model, topk)
+    dets, params, init_box, has_init, config = _one_query(
+        dets, params, objects, capacity, init_box, assoc, model, topk
+    )
     if not memory.is_traced(dets.boxes, dets.scores, dets.valid, dets.embeddings, params, init_box):
-        emb_dim = None if dets.embeddings is None else dets.embeddings.shape[-1]
-        need = memory.objects_memory(
-            dets.num_frames, dets.max_detections, objects=objects, capacity=capacity,
-            has_init=has_init, model=config.model, emb_dim=emb_dim,
-            dtype=jnp.result_type(params.dt),
-        )  # fmt: skip
-        memory.check_memory(need)  # before anything is allocated or compiled
+        # before anything is allocated or compiled
+        memory.check_memory(_memory_of(dets, params, objects, capacity, has_init, config))
     return _objects_arrays(
         dets.boxes,
         dets.scores,
@@ -295,6 +284,9 @@ def track_objects(
     )
 
 
+_EVIDENCE = "frame"  # the rule of `track_objects_adaptive`, a key of `adapt.EVIDENCES`
+
+
 class AdaptiveObjects(NamedTuple):
     """What `track_objects_adaptive` returns.
 
@@ -306,6 +298,8 @@ class AdaptiveObjects(NamedTuple):
         log_evidence: [S] each setting's Σ_t E_t, the frame's evidence summed over frames.
         weights: [S] the posterior over settings, softmax of ``log_evidence``.
         params: the chosen `Params`.
+        evidence: the rule that chose, a key of `mhekf_jax.analysis.adapt.EVIDENCES`
+            (always "frame").
     """
 
     objects: Objects
@@ -315,6 +309,7 @@ class AdaptiveObjects(NamedTuple):
     log_evidence: np.ndarray
     weights: np.ndarray
     params: Params
+    evidence: str = _EVIDENCE
 
 
 def _objects_settings_fn(
@@ -340,9 +335,6 @@ _objects_settings = TopLevel(
     light=lambda kw: True,  # always context objects
     static_argnames=("config", "has_init"),
 )
-
-
-_EVIDENCE = "frame"  # the rule of `track_objects_adaptive`, a key of `adapt.EVIDENCES`
 
 
 def track_objects_adaptive(
@@ -408,29 +400,19 @@ def track_objects_adaptive(
     """
     from mhekf_jax.analysis.multi import MultiDetections
 
-    if isinstance(objects, bool) or not isinstance(objects, int | np.integer) or objects < 1:
-        raise ValueError(f"objects must be a positive integer, got {objects!r}")
-    objects = int(objects)
+    objects = _check_objects(objects)
     if isinstance(dets, MultiDetections):
         raise TypeError("track_objects_adaptive takes one query's Detections")
     if not isinstance(dets, Detections):
         raise TypeError(f"dets must be a mhekf_jax.Detections, got {type(dets).__name__}")
-    params = _with_appearance(_check_params(params, dets), params is None, dets)
+    dets, params, init_box, has_init, config = _one_query(
+        dets, params, objects, capacity, init_box, assoc, model, topk
+    )
     if params.batch_shape != ():
         raise ValueError("track_objects_adaptive needs an unbatched Params")
     settings = settings_grid(accel, meas, size)
     n = len(settings)
-    dets = dets.padded()
-    init_box = _check_init_box(init_box)
-    has_init = init_box is not None and dets.num_frames > 0
-    if init_box is not None and objects < 2:
-        raise ValueError("with init_box, objects must be >= 2 (the target and a context object)")
-    config = _objects_config(objects, capacity, has_init, assoc, model, topk)
-    emb_dim = None if dets.embeddings is None else dets.embeddings.shape[-1]
-    need = memory.objects_memory(
-        dets.num_frames, dets.max_detections, objects=objects, capacity=capacity,
-        has_init=has_init, model=config.model, emb_dim=emb_dim, dtype=jnp.result_type(params.dt),
-    )  # fmt: skip
+    need = _memory_of(dets, params, objects, capacity, has_init, config)
     label = f"{n} noise settings"
     memory.check_memory(memory.scaled(need, n, "track_objects_adaptive", label, shared_inputs=True))
     a, m, z = (np.array([s[k] for s in settings]) for k in ("accel", "meas", "size"))
@@ -444,7 +426,40 @@ def track_objects_adaptive(
     ev = rule_score(sums, _EVIDENCE)
     i, w = choose_setting(ev, settings)
     objs, chosen = _pick((every, batch), i)
-    return AdaptiveObjects(objs, dict(settings[i]), i, settings, ev, w, chosen)
+    return AdaptiveObjects(objs, dict(settings[i]), i, settings, ev, w, chosen, _EVIDENCE)
+
+
+def _check_objects(objects) -> int:
+    if isinstance(objects, bool) or not isinstance(objects, int | np.integer) or objects < 1:
+        raise ValueError(f"objects must be a positive integer, got {objects!r}")
+    return int(objects)
+
+
+def _one_query(dets, params, objects, capacity, init_box, assoc, model, topk):
+    """The checked inputs of one query's `track_objects` (and `track_objects_adaptive`):
+    ``(dets padded to its bucket, params, init_box, has_init, config)``."""
+    params = _with_appearance(_check_params(params, dets), params is None, dets)
+    dets = dets.padded()  # M to its bucket (`mhekf_jax.core.detections.bucket_size`)
+    init_box = _check_init_box(init_box)
+    has_init = init_box is not None and dets.num_frames > 0
+    if init_box is not None and objects < 2:
+        raise ValueError("with init_box, objects must be >= 2 (the target and a context object)")
+    return (
+        dets,
+        params,
+        init_box,
+        has_init,
+        _objects_config(objects, capacity, has_init, assoc, model, topk),
+    )
+
+
+def _memory_of(dets, params, objects, capacity, has_init, config):
+    """`mhekf_jax.core.memory.objects_memory` of one query's run."""
+    emb_dim = None if dets.embeddings is None else dets.embeddings.shape[-1]
+    return memory.objects_memory(
+        dets.num_frames, dets.max_detections, objects=objects, capacity=capacity,
+        has_init=has_init, model=config.model, emb_dim=emb_dim, dtype=jnp.result_type(params.dt),
+    )  # fmt: skip
 
 
 def _with_appearance(params, default: bool, dets):

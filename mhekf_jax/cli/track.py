@@ -312,7 +312,7 @@ def run(args) -> int:
                 dets, params, evidence=args.adapt_evidence or DEFAULT_EVIDENCE, **kw
             )
             out, params = adaptive.track, adaptive.params
-            prog.note(_adapt_note(adaptive, adaptive.evidence))
+            prog.note(_adapt_note(adaptive))
         else:
             out = mk.track(dets, params, **kw)
     meta = {
@@ -330,7 +330,7 @@ def run(args) -> int:
         "regimes": list(args.regimes or mk.DEFAULT_REGIMES),
     }
     if adaptive is not None:
-        meta["adapt"] = _adapt_meta(adaptive, adaptive.evidence, base_params)
+        meta["adapt"] = _adapt_meta(adaptive, base_params)
     lost = np.asarray(out.lost)
     meta["lost_frames"] = np.flatnonzero(lost).tolist()
     save_track(out, args.output, metadata=meta)
@@ -394,7 +394,7 @@ def _regimes_arg(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def _adapt_note(adaptive, evidence: str) -> str:
+def _adapt_note(adaptive) -> str:
     """The progress line of a sequence-level choice (`track_adaptive` or
     `track_objects_adaptive`)."""
     import numpy as np
@@ -405,16 +405,16 @@ def _adapt_note(adaptive, evidence: str) -> str:
         return f"adapt: no evidence tells the {len(ev)} settings apart: kept the base noise"
     return (
         f"adapt: chose process noise x{s['accel']:g} (the size's x{s['accel'] * s['size']:g}), "
-        f"measurement noise x{s['meas']:g} by the {evidence} evidence (softmax weight "
+        f"measurement noise x{s['meas']:g} by the {adaptive.evidence} evidence (softmax weight "
         f"{float(adaptive.weights[adaptive.index]):.2f} over {len(adaptive.settings)} settings)"
     )
 
 
-def _adapt_meta(adaptive, evidence: str, base_params) -> dict:
+def _adapt_meta(adaptive, base_params) -> dict:
     """The metadata's ``adapt`` entry: the choice, every setting's evidence, the base noise."""
     return {
         "chosen": adaptive.setting,
-        "evidence": evidence,
+        "evidence": adaptive.evidence,
         "settings": adaptive.settings,
         "log_evidence": [float(v) for v in adaptive.log_evidence],
         "base_params": base_params.to_dict(),
@@ -460,7 +460,7 @@ def _track_all(args, dets, params, init_box) -> int:
             base_params = params
             adaptive = objlib.track_objects_adaptive(dets, params, **kw)
             objs, params = adaptive.objects, adaptive.params
-            Progress("mhekf track", quiet=args.quiet).note(_adapt_note(adaptive, "frame"))
+            Progress("mhekf track", quiet=args.quiet).note(_adapt_note(adaptive))
         else:
             objs = mk.track_objects(dets, params, **kw)
     objs = jax_to_numpy(objs)
@@ -492,7 +492,7 @@ def _track_all(args, dets, params, init_box) -> int:
         "detections": os.path.abspath(args.dets),
     }
     if adaptive is not None:
-        meta["adapt"] = _adapt_meta(adaptive, "frame", base_params)
+        meta["adapt"] = _adapt_meta(adaptive, base_params)
     with atomic_paths(json_path, mot_path) as (json_tmp, mot_tmp):  # both or neither
         save_objects(objs, json_tmp, metadata=meta)
         save_mot_rows(rows, mot_tmp)
