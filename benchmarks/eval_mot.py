@@ -35,6 +35,10 @@ online)                       objects=32).objects`: the noise scaling of the lar
                               evidence among 18 (issue 22's choice for every instance)
 mhekf-jax adaptive (ours) +   the same, then `refine`: what ``mhekf track --all`` writes
 offline refine
+mhekf-jax adaptive (ours,     the same adaptive table, its ids re-identified causally
+online, ids relinked)         (`mhekf_jax.analysis.objects.link_online` with the offline
+                              step's 2 s and 0.5 box heights; each decision uses only the
+                              frames up to it): what ``mhekf track --all --online`` writes
 trackers BoT-SORT (no CMC)    BoT-SORT's table through the same `refine`: is a gain the
 + our offline refine          filter's or the offline step's?
 ============================  ===============================================================
@@ -119,6 +123,7 @@ OURS = "mhekf-jax (ours, online)"
 OURS_REFINED = "mhekf-jax (ours) + offline refine"
 OURS_ADAPT = "mhekf-jax adaptive (ours, online)"
 OURS_ADAPT_REFINED = "mhekf-jax adaptive (ours) + offline refine"
+OURS_ADAPT_RELINKED = "mhekf-jax adaptive (ours, online, ids relinked)"
 REFINE = (
     "then `mhekf_jax.analysis.objects.refine(rows, fps)`: tracklets linked across gaps of up "
     "to 2 s, gaps filled by linear interpolation (offline)"
@@ -205,6 +210,7 @@ class Peer:
     output: str  # which box it reports
     refine: bool = False  # then `mhekf_jax.analysis.objects.refine` runs on its table
     adapt: bool = False  # ours: `track_objects_adaptive` (what `mhekf track --all` runs)
+    relink: bool = False  # ours: ids re-identified causally (`link_online`)
 
 
 DET_BOX = "the matched detection's box, for tracks it confirmed"
@@ -241,6 +247,10 @@ def peers() -> list[Peer]:
              f"mhekf_jax.track_objects_adaptive(dets, params=None, objects={OBJECTS}).objects "
              "(the noise scaling of the largest frame evidence among 18)",
              "as ours", adapt=True),
+        Peer(OURS_ADAPT_RELINKED, ("mhekf-jax",), ("mhekf_jax",), None,
+             f"mhekf_jax.track_objects_adaptive(dets, params=None, objects={OBJECTS}).objects, "
+             "then `relabel(objs, link_online(objs, fps))` (causal: what `mhekf track --all "
+             "--online` writes)", "as ours", adapt=True, relink=True),
         Peer(OURS_ADAPT_REFINED, ("mhekf-jax",), ("mhekf_jax",), None,
              f"mhekf_jax.track_objects_adaptive(dets, params=None, objects={OBJECTS}).objects, "
              f"{REFINE} (what `mhekf track --all` writes)",
@@ -322,10 +332,20 @@ def run_sequence(peer: Peer, name: str, repeats: int) -> dict:
 
                 call = ours_call(dets, peer.adapt, params=None, objects=OBJECTS)
                 objs, first, times = time_ours(call, t_len)
+                if peer.relink:
+                    import jax
+
+                    from mhekf_jax.analysis.objects import link_online, relabel
+
+                    objs = jax.tree.map(np.asarray, objs)
+                    t0 = time.perf_counter()
+                    objs = relabel(objs, link_online(objs, float(info["fps"])))
+                    res["relink_ms_per_frame"] = 1e3 * (time.perf_counter() - t0) / t_len
                 rows = mk.io.mot_rows(objs)
                 res["checks"] = {}
                 res["first_call_s"] = first
                 res["us_per_frame"] = 1e6 * float(np.median(times)) / t_len
+                res["us_per_frame"] += 1e3 * res.get("relink_ms_per_frame", 0.0)
                 res["ms_per_frame"] = res["us_per_frame"] / 1e3
                 res["timed_calls"] = len(times)
             else:

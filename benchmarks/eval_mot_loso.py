@@ -27,6 +27,13 @@ setting chosen without a sequence scores on it:
   **adapt a(.25 1 4) m(1 2)** (6 settings, no size axis) and **adapt a(.25 .5 1 2 4) m(1 2)**
   (10 settings). Their LOSO numbers are therefore not blind: the scratch run saw every
   sequence.
+  A third round, for the online table (issue 23's online identity): the ids of **default**
+  and **adapt** re-identified causally by `mhekf_jax.analysis.objects.link_online` (a lost
+  object found again within ``max_gap`` keeps its id, each decision made on the frame it is
+  found), with ``max_dist`` 0.3, 0.5 (the offline step's, the default) and 0.7 box heights,
+  added after a scratch run of 18 (gap, distance, velocity) variants of it on all five
+  sequences: not blind either. Its LOSO chooses among every candidate's online table and
+  these six, by mean online HOTA over the other four.
   Every candidate runs `track_objects(dets, params, objects=32, confirm=...)` (the adaptive
   ones `track_objects_adaptive(...)`) and then
   `mhekf_jax.analysis.objects.refine(rows, fps, max_gap=...)`.
@@ -53,6 +60,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 T_START = time.perf_counter()
@@ -67,11 +75,19 @@ import protocol  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
 from mhekf_jax.analysis.adapt import ACCEL, MEAS, SIZE  # noqa: E402
-from mhekf_jax.analysis.objects import DEFAULT_CONFIRM, DEFAULT_MAX_GAP, refine  # noqa: E402
+from mhekf_jax.analysis.objects import (  # noqa: E402
+    DEFAULT_CONFIRM,
+    DEFAULT_MAX_GAP,
+    link_online,
+    refine,
+    relabel,
+)
 
 RESULTS = HERE / "results"
 SEQUENCES = eval_mot.SEQ_ORDER
 OBJECTS = eval_mot.OBJECTS
+RELINK_OF = ("default", "adapt")  # third round: candidates whose online ids are relinked
+RELINK_DIST = (0.3, 0.5, 0.7)  # `link_online`'s max_dist (box heights)
 PEERS = ("trackers BoT-SORT (no CMC)", "trackers BoT-SORT (no CMC) + our offline refine",
          "trackers ByteTrack", "trackers OC-SORT", "trackers SORT", "motpy")  # fmt: skip
 
@@ -143,12 +159,37 @@ def run_ours(name: str, cands: dict) -> dict:
             "refined": eval_mot.score(name, refined)["trackeval"],
             "setting": setting,
         }
+        if cname in RELINK_OF:
+            objs = jax.tree.map(np.asarray, objs)
+            for d in RELINK_DIST:
+                linked = relabel(objs, link_online(objs, fps, max_gap=gap, max_dist=d))
+                out[f"{cname} relinked {d:g}"] = {
+                    "online": eval_mot.score(name, mk.io.mot_rows(linked))["trackeval"]
+                }
     return out
+
+
+def online_loso(table: dict, seqs: list[str]) -> dict:
+    """{sequence: (chosen online table, its held-out online HOTA)}: every candidate's online
+    table and the relinked ones, by mean online HOTA over the other sequences (ties: the
+    earlier)."""
+    options = list(next(iter(table.values())))
+    res = {}
+    for s in seqs:
+        rest = [r for r in seqs if r != s]
+
+        def mean(c, rest=rest):
+            return float(np.mean([table[r][c]["online"]["HOTA"] for r in rest]))
+
+        best = max(options, key=lambda c: (mean(c), -options.index(c)))
+        res[s] = (best, table[s][best]["online"]["HOTA"])
+    return res
 
 
 def loso(table: dict, seqs: list[str]) -> dict:
     """{sequence: (chosen candidate, its held-out HOTA)}; ties go to the earlier candidate."""
-    cands = list(next(iter(table.values())))
+    first = next(iter(table.values()))
+    cands = [c for c in first if "refined" in first[c]]
     res = {}
     for s in seqs:
         rest = [r for r in seqs if r != s]
@@ -184,6 +225,7 @@ def main(argv=None) -> int:
                 peers[peer.name][name] = r.get("trackeval", {"error": r.get("error")})
             log(f"peer {peer.name} done")
     chosen = loso(table, list(SEQUENCES))
+    chosen_online = online_loso(table, list(SEQUENCES))
     report = {
         "title": "Multi-object defaults under leave-one-sequence-out (benchmarks/eval_mot_loso.py)",
         "command": "python benchmarks/eval_mot_loso.py " + " ".join(argv or sys.argv[1:]),
@@ -200,6 +242,9 @@ def main(argv=None) -> int:
         "ours": table,
         "peers": peers,
         "loso": {s: {"chosen": c, "held_out_hota": v} for s, (c, v) in chosen.items()},
+        "online_loso": {
+            s: {"chosen": c, "held_out_online_hota": v} for s, (c, v) in chosen_online.items()
+        },
         "machine": eval_mot.machine(),
         "total_s": time.perf_counter() - T_START,
     }
@@ -217,6 +262,7 @@ def markdown(rep: dict) -> str:
     seqs = list(SEQUENCES)
     cands = list(rep["candidates"])
     m = rep["machine"]
+    relinked = [c for c in rep["ours"][seqs[0]] if c not in rep["candidates"]]
     lines = [
         f"# {rep['title']}",
         "",
@@ -267,6 +313,27 @@ def markdown(rep: dict) -> str:
             for s in seqs
         ]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    for c in relinked:
+        cells = [
+            f"{100 * rep['ours'][s][c]['online']['HOTA']:.1f} / "
+            f"{100 * rep['ours'][s][c]['online']['IDF1']:.1f}"
+            for s in seqs
+        ]
+        lines.append(f"| {c} (third round) | " + " | ".join(cells) + " |")
+    if rep.get("online_loso"):
+        lo = rep["online_loso"]
+        cells = [f"**{100 * lo[s]['held_out_online_hota']:.1f}** ({lo[s]['chosen']})"
+                 for s in seqs]  # fmt: skip
+        mean = np.mean([100 * lo[s]["held_out_online_hota"] for s in seqs])
+        lines.append("| **held out, online HOTA** (chosen on the other four) | "
+                     + " | ".join(cells) + " |")  # fmt: skip
+        lines.append("")
+        lines.append(f"Mean held-out online HOTA: **{mean:.1f}**.")
+    lines += ["", "## Online HOTA / IDF1 of the peers (%)", "", *head]
+    for p, res in rep["peers"].items():
+        cells = [f"{100 * res[s].get('HOTA', float('nan')):.1f} / "
+                 f"{100 * res[s].get('IDF1', float('nan')):.1f}" for s in seqs]  # fmt: skip
+        lines.append(f"| {p} | " + " | ".join(cells) + " |")
     lines += ["", "## IDF1 with refine (%)", "", *head]
     for c in cands:
         cells = [f"{100 * rep['ours'][s][c]['refined']['IDF1']:.1f}" for s in seqs]

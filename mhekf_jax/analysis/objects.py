@@ -84,6 +84,7 @@ __all__ = [
     "confirmed_lives",
     "interpolate",
     "link_ids",
+    "link_online",
     "refine",
     "relabel",
     "AdaptiveObjects",
@@ -610,6 +611,89 @@ def link_ids(
             head = pred[head]
         out[i] = head
     return out
+
+
+def link_online(
+    objs: Objects,
+    fps: float,
+    *,
+    max_gap: float = DEFAULT_MAX_GAP,
+    max_dist: float = DEFAULT_MAX_DIST,
+    velocity_frames: int = VELOCITY_FRAMES,
+) -> dict[int, int]:
+    """Re-identify lost objects causally: old id -> new id, each decided on a birth's frame.
+
+    The online counterpart of `link_ids` (docs/DESIGN.md, "Every instance"), for tables that
+    must stay online (``mhekf track --all --online``). An object is *reported* where
+    `mhekf_jax.io.mot_rows` reports it (confirmed, on the frames it took a detection). When
+    an object B is first reported on frame s, it may continue an object A that is dead by
+    then (no column holds A on B's first live frame) and whose last report is 1 to
+    ``max_gap`` · fps frames before s, with heights within a factor 1/0.7. The cost is one
+    distance, known on frame s: A's last centre moved on by A's end velocity (least squares
+    over its last ``velocity_frames`` reports) to frame s, against B's first centre, in units
+    of their mean height. Among the births first reported on one frame, pairs with cost <
+    ``max_dist`` are taken greedily, cheapest first (then lower ids), each A continued at most
+    once; B then takes A's id (the id of A's chain). Nothing after frame s enters the
+    decision, unlike `link_ids`, which also extrapolates B backwards from its first frames.
+
+    Apply it with `relabel`; ``objs`` [T, K] unbatched, as `track_objects` returns them.
+
+    Example:
+        >>> box = np.full((6, 1, 4), np.nan)
+        >>> box[:2, 0] = [[5, 10, 10, 20], [7, 10, 10, 20]]  # moving right 2 px a frame
+        >>> box[4:, 0] = [[13, 10, 10, 20], [15, 10, 10, 20]]  # where it would be
+        >>> ids = np.array([[1], [1], [-1], [-1], [2], [2]])
+        >>> on = ids > 0
+        >>> o = Objects(box, ids, on * 1.0, on, on, np.where(on, 0, -1))
+        >>> link_online(o, fps=1.0, max_gap=5.0)
+        {1: 1, 2: 1}
+    """
+    ids = np.asarray(objs.id)
+    if ids.ndim != 2:
+        raise ValueError(f"link_online takes Objects of shape [T, K], got {ids.shape}")
+    box = np.asarray(objs.box, np.float64)
+    shown = (ids > 0) & np.isfinite(box).all(-1)
+    shown &= np.asarray(objs.confirmed, bool) & np.asarray(objs.detected, bool)
+    t_live, k_live = np.nonzero(ids > 0)
+    live = ids[t_live, k_live]
+    idents = np.unique(ids[shown])
+    if idents.size == 0:
+        return {}
+    first_live = {int(i): int(t_live[live == i].min()) for i in idents}
+    last_live = {int(i): int(t_live[live == i].max()) for i in idents}
+    t, k = np.nonzero(shown)
+    who = ids[t, k]
+    ends, starts = {}, {}
+    for i in idents.tolist():
+        tt = t[who == i]  # sorted: np.nonzero is in frame order
+        c = box[tt, k[who == i], :2]
+        h = box[tt, k[who == i], 3]
+        tail = slice(-velocity_frames, None)
+        ends[i] = (tt[-1], c[-1], h[-1], _velocity(tt[tail] / fps, c[tail]))
+        starts[i] = (tt[0], c[0], h[0])
+    mapping = {i: i for i in idents.tolist()}
+    continued: set[int] = set()
+    births = sorted(idents.tolist(), key=lambda i: (starts[i][0], i))
+    for s in sorted({starts[b][0] for b in births}):
+        pairs = []
+        for b in (b for b in births if starts[b][0] == s):
+            _, cb, hb = starts[b]
+            for a, (e, ca, ha, va) in ends.items():
+                gap = s - e
+                if a in continued or last_live[a] >= first_live[b] or not 1 <= gap <= max_gap * fps:
+                    continue
+                if not 0.7 < hb / max(ha, 1e-9) < 1 / 0.7:
+                    continue
+                cost = np.linalg.norm(ca + va * gap / fps - cb) / max(0.5 * (ha + hb), 1e-9)
+                if cost < max_dist:
+                    pairs.append((cost, a, b))
+        taken: set[int] = set()
+        for _, a, b in sorted(pairs):
+            if a not in continued and b not in taken:
+                continued.add(a)
+                taken.add(b)
+                mapping[b] = mapping[a]
+    return mapping
 
 
 def _unit_rows(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -35,7 +35,9 @@ results ``frame,id,x,y,w,h,score,-1,-1,-1`` of the confirmed objects and ``track
 is refined offline (`mhekf_jax.analysis.objects.refine`: tracklets of one object linked
 across gaps of up to ``--max-gap`` seconds, by colour as well as motion with ``--video``
 (`mhekf_jax.analysis.objects.tracklet_appearance`), the gaps filled by interpolation; the
-JSON gets the linked ids).
+JSON gets the linked ids). With ``--online`` the table stays online: an object lost and found
+again within ``--max-gap`` seconds keeps its id when the frame it is found on says so
+(`mhekf_jax.analysis.objects.link_online`, causal; ``--no-link``: the filter's own ids).
 """
 
 from __future__ import annotations
@@ -211,7 +213,14 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
     multi.add_argument(
         "--online",
         action="store_true",
-        help="write the filter's own table: no offline linking and gap filling",
+        help="write an online table: no offline linking and gap filling; a lost object that "
+        "reappears within --max-gap keeps its id when the frame it reappears on says so "
+        "(causal re-identification)",
+    )
+    multi.add_argument(
+        "--no-link",
+        action="store_true",
+        help="with --online: the filter's own ids, no re-identification",
     )
     multi.add_argument(
         "--max-gap",
@@ -253,10 +262,12 @@ def run(args) -> int:
         asked = args.adapt_evidence is not None
         args.adapt = not multi_query and (asked or not (set(changes) & NOISE_FIELDS))
     multi_only = (args.objects, args.confirm, args.max_gap, args.online or None)
-    if not args.all and any(v is not None for v in multi_only):
-        raise CLIError("--objects, --confirm, --online and --max-gap need --all")
-    if args.online and args.max_gap is not None:
-        raise CLIError("--max-gap is for the offline step; --online has none")
+    if not args.all and any(v is not None for v in multi_only + (args.no_link or None,)):
+        raise CLIError("--objects, --confirm, --online, --no-link and --max-gap need --all")
+    if args.no_link and not args.online:
+        raise CLIError("--no-link is for --online (the offline step always links)")
+    if args.no_link and args.max_gap is not None:
+        raise CLIError("--max-gap sets the linking's gap; --no-link has none")
     check_output(args.output, (".txt", ".json") if args.all else TRACK_SUFFIXES, "-o")
     image_size = args.image_size
     if multi_query:
@@ -465,7 +476,16 @@ def _track_all(args, dets, params, init_box) -> int:
             objs = mk.track_objects(dets, params, **kw)
     objs = jax_to_numpy(objs)
     rows = mot_rows(objs)
-    offline = None
+    offline = online = None
+    if args.online and not args.no_link and dets.fps:
+        mapping = objlib.link_online(objs, float(dets.fps), max_gap=max_gap)
+        objs = objlib.relabel(objs, mapping)
+        rows = mot_rows(objs)
+        online = {"relink_max_gap_s": max_gap, "relink_max_dist": objlib.DEFAULT_MAX_DIST}
+    elif args.online and not args.no_link:
+        Progress("mhekf track", quiet=args.quiet).note(
+            "no frame rate (--fps): the online ids are the filter's own, not re-identified"
+        )
     if not args.online:
         if not dets.fps:
             raise CLIError("the offline step needs the frame rate: give --fps (or --online)")
@@ -484,6 +504,7 @@ def _track_all(args, dets, params, init_box) -> int:
         "detector": dets.detector,
         "objects": k,
         "offline": offline,
+        "online_relink": online,
         "capacity": args.capacity if init_box is not None else None,
         "confirm": confirm,
         "model": MODELS[args.model],
@@ -496,9 +517,10 @@ def _track_all(args, dets, params, init_box) -> int:
     with atomic_paths(json_path, mot_path) as (json_tmp, mot_tmp):  # both or neither
         save_objects(objs, json_tmp, metadata=meta)
         save_mot_rows(rows, mot_tmp)
+    kind = "linked, gaps filled" if offline else "online, ids relinked" if online else "online"
     print(
         f"{mot_path}, {json_path}: {dets.num_frames} frames, {len(np.unique(rows[:, 1]))} "
-        f"objects, {len(rows)} boxes" + (" (online)" if args.online else " (linked, gaps filled)")
+        f"objects, {len(rows)} boxes ({kind})"
     )
     return 0
 

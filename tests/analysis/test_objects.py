@@ -18,10 +18,12 @@ import pytest
 import mhekf_jax as mk
 from mhekf_jax import reference
 from mhekf_jax.analysis.objects import (
+    Objects,
     assign_ids,
     confirmed_lives,
     interpolate,
     link_ids,
+    link_online,
     refine,
     relabel,
     tracklet_appearance,
@@ -272,6 +274,102 @@ def test_link_ids_is_greedy_and_one_to_one():
     )
     assert link_ids(rows, fps=10.0) == {1: 1, 2: 1, 3: 3, 4: 1}
     assert link_ids(np.zeros((0, 10)), fps=10.0) == {}
+
+
+def lives(*objs, num_frames=30):
+    """`Objects` [T, K] from (id, column, live frames, shown frames, x0, vx[, h]) of walkers:
+    an object holds its column on its live frames (0-based) and is reported (confirmed,
+    detected) on its shown ones; boxes (cx, cy, w, h) = (x0 + vx * (t - first live), 100,
+    h / 2, h); h 40 unless given."""
+    k = 1 + max(o[1] for o in objs)
+    box = np.full((num_frames, k, 4), np.nan)
+    ids = np.full((num_frames, k), -1)
+    shown = np.zeros((num_frames, k), bool)
+    for ident, col, live, seen, x0, vx, *h in objs:
+        h = h[0] if h else 40.0
+        for t in live:
+            box[t, col] = [x0 + vx * (t - live[0]), 100.0, h / 2, h]
+            ids[t, col] = ident
+        shown[list(seen), col] = True
+    on = ids > 0
+    return Objects(box, ids, on * 0.9, on, shown, np.where(shown, 0, -1))
+
+
+def test_link_online_joins_a_dead_object_along_its_velocity():
+    # 1 walks right at 4 px/frame, reported on frames 0-9, coasts on 10-11 and dies; 5 is
+    # born at frame 15 where 1 would be (4 * 15 = 60), 9 at frame 15 elsewhere
+    o = lives(
+        (1, 0, range(0, 12), range(0, 10), 0, 4),
+        (5, 1, range(15, 25), range(15, 25), 60, 4),
+        (9, 2, range(15, 25), range(15, 25), 300, 4),
+    )
+    assert link_online(o, fps=10.0) == {1: 1, 5: 1, 9: 9}
+    # the gap from 1's last report (frame 9) to frame 15 is 6 frames: 0.6 s > 0.5 s
+    assert link_online(o, fps=10.0, max_gap=0.5)[5] == 5
+    assert link_online(o, fps=10.0, max_gap=0.6)[5] == 1
+    # 21 px off the extrapolation: cost 21 / 40 = 0.525 is not below max_dist 0.5
+    off = lives(
+        (1, 0, range(0, 12), range(0, 10), 0, 4), (5, 1, range(15, 25), range(15, 25), 81, 4)
+    )
+    assert link_online(off, fps=10.0)[5] == 5
+    assert link_online(off, fps=10.0, max_dist=0.6)[5] == 1
+    # a height x 1.5 is another object
+    tall = lives(
+        (1, 0, range(0, 10), range(0, 10), 0, 4), (5, 1, range(15, 25), range(15, 25), 60, 4, 60.0)
+    )
+    assert link_online(tall, fps=10.0)[5] == 5
+    # without the velocity (moving back to where 1 was last seen) it is far from the path
+    back = lives(
+        (1, 0, range(0, 10), range(0, 10), 0, 4), (5, 1, range(15, 25), range(15, 25), 36, 0)
+    )
+    assert link_online(back, fps=10.0)[5] == 5
+
+
+def test_link_online_never_takes_a_live_object_and_is_one_to_one():
+    # 1 is still alive (coasting, unreported) on 5's first live frame: no link, although 5
+    # is on 1's path; the same with 1 dead one frame earlier links
+    alive = lives(
+        (1, 0, range(0, 16), range(0, 10), 0, 4), (5, 1, range(15, 25), range(15, 25), 60, 4)
+    )
+    assert link_online(alive, fps=10.0)[5] == 5
+    dead = lives(
+        (1, 0, range(0, 15), range(0, 10), 0, 4), (5, 1, range(15, 25), range(15, 25), 60, 4)
+    )
+    assert link_online(dead, fps=10.0)[5] == 1
+    # 2 (on 1's path) and 3 (4 px off) are both first reported on frame 7: 2 takes 1's id,
+    # 3 keeps its own; 2 dies and 4 continues it: the chain takes id 1
+    o = lives(
+        (1, 0, range(0, 5), range(0, 5), 0, 4),
+        (2, 1, range(7, 11), range(7, 11), 28, 4),
+        (3, 2, range(7, 11), range(7, 11), 32, 4),
+        (4, 0, range(13, 17), range(13, 17), 52, 4),
+    )
+    assert link_online(o, fps=10.0) == {1: 1, 2: 1, 3: 3, 4: 1}
+    # a birth one frame after another's that fits better cannot take the id back
+    late = lives(
+        (1, 0, range(0, 5), range(0, 5), 0, 4),
+        (3, 1, range(7, 11), range(7, 11), 36, 4),  # 8 px off at frame 7: cost 0.2
+        (2, 2, range(8, 12), range(8, 12), 32, 4),  # exactly on the path at frame 8
+    )
+    assert link_online(late, fps=10.0) == {1: 1, 2: 2, 3: 1}
+    empty = lives((1, 0, range(0, 5), [], 0, 4))
+    assert link_online(empty, fps=10.0) == {}
+    with pytest.raises(ValueError, match=r"shape \[T, K\]"):
+        link_online(o._replace(id=o.id[None]), fps=10.0)
+
+
+def test_link_online_decides_each_birth_from_the_frames_up_to_it():
+    # on a tracked sequence: cutting the sequence just after a birth's first report never
+    # changes that birth's id (nothing after it enters the decision)
+    dets = crossing(2, num_frames=60)
+    objs = jax.tree.map(np.asarray, mk.track_objects(dets, objects=6))
+    full = link_online(objs, fps=10.0, max_gap=3.0, max_dist=2.0)
+    assert len(set(full.values())) < len(full), "the case must link something"
+    shown = (objs.id > 0) & objs.confirmed & objs.detected
+    for ident, head in full.items():
+        first = int(np.nonzero((objs.id == ident) & shown)[0].min())
+        cut = jax.tree.map(lambda a, n=first + 1: a[:n], objs)
+        assert link_online(cut, fps=10.0, max_gap=3.0, max_dist=2.0)[ident] == head
 
 
 def test_link_ids_colour_rule_links_lookalikes_and_vetoes_strangers():

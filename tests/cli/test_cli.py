@@ -385,6 +385,41 @@ def test_track_all_writes_mot_and_json_and_render_draws_every_id(files, tmp_path
     assert (tmp_path / "all.mp4").stat().st_size > 0 and f"{T} frames" in out
 
 
+def test_track_all_online_relinks_ids_causally_and_no_link_keeps_the_filters(
+    files, tmp_path, capsys
+):
+    import jax
+
+    from mhekf_jax.analysis.objects import link_online, relabel
+    from mhekf_jax.io import load_detections
+    from mhekf_jax.io.objects import mot_rows
+
+    base = ["track", files / "dets.npz", "--all", "--objects", "6", "--no-adapt", "--online"]
+    rc, out, err = run([*base, "-o", tmp_path / "a.txt", "--max-gap", "3"], capsys)
+    assert rc == 0, err
+    assert "(online, ids relinked)" in out
+    rc, out, err = run([*base, "--no-link", "-o", tmp_path / "b.txt"], capsys)
+    assert rc == 0 and "(online)" in out, err
+    dets = load_detections(files / "dets.npz")
+    objs = jax.tree.map(np.asarray, mk.track_objects(dets, objects=6))
+    mapping = link_online(objs, float(dets.fps), max_gap=3.0)
+    raw = np.loadtxt(tmp_path / "b.txt", delimiter=",", ndmin=2)
+    linked = np.loadtxt(tmp_path / "a.txt", delimiter=",", ndmin=2)
+    np.testing.assert_allclose(raw, mot_rows(objs), atol=1e-3)
+    np.testing.assert_allclose(linked, mot_rows(relabel(objs, mapping)), atol=1e-3)
+    meta = json.loads((tmp_path / "a.json").read_text())["metadata"]
+    assert meta["online_relink"] == {"relink_max_gap_s": 3.0, "relink_max_dist": 0.5}
+    assert meta["offline"] is None
+    assert json.loads((tmp_path / "b.json").read_text())["metadata"]["online_relink"] is None
+    for extra, match in (
+        (["--no-link"], "is for --online"),
+        (["--online", "--no-link", "--max-gap", "1"], "--no-link has none"),
+    ):
+        argv = ["track", files / "dets.npz", "--all", *extra, "-o", tmp_path / "c.txt"]
+        rc, _, err = run(argv, capsys)
+        assert rc == 2 and match in err, err
+
+
 def test_an_empty_detections_file_is_a_clear_note_and_an_empty_track(tmp_path, capsys):
     import warnings
 
