@@ -30,7 +30,7 @@ import numpy as np
 from IPython.display import Image, display
 
 import mhekf_jax as mk
-from mhekf_jax.analysis.objects import refine, relabel
+from mhekf_jax.analysis.objects import link_online, refine, relabel
 from mhekf_jax.io.objects import ObjectRecord, mot_rows
 from mhekf_jax.viz.render import id_color, render_objects_frame
 from mhekf_jax.viz.video import open_video
@@ -59,11 +59,16 @@ print(f"{len(np.unique(rows[:, 1]))} confirmed ids, {len(rows)} boxes")
 # %% [markdown]
 # `refine` is the optional offline step: it links tracklets one person left and re-entered
 # within 2 s and fills their gaps by interpolation. The same id map relabels `Objects`.
+# A table that must stay online gets `link_online` instead (`mhekf track --all --online`):
+# a person lost and found again within 2 s keeps their id when the frame they are found on
+# says so, from the frames up to it only, and no gap is filled.
 
 # %%
 refined, mapping = refine(rows, dets.fps)
 objs_linked = relabel(objs, mapping)
 print(f"after linking: {len(np.unique(refined[:, 1]))} ids, {len(refined)} boxes")
+online_linked = mot_rows(relabel(objs, link_online(objs, dets.fps)))
+print(f"online, relinked: {len(np.unique(online_linked[:, 1]))} ids, {len(online_linked)} boxes")
 
 # %% [markdown]
 # ## One frame with every id
@@ -124,7 +129,13 @@ def show_scores(tables):
         print(f"{name:20s}", {k: round(s[k], 3) for k in ("HOTA", "IDF1", "MOTA", "IDSW")})
 
 
-show_scores([("online", rows), ("linked + filled", refined)])
+show_scores([("online", rows), ("online, relinked", online_linked), ("linked + filled", refined)])
+
+# %% [markdown]
+# Relinking online repairs identities here (IDF1 0.619 → 0.647, IDSW 7 → 5) for a little
+# HOTA (0.490 → 0.481); the offline step, which also sees both ends of a gap and fills it,
+# gains most. Over five MOT15 sequences the online relinking gains HOTA as well
+# (`benchmarks/results/eval_mot_loso.md`, third round).
 
 # %% [markdown]
 # ## Two people cross: identities with appearance
