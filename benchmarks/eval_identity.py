@@ -31,7 +31,11 @@ Also in the same run, outside the grid and its choice: what ``mhekf track --all 
 writes, `mhekf_jax.track_objects_adaptive(dets, objects=32)` with the library's defaults for
 embeddings (the noise scaling of the largest frame evidence among the 18 of
 `mhekf_jax.analysis.adapt.settings_grid`) and `refine` with the default colour rule (added
-with issue 22's choice for every instance).
+with issue 22's choice for every instance); online, what ``--online`` writes: the ids
+re-identified causally by `mhekf_jax.analysis.objects.link_online` with the same colour rule
+(its defaults, ``min_cos`` 0.7 and 1 box height, are `refine`'s, chosen above: no new choice),
+beside the filter's own ids and a motion-only re-identification (added in a third round, after
+both were seen on both sequences).
 
 Peers in the same run (from `benchmarks/eval_mot.py`, library defaults, no appearance: none
 of them takes embeddings through its public API): trackers SORT / ByteTrack / OC-SORT /
@@ -62,6 +66,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -72,7 +77,12 @@ import protocol  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
 from mhekf_jax.analysis import appearance  # noqa: E402
-from mhekf_jax.analysis.objects import refine, tracklet_appearance  # noqa: E402
+from mhekf_jax.analysis.objects import (  # noqa: E402
+    link_online,
+    refine,
+    relabel,
+    tracklet_appearance,
+)
 from mhekf_jax.io.atomic import atomic_write_text  # noqa: E402
 
 WEIGHTS = (0.0, 2.0, 5.0, 10.0, 20.0, 40.0)
@@ -130,12 +140,23 @@ def run_ours(name: str, dets, fps: float) -> dict:
 
 def run_adaptive(name: str, dets, fps: float) -> dict:
     """``mhekf track --all --video``'s tables: `track_objects_adaptive` at the defaults for
-    embeddings, online and through `refine` with the default colour rule."""
+    embeddings, online (the filter's own ids, ``--no-link``; re-identified causally by
+    `link_online` with motion only; and with its colour rule as well, what ``--online``
+    writes) and through `refine` with the default colour rule."""
     res = mk.track_objects_adaptive(dets, objects=OBJECTS)
-    rows = mk.io.mot_rows(res.objects)
-    app = tracklet_appearance(res.objects, dets)
+    objs = jax.tree.map(np.asarray, res.objects)
+    rows = mk.io.mot_rows(objs)
+    app = tracklet_appearance(objs, dets)
     refined, _ = refine(rows, fps, appearance=app)
-    return {"setting": res.setting, "online": scores(name, rows), "refine": scores(name, refined)}
+    motion = mk.io.mot_rows(relabel(objs, link_online(objs, fps)))
+    colour = mk.io.mot_rows(relabel(objs, link_online(objs, fps, dets=dets)))
+    return {
+        "setting": res.setting,
+        "online_raw": scores(name, rows),
+        "online_motion": scores(name, motion),
+        "online": scores(name, colour),
+        "refine": scores(name, refined),
+    }
 
 
 def link_label(li: int) -> str:
@@ -288,7 +309,12 @@ def markdown(rep: dict, per_seq: dict, seqs: list[str]) -> str:
             st = ad["setting"]
             what = f"x{st['accel']:g} / x{st['meas']:g} / x{st['size']:g}"
             lines += [
-                _row(f"`mhekf track --all --video --online` (adaptive: {what})", ad["online"]),
+                _row(f"`mhekf track --all --video --online --no-link` (adaptive: {what})",
+                     ad["online_raw"]),
+                _row("the same, ids re-identified by motion only (`link_online`)",
+                     ad["online_motion"]),
+                _row(f"`mhekf track --all --video --online` (adaptive: {what}; ids "
+                     "re-identified by colour and motion)", ad["online"]),
                 _row(f"`mhekf track --all --video` (adaptive: {what}, refine colour rule)",
                      ad["refine"]),
             ]  # fmt: skip

@@ -620,6 +620,9 @@ def link_online(
     max_gap: float = DEFAULT_MAX_GAP,
     max_dist: float = DEFAULT_MAX_DIST,
     velocity_frames: int = VELOCITY_FRAMES,
+    dets: Detections | None = None,
+    min_cos: float = DEFAULT_MIN_COS,
+    appearance_max_dist: float = DEFAULT_APPEARANCE_MAX_DIST,
 ) -> dict[int, int]:
     """Re-identify lost objects causally: old id -> new id, each decided on a birth's frame.
 
@@ -635,6 +638,16 @@ def link_online(
     ``max_dist`` are taken greedily, cheapest first (then lower ids), each A continued at most
     once; B then takes A's id (the id of A's chain). Nothing after frame s enters the
     decision, unlike `link_ids`, which also extrapolates B backwards from its first frames.
+
+    ``dets`` (the detections ``objs`` were tracked on, with embeddings: colour histograms of
+    the video, a ReID model's vectors) adds `link_ids`'s colour rule, causally: A's vector is
+    the unit mean of the embeddings of the detections A took (all before s, as A is dead), B's
+    that of the one detection B was born on (frame s). A pair where both are nonzero may link
+    when their cosine is at least ``min_cos`` and its cost is below ``appearance_max_dist``
+    (instead of ``max_dist``): a walker who reappears further from the extrapolation than
+    motion allows is found when they look the same, and one who looks different is not taken
+    however well the motion fits. Without ``dets``, or with detections without embeddings,
+    the rule is motion only.
 
     Apply it with `relabel`; ``objs`` [T, K] unbatched, as `track_objects` returns them.
 
@@ -671,6 +684,7 @@ def link_online(
         tail = slice(-velocity_frames, None)
         ends[i] = (tt[-1], c[-1], h[-1], _velocity(tt[tail] / fps, c[tail]))
         starts[i] = (tt[0], c[0], h[0])
+    looks = _online_looks(objs, dets, ids, shown) if dets is not None else {}
     mapping = {i: i for i in idents.tolist()}
     continued: set[int] = set()
     births = sorted(idents.tolist(), key=lambda i: (starts[i][0], i))
@@ -685,7 +699,11 @@ def link_online(
                 if not 0.7 < hb / max(ha, 1e-9) < 1 / 0.7:
                     continue
                 cost = np.linalg.norm(ca + va * gap / fps - cb) / max(0.5 * (ha + hb), 1e-9)
-                if cost < max_dist:
+                if a in looks and b in looks:  # the colour rule (the first look of B)
+                    close = looks[a][0] @ looks[b][1] >= min_cos and cost < appearance_max_dist
+                else:
+                    close = cost < max_dist
+                if close:
                     pairs.append((cost, a, b))
         taken: set[int] = set()
         for _, a, b in sorted(pairs):
@@ -694,6 +712,32 @@ def link_online(
                 taken.add(b)
                 mapping[b] = mapping[a]
     return mapping
+
+
+def _online_looks(objs: Objects, dets: Detections, ids, shown) -> dict[int, tuple]:
+    """`link_online`'s vectors: id -> (unit mean of the embeddings of every detection it took
+    where reported, unit embedding of its first reported detection); ids without a nonzero
+    one are left out, and so is every id when ``dets`` has no embeddings."""
+    if dets.embeddings is None:
+        return {}
+    det = np.asarray(objs.det)
+    emb = np.asarray(dets.embeddings, np.float64)
+    took = shown & (det >= 0)
+    if emb.shape[0] != ids.shape[0] or (took & (det >= emb.shape[1])).any():
+        raise ValueError(
+            f"objs ({ids.shape[0]} frames) do not come from these detections "
+            f"(embeddings {emb.shape[0]} frames x {emb.shape[1]} slots)"
+        )
+    t, k = np.nonzero(took)  # frame order
+    e, _ = _unit_rows(emb[t, det[t, k]])
+    who = ids[t, k]
+    out = {}
+    for i in np.unique(who).tolist():
+        mine = e[who == i]
+        (mean, first), ok = _unit_rows(np.stack([mine.sum(0), mine[0]]))
+        if ok.all():
+            out[i] = (mean, first)
+    return out
 
 
 def _unit_rows(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

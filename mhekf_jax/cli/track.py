@@ -37,7 +37,8 @@ across gaps of up to ``--max-gap`` seconds, by colour as well as motion with ``-
 (`mhekf_jax.analysis.objects.tracklet_appearance`), the gaps filled by interpolation; the
 JSON gets the linked ids). With ``--online`` the table stays online: an object lost and found
 again within ``--max-gap`` seconds keeps its id when the frame it is found on says so
-(`mhekf_jax.analysis.objects.link_online`, causal; ``--no-link``: the filter's own ids).
+(`mhekf_jax.analysis.objects.link_online`, causal; by colour as well as motion with
+``--video``; ``--no-link``: the filter's own ids).
 """
 
 from __future__ import annotations
@@ -215,7 +216,7 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         action="store_true",
         help="write an online table: no offline linking and gap filling; a lost object that "
         "reappears within --max-gap keeps its id when the frame it reappears on says so "
-        "(causal re-identification)",
+        "(causal re-identification, by colour as well as motion with --video)",
     )
     multi.add_argument(
         "--no-link",
@@ -478,10 +479,22 @@ def _track_all(args, dets, params, init_box) -> int:
     rows = mot_rows(objs)
     offline = online = None
     if args.online and not args.no_link and dets.fps:
-        mapping = objlib.link_online(objs, float(dets.fps), max_gap=max_gap)
+        colour = dets.embeddings is not None  # --video: the colour rule as well
+        mapping = objlib.link_online(
+            objs, float(dets.fps), max_gap=max_gap, dets=dets if colour else None
+        )
         objs = objlib.relabel(objs, mapping)
         rows = mot_rows(objs)
-        online = {"relink_max_gap_s": max_gap, "relink_max_dist": objlib.DEFAULT_MAX_DIST}
+        online = {
+            "relink_max_gap_s": max_gap,
+            "relink_max_dist": objlib.DEFAULT_MAX_DIST,
+            "relink_by_colour": {
+                "min_cos": objlib.DEFAULT_MIN_COS,
+                "max_dist": objlib.DEFAULT_APPEARANCE_MAX_DIST,
+            }
+            if colour
+            else None,
+        }
     elif args.online and not args.no_link:
         Progress("mhekf track", quiet=args.quiet).note(
             "no frame rate (--fps): the online ids are the filter's own, not re-identified"

@@ -372,6 +372,60 @@ def test_link_online_decides_each_birth_from_the_frames_up_to_it():
         assert link_online(cut, fps=10.0, max_gap=3.0, max_dist=2.0)[ident] == head
 
 
+def coloured(o: Objects, colours: dict[int, np.ndarray]) -> tuple[Objects, mk.Detections]:
+    """``o`` taking, where shown, the detection in its own column's slot, and detections whose
+    embedding there is the object's colour (``colours``: id -> vector; zero elsewhere)."""
+    t_n, k = o.id.shape
+    det = np.where(o.detected, np.arange(k)[None, :], -1)
+    emb = np.zeros((t_n, k, 3))
+    for ident, c in colours.items():
+        emb[o.id == ident] = c
+    d = mk.Detections(np.ones((t_n, k, 4)), np.ones((t_n, k)), np.ones((t_n, k), bool),
+                      (640, 480)).with_embeddings(emb)  # fmt: skip
+    return o._replace(det=det), d
+
+
+def test_link_online_colour_rule_finds_lookalikes_and_vetoes_strangers():
+    red, blue = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    # 21 px off the extrapolation: motion cost 0.525, too far for motion alone (0.5), not
+    # for one who looks the same (appearance_max_dist 1)
+    off = lives(
+        (1, 0, range(0, 12), range(0, 10), 0, 4), (5, 1, range(15, 25), range(15, 25), 81, 4)
+    )
+    o, d = coloured(off, {1: red, 5: 3.0 * red})
+    assert link_online(o, fps=10.0)[5] == 5  # no embeddings given: motion only
+    assert link_online(o, fps=10.0, dets=d)[5] == 1
+    assert link_online(o, fps=10.0, dets=d, appearance_max_dist=0.5)[5] == 5
+    # exactly on the path, but another colour: not taken; cosine 0.6 passes min_cos 0.5 only
+    on_path = lives(
+        (1, 0, range(0, 12), range(0, 10), 0, 4), (5, 1, range(15, 25), range(15, 25), 60, 4)
+    )
+    o, d = coloured(on_path, {1: red, 5: blue})
+    assert link_online(o, fps=10.0)[5] == 1
+    assert link_online(o, fps=10.0, dets=d)[5] == 5
+    o, d = coloured(on_path, {1: red, 5: 0.6 * red + 0.8 * blue})
+    assert link_online(o, fps=10.0, dets=d)[5] == 5
+    assert link_online(o, fps=10.0, dets=d, min_cos=0.5)[5] == 1
+    # causal: B is judged by the detection it was born on, not by what it takes later
+    o, d = coloured(on_path, {1: red, 5: blue})
+    emb = np.array(d.embeddings)
+    emb[15, 1] = red
+    assert link_online(o, fps=10.0, dets=d.with_embeddings(emb))[5] == 1
+    emb = np.array(d.embeddings)
+    emb[16:, 1] = red
+    assert link_online(o, fps=10.0, dets=d.with_embeddings(emb))[5] == 5
+    # an object without a colour (zero vectors) is judged by motion; detections without
+    # embeddings too; detections of another sequence are refused
+    o, d = coloured(on_path, {1: red})
+    assert link_online(o, fps=10.0, dets=d)[5] == 1
+    plain = mk.Detections(d.boxes, d.scores, d.valid, d.image_size)
+    assert link_online(o, fps=10.0, dets=plain)[5] == 1
+    short = mk.Detections(d.boxes[:20], d.scores[:20], d.valid[:20], d.image_size)
+    short = short.with_embeddings(np.asarray(d.embeddings)[:20])
+    with pytest.raises(ValueError, match="do not come from these detections"):
+        link_online(o, fps=10.0, dets=short)
+
+
 def test_link_ids_colour_rule_links_lookalikes_and_vetoes_strangers():
     # the pair of the test above, with B 20 px off the extrapolation: motion cost 0.5
     rows = np.array(walk(1, range(1, 11), 0, 4) + walk(5, range(16, 26), 80, 4))

@@ -408,7 +408,9 @@ def test_track_all_online_relinks_ids_causally_and_no_link_keeps_the_filters(
     np.testing.assert_allclose(raw, mot_rows(objs), atol=1e-3)
     np.testing.assert_allclose(linked, mot_rows(relabel(objs, mapping)), atol=1e-3)
     meta = json.loads((tmp_path / "a.json").read_text())["metadata"]
-    assert meta["online_relink"] == {"relink_max_gap_s": 3.0, "relink_max_dist": 0.5}
+    assert meta["online_relink"] == {
+        "relink_max_gap_s": 3.0, "relink_max_dist": 0.5, "relink_by_colour": None,
+    }  # fmt: skip
     assert meta["offline"] is None
     assert json.loads((tmp_path / "b.json").read_text())["metadata"]["online_relink"] is None
     for extra, match in (
@@ -582,8 +584,16 @@ def test_track_multi_query_file_writes_one_track_per_query(files, tmp_path, caps
 def test_track_video_gives_every_detection_its_colour_and_the_chosen_weight(
     files, tmp_path, capsys
 ):
+    import jax
+
     from mhekf_jax.analysis.appearance import TARGET_APPEARANCE, attach_color_histograms
-    from mhekf_jax.analysis.objects import APPEARANCE, refine, tracklet_appearance
+    from mhekf_jax.analysis.objects import (
+        APPEARANCE,
+        link_online,
+        refine,
+        relabel,
+        tracklet_appearance,
+    )
 
     video = files / "video.mp4"
     out_txt = tmp_path / "tracks.txt"
@@ -605,6 +615,16 @@ def test_track_video_gives_every_detection_its_colour_and_the_chosen_weight(
     rows, _ = refine(mk.io.mot_rows(objs), float(dets.fps), appearance=app)
     got = np.loadtxt(out_txt, delimiter=",", ndmin=2)
     np.testing.assert_allclose(got[:, :6], rows[:, :6], rtol=1e-5, atol=1e-3)
+    # --online: the ids re-identified causally by colour as well as motion
+    online = tmp_path / "online.txt"
+    rc, _, err = run([*args[:-3], online, "--objects", "6", "--online"], capsys)
+    assert rc == 0, err
+    meta = json.loads((tmp_path / "online.json").read_text())["metadata"]
+    assert meta["online_relink"]["relink_by_colour"] == {"min_cos": 0.7, "max_dist": 1.0}
+    objs = jax.tree.map(np.asarray, objs)
+    linked = relabel(objs, link_online(objs, float(dets.fps), dets=coloured))
+    got = np.loadtxt(online, delimiter=",", ndmin=2)
+    np.testing.assert_allclose(got[:, :6], mk.io.mot_rows(linked)[:, :6], rtol=1e-5, atol=1e-3)
     # one target: its own chosen weight; --set still wins
     one = tmp_path / "one.json"
     args = ["track", files / "dets.npz", "--video", video, "-o", one, "--capacity", "8"]
