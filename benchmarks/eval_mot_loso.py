@@ -34,6 +34,13 @@ setting chosen without a sequence scores on it:
   added after a scratch run of 18 (gap, distance, velocity) variants of it on all five
   sequences: not blind either. Its LOSO chooses among every candidate's online table and
   these six, by mean online HOTA over the other four.
+  A fourth round: the same six with ``order="recent"`` (**... recent-first**: among the
+  pairs of one frame, the object lost most recently first, then the cheapest: DeepSORT's
+  matching cascade; the third round's took the cheapest first), added after a scratch run of
+  it and of a gap-growing likelihood order on all five sequences (on TUD-Campus a walker's
+  reappearance took the id of an object lost 14 frames before, cost 0.08 heights, not the
+  walker's own, lost 5 frames before, cost 0.20): not blind. The LOSO of the online tables chooses among all
+  twelve.
   Every candidate runs `track_objects(dets, params, objects=32, confirm=...)` (the adaptive
   ones `track_objects_adaptive(...)`) and then
   `mhekf_jax.analysis.objects.refine(rows, fps, max_gap=...)`.
@@ -161,11 +168,13 @@ def run_ours(name: str, cands: dict) -> dict:
         }
         if cname in RELINK_OF:
             objs = jax.tree.map(np.asarray, objs)
-            for d in RELINK_DIST:
-                linked = relabel(objs, link_online(objs, fps, max_gap=gap, max_dist=d))
-                out[f"{cname} relinked {d:g}"] = {
-                    "online": eval_mot.score(name, mk.io.mot_rows(linked))["trackeval"]
-                }
+            for order, suffix in (("cost", ""), ("recent", " recent-first")):
+                for d in RELINK_DIST:
+                    mapping = link_online(objs, fps, max_gap=gap, max_dist=d, order=order)
+                    linked = relabel(objs, mapping)
+                    out[f"{cname} relinked {d:g}{suffix}"] = {
+                        "online": eval_mot.score(name, mk.io.mot_rows(linked))["trackeval"]
+                    }
     return out
 
 
@@ -319,7 +328,8 @@ def markdown(rep: dict) -> str:
             f"{100 * rep['ours'][s][c]['online']['IDF1']:.1f}"
             for s in seqs
         ]
-        lines.append(f"| {c} (third round) | " + " | ".join(cells) + " |")
+        rnd = "fourth" if c.endswith("recent-first") else "third"
+        lines.append(f"| {c} ({rnd} round) | " + " | ".join(cells) + " |")
     if rep.get("online_loso"):
         lo = rep["online_loso"]
         cells = [f"**{100 * lo[s]['held_out_online_hota']:.1f}** ({lo[s]['chosen']})"

@@ -523,6 +523,9 @@ DEFAULT_MIN_COS = 0.7  # with appearance: the least cosine of two tracklets that
 chosen with `APPEARANCE` by the rule of `benchmarks/eval_identity.py` on both TUD sequences."""
 DEFAULT_APPEARANCE_MAX_DIST = 1.0  # with appearance: link cost bound, in box heights
 """`link_ids`'s colour rule: the bound on a look-alike pair's motion cost (box heights)."""
+LINK_ORDERS = ("recent", "cost")
+"""`link_online`'s orders of the candidate pairs: the most recently lost object first (then
+the cheapest), or the cheapest first."""
 
 
 def link_ids(
@@ -623,6 +626,7 @@ def link_online(
     dets: Detections | None = None,
     min_cos: float = DEFAULT_MIN_COS,
     appearance_max_dist: float = DEFAULT_APPEARANCE_MAX_DIST,
+    order: str = "cost",
 ) -> dict[int, int]:
     """Re-identify lost objects causally: old id -> new id, each decided on a birth's frame.
 
@@ -635,9 +639,16 @@ def link_online(
     distance, known on frame s: A's last centre moved on by A's end velocity (least squares
     over its last ``velocity_frames`` reports) to frame s, against B's first centre, in units
     of their mean height. Among the births first reported on one frame, pairs with cost <
-    ``max_dist`` are taken greedily, cheapest first (then lower ids), each A continued at most
-    once; B then takes A's id (the id of A's chain). Nothing after frame s enters the
-    decision, unlike `link_ids`, which also extrapolates B backwards from its first frames.
+    ``max_dist`` are taken greedily, each A continued at most once; B then takes A's id (the
+    id of A's chain). ``order`` says which pair goes first: "cost" (the default), the
+    cheapest, whatever its gap (then lower ids); "recent", the A last reported most recently,
+    then the cheapest: the matching cascade of DeepSORT (Wojke et al. 2017), as an object lost
+    for longer is the less likely one to be back and its extrapolation the less sure. Neither
+    order wins under leave-one-sequence-out on the five MOT15 sequences
+    (`benchmarks/results/eval_mot_loso.md`, fourth round: "recent" gains on both TUD
+    sequences and loses on ADL-Rundle-6), so the default stays the one chosen there first.
+    Nothing after frame s enters the decision, unlike `link_ids`, which also extrapolates B
+    backwards from its first frames.
 
     ``dets`` (the detections ``objs`` were tracked on, with embeddings: colour histograms of
     the video, a ReID model's vectors) adds `link_ids`'s colour rule, causally: A's vector is
@@ -664,6 +675,8 @@ def link_online(
     ids = np.asarray(objs.id)
     if ids.ndim != 2:
         raise ValueError(f"link_online takes Objects of shape [T, K], got {ids.shape}")
+    if order not in LINK_ORDERS:
+        raise ValueError(f"order must be one of {LINK_ORDERS}, got {order!r}")
     box = np.asarray(objs.box, np.float64)
     shown = (ids > 0) & np.isfinite(box).all(-1)
     shown &= np.asarray(objs.confirmed, bool) & np.asarray(objs.detected, bool)
@@ -704,9 +717,9 @@ def link_online(
                 else:
                     close = cost < max_dist
                 if close:
-                    pairs.append((cost, a, b))
+                    pairs.append((gap if order == "recent" else 0, cost, a, b))
         taken: set[int] = set()
-        for _, a, b in sorted(pairs):
+        for *_, a, b in sorted(pairs):
             if a not in continued and b not in taken:
                 continued.add(a)
                 taken.add(b)

@@ -358,6 +358,21 @@ def test_link_online_never_takes_a_live_object_and_is_one_to_one():
         link_online(o._replace(id=o.id[None]), fps=10.0)
 
 
+def test_link_online_takes_the_cheapest_first_or_the_most_recently_lost():
+    # 1 was last reported on frame 3 and its extrapolation passes 4 px from 5's first centre
+    # (cost 0.1); 2 was last reported on frame 11 and passes 16 px off (cost 0.4): the
+    # cheapest-first order (the default) gives 5 to 1, the matching cascade to 2
+    o = lives(
+        (1, 0, range(0, 6), range(0, 4), 0, 4),
+        (2, 1, range(0, 14), range(0, 12), 20, 4),
+        (5, 2, range(15, 25), range(15, 25), 64, 4),
+    )
+    assert link_online(o, fps=10.0) == {1: 1, 2: 2, 5: 1}
+    assert link_online(o, fps=10.0, order="recent") == {1: 1, 2: 2, 5: 2}
+    with pytest.raises(ValueError, match="order must be one of"):
+        link_online(o, fps=10.0, order="nearest")
+
+
 def test_link_online_decides_each_birth_from_the_frames_up_to_it():
     # on a tracked sequence: cutting the sequence just after a birth's first report never
     # changes that birth's id (nothing after it enters the decision)
