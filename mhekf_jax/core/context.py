@@ -20,6 +20,8 @@ Example:
 
 from __future__ import annotations
 
+import functools
+
 from typing import NamedTuple
 
 import jax
@@ -60,23 +62,39 @@ def empty(model, num: int, dtype, emb_dim: int | None = None) -> ContextState:
     return ContextState(mean, cov, jnp.full((num,), NEG_INF, dtype), minus, minus, template)
 
 
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def loo_sum(x, axis):
     """Leave-one-out sum of non-negative entries along ``axis``: entry i is the sum of every
     other entry.
 
-    S − x_i, except at the (first) largest entry, whose sum of the others is summed directly,
-    so that no result loses more than M·ε of its own size to cancellation (S − x_i ≥ x_max
-    ≥ x_i elsewhere). Two sums and one argmax along ``axis``; no logarithm.
+    One pass along ``axis`` (a reduction whose state is the largest entry so far and the sum
+    of the others: combining (m₁, r₁) and (m₂, r₂) gives (max(m₁, m₂), r₁ + r₂ +
+    min(m₁, m₂))) yields the largest entry m and the sum r of all but it; entry i is then r
+    where it equals m (a tie: the others include the other copies of m) and (r + m) − x_i
+    elsewhere, which is at least m ≥ x_i, so no result loses more than M·ε of its own size to
+    cancellation (S − x_i directly would lose the small others of a dominant entry). Its
+    derivative is that of the sum of the others, Σ_k dx_k − dx_i.
 
     Example:
         >>> loo_sum(jnp.array([1e8, 1.0, 2.0]), 0).tolist()  # 3.0 exactly, not 1e8 + 3 − 1e8
         [3.0, 100000000.0, 100000000.0]
     """
-    total = jnp.sum(x, axis, keepdims=True)
-    top = jax.lax.stop_gradient(jnp.argmax(x, axis, keepdims=True))
-    is_top = jax.lax.broadcasted_iota(jnp.int32, x.shape, axis % x.ndim) == top
-    others_of_top = jnp.sum(jnp.where(is_top, 0.0, x), axis, keepdims=True)
-    return jnp.where(is_top, others_of_top, total - x)
+    axis = axis % x.ndim
+    zero = jnp.zeros((), x.dtype)  # (0, 0) is the identity: every entry is non-negative
+
+    def combine(p, q):
+        (m1, r1), (m2, r2) = p, q
+        return jnp.maximum(m1, m2), r1 + r2 + jnp.minimum(m1, m2)
+
+    top, rest = jax.lax.reduce((x, jnp.zeros_like(x)), (zero, zero), combine, (axis,))
+    top, rest = jnp.expand_dims(top, axis), jnp.expand_dims(rest, axis)
+    return jnp.where(x == top, rest, (rest + top) - x)
+
+
+@loo_sum.defjvp
+def _loo_sum_jvp(axis, primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return loo_sum(x, axis), jnp.sum(dx, axis, keepdims=True) - dx
 
 
 def _scaled_rows(a, b):
