@@ -39,8 +39,8 @@ setting chosen without a sequence scores on it:
   matching cascade; the third round's took the cheapest first), added after a scratch run of
   it and of a gap-growing likelihood order on all five sequences (on TUD-Campus a walker's
   reappearance took the id of an object lost 14 frames before, cost 0.08 heights, not the
-  walker's own, lost 5 frames before, cost 0.20): not blind. The LOSO of the online tables chooses among all
-  twelve.
+  walker's own, lost 5 frames before, cost 0.20): not blind. The LOSO of the online tables
+  chooses among all twelve.
   Every candidate runs `track_objects(dets, params, objects=32, confirm=...)` (the adaptive
   ones `track_objects_adaptive(...)`) and then
   `mhekf_jax.analysis.objects.refine(rows, fps, max_gap=...)`.

@@ -21,7 +21,6 @@ Example:
 from __future__ import annotations
 
 import functools
-
 from typing import NamedTuple
 
 import jax

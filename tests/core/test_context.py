@@ -61,6 +61,14 @@ class TestLeaveOneOut:
             np.asarray(context.loo_sum(jnp.asarray(x.T), 0)), got.T, rtol=0, atol=0
         )
 
+    def test_tied_largest_entries_each_count_the_other(self):
+        x = jnp.array([[5.0, 1.0, 5.0, 0.0], [2.0, 2.0, 2.0, 2.0], [0.0, 0.0, 0.0, 0.0]])
+        got = np.asarray(context.loo_sum(x, 1))
+        np.testing.assert_array_equal(got, [[6, 10, 6, 11], [6, 6, 6, 6], [0, 0, 0, 0]])
+        # float32: the small others of a dominant entry survive (1e8 + 3.5 − 1e8 would be 0)
+        big = jnp.array([1.0, 1e8, 2.0, 0.5], jnp.float32)
+        assert float(context.loo_sum(big, 0)[1]) == 3.5
+
     def test_gradient_is_the_others_ones(self):
         x = jnp.array([0.5, 0.0, 2.0, 0.0])
         jac = np.asarray(jax.jacobian(lambda v: context.loo_sum(v, 0))(x))
