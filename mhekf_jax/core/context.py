@@ -112,6 +112,37 @@ def _scaled_rows(a, b):
     return jnp.exp(a - m[:, None]), jnp.exp(jnp.maximum(b - m, floor)), m
 
 
+class Messages(NamedTuple):
+    """The belief propagation's state in the row-scaled linear space of `propagate`: the
+    scaled weights A [J, M] and B [J], the row scales m [J], the last object-to-measurement
+    messages ν [J, M] and rest = Σ_{j′≠j} ν_j′i [J, M] (so that l_ij = 1 / (1 + rest_ji))."""
+
+    big_a: Float[Array, "J M"]
+    big_b: Float[Array, " J"]
+    m: Float[Array, " J"]
+    nu: Float[Array, "J M"]
+    rest: Float[Array, "J M"]
+
+
+def messages(a, b, iters: int) -> Messages:
+    """The N = ``iters`` ≥ 1 iterations of `propagate`'s messages on a [J, M] graph (M ≥ 1).
+
+    The first iteration is written out (its l⁽⁰⁾ = 1 needs no division: A · 1 is A), the
+    other N − 1 run in a `jax.lax.fori_loop`."""
+    big_a, big_b, m = _scaled_rows(a, b)
+    b_col = big_b[:, None]
+
+    def one(x):  # x = A · l: the object → measurement messages, then the rest of each column
+        nu = big_a / (b_col + loo_sum(x, 1))
+        return nu, loo_sum(nu, 0)
+
+    nu, rest = one(big_a)
+    nu, rest = jax.lax.fori_loop(
+        1, iters, lambda _, c: one(big_a * (1.0 / (1.0 + c[1]))), (nu, rest)
+    )
+    return Messages(big_a, big_b, m, nu, rest)
+
+
 def propagate(a, b, iters: int):
     """Loopy belief propagation for the association marginals (DESIGN "Other instances" step 4).
 
@@ -137,26 +168,17 @@ def propagate(a, b, iters: int):
     if num_m == 0:
         log_p = jnp.zeros((num_j, 1), a.dtype)
         return jnp.zeros_like(a), log_p, jnp.zeros((0,), a.dtype)
-    big_a, big_b, m = _scaled_rows(a, b)
-    b_col = big_b[:, None]
+    return marginals(a, b, messages(a, b, iters))
 
-    def messages(lin):  # lin: l [J, M], the linear measurement → object messages
-        nu = big_a / (b_col + loo_sum(big_a * lin, 1))  # object → measurement
-        rest = loo_sum(nu, 0)
-        return nu, rest
 
-    def body(_, carry):
-        return messages(1.0 / (1.0 + carry[1]))
-
-    nu, rest = jax.lax.fori_loop(
-        0, iters, body, (jnp.zeros_like(a), jnp.zeros_like(a))
-    )  # rest = Σ_{j′≠j} ν_j′i of the last iteration (0 before the first: l = 1)
-    lam = -jnp.log1p(rest)
-    lin = 1.0 / (1.0 + rest)
-    log_total = jnp.log(big_b + jnp.sum(big_a * lin, 1))[:, None]
-    m = m[:, None]  # log A_ji = a_ji − m_j and log B_j = b_j − m_j, exactly
+def marginals(a, b, msg: Messages):
+    """`propagate`'s outputs ``(lam, log_p, log_q)`` from its `messages`."""
+    lam = -jnp.log1p(msg.rest)
+    lin = 1.0 / (1.0 + msg.rest)
+    log_total = jnp.log(msg.big_b + jnp.sum(msg.big_a * lin, 1))[:, None]
+    m = msg.m[:, None]  # log A_ji = a_ji − m_j and log B_j = b_j − m_j, exactly
     log_p = jnp.concatenate([a - m + lam - log_total, b[:, None] - m - log_total], 1)
-    log_q = -jnp.log1p(jnp.sum(nu, 0))
+    log_q = -jnp.log1p(jnp.sum(msg.nu, 0))
     return lam, log_p, log_q
 
 
@@ -184,7 +206,21 @@ def bethe_log_evidence(a, b, lam, log_q, used):
     if a.shape[1] == 0:
         return jnp.sum(b)  # every object misses
     big_a, big_b, m = _scaled_rows(a, b)  # in linear space, as `propagate`
-    x = big_a * jnp.exp(lam)
+    return _bethe(big_a, big_b, m, jnp.exp(lam), log_q, used)
+
+
+def bethe_of_messages(a, b, msg: Messages, log_q, used):
+    """`bethe_log_evidence` at `messages` ``msg`` (``log_q`` of `marginals`), from their
+    scaled weights and l = 1 / (1 + rest) rather than from λ: no second scaling of the rows
+    and no exponential per edge."""
+    if a.shape[1] == 0:
+        return jnp.sum(b)
+    return _bethe(msg.big_a, msg.big_b, msg.m, 1.0 / (1.0 + msg.rest), log_q, used)
+
+
+def _bethe(big_a, big_b, m, lin, log_q, used):
+    """The sums of `bethe_log_evidence` in the row-scaled linear space (l = e^λ)."""
+    x = big_a * lin
     z = big_b + jnp.sum(x, 1)  # z_j / e^{m_j}
     log_zj = m + jnp.log(z)  # [J]
     rest = big_b[:, None] + loo_sum(x, 1)  # e^{D_ji − m_j}
