@@ -125,11 +125,13 @@ class Messages(NamedTuple):
 
 
 def messages(a, b, iters: int) -> Messages:
-    """The N = ``iters`` ≥ 1 iterations of `propagate`'s messages on a [J, M] graph (M ≥ 1).
+    """The N = ``iters`` iterations of `propagate`'s messages on a [J, M] graph (M ≥ 1).
 
     The first iteration is written out (its l⁽⁰⁾ = 1 needs no division: A · 1 is A), the
-    other N − 1 run in a `jax.lax.fori_loop`."""
+    other N − 1 run in a `jax.lax.fori_loop`; N = 0 leaves ν = 0 and l = 1."""
     big_a, big_b, m = _scaled_rows(a, b)
+    if iters < 1:
+        return Messages(big_a, big_b, m, jnp.zeros_like(a), jnp.zeros_like(a))
     b_col = big_b[:, None]
 
     def one(x):  # x = A · l: the object → measurement messages, then the rest of each column
