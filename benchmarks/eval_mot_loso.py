@@ -178,36 +178,21 @@ def run_ours(name: str, cands: dict) -> dict:
     return out
 
 
-def online_loso(table: dict, seqs: list[str]) -> dict:
-    """{sequence: (chosen online table, its held-out online HOTA)}: every candidate's online
-    table and the relinked ones, by mean online HOTA over the other sequences (ties: the
-    earlier)."""
-    options = list(next(iter(table.values())))
-    res = {}
-    for s in seqs:
-        rest = [r for r in seqs if r != s]
-
-        def mean(c, rest=rest):
-            return float(np.mean([table[r][c]["online"]["HOTA"] for r in rest]))
-
-        best = max(options, key=lambda c: (mean(c), -options.index(c)))
-        res[s] = (best, table[s][best]["online"]["HOTA"])
-    return res
-
-
-def loso(table: dict, seqs: list[str]) -> dict:
-    """{sequence: (chosen candidate, its held-out HOTA)}; ties go to the earlier candidate."""
+def loso(table: dict, seqs: list[str], kind: str = "refined") -> dict:
+    """{sequence: (chosen candidate, its held-out HOTA)}: among the candidates with a
+    ``kind`` table ("refined"; "online": every candidate's online table and the relinked
+    ones), the best mean ``kind`` HOTA over the other sequences; ties go to the earlier."""
     first = next(iter(table.values()))
-    cands = [c for c in first if "refined" in first[c]]
+    cands = [c for c in first if kind in first[c]]
     res = {}
     for s in seqs:
         rest = [r for r in seqs if r != s]
 
         def mean(c, rest=rest):
-            return float(np.mean([table[r][c]["refined"]["HOTA"] for r in rest]))
+            return float(np.mean([table[r][c][kind]["HOTA"] for r in rest]))
 
         best = max(cands, key=lambda c: (mean(c), -cands.index(c)))
-        res[s] = (best, table[s][best]["refined"]["HOTA"])
+        res[s] = (best, table[s][best][kind]["HOTA"])
     return res
 
 
@@ -234,7 +219,7 @@ def main(argv=None) -> int:
                 peers[peer.name][name] = r.get("trackeval", {"error": r.get("error")})
             log(f"peer {peer.name} done")
     chosen = loso(table, list(SEQUENCES))
-    chosen_online = online_loso(table, list(SEQUENCES))
+    chosen_online = loso(table, list(SEQUENCES), "online")
     report = {
         "title": "Multi-object defaults under leave-one-sequence-out (benchmarks/eval_mot_loso.py)",
         "command": "python benchmarks/eval_mot_loso.py " + " ".join(argv or sys.argv[1:]),

@@ -697,7 +697,7 @@ def link_online(
         tail = slice(-velocity_frames, None)
         ends[i] = (tt[-1], c[-1], h[-1], _velocity(tt[tail] / fps, c[tail]))
         starts[i] = (tt[0], c[0], h[0])
-    looks = _online_looks(objs, dets, ids, shown) if dets is not None else {}
+    looks = _online_looks(objs, dets, shown) if dets is not None else {}
     mapping = {i: i for i in idents.tolist()}
     continued: set[int] = set()
     births = sorted(idents.tolist(), key=lambda i: (starts[i][0], i))
@@ -727,23 +727,13 @@ def link_online(
     return mapping
 
 
-def _online_looks(objs: Objects, dets: Detections, ids, shown) -> dict[int, tuple]:
+def _online_looks(objs: Objects, dets: Detections, shown) -> dict[int, tuple]:
     """`link_online`'s vectors: id -> (unit mean of the embeddings of every detection it took
     where reported, unit embedding of its first reported detection); ids without a nonzero
     one are left out, and so is every id when ``dets`` has no embeddings."""
     if dets.embeddings is None:
         return {}
-    det = np.asarray(objs.det)
-    emb = np.asarray(dets.embeddings, np.float64)
-    took = shown & (det >= 0)
-    if emb.shape[0] != ids.shape[0] or (took & (det >= emb.shape[1])).any():
-        raise ValueError(
-            f"objs ({ids.shape[0]} frames) do not come from these detections "
-            f"(embeddings {emb.shape[0]} frames x {emb.shape[1]} slots)"
-        )
-    t, k = np.nonzero(took)  # frame order
-    e, _ = _unit_rows(emb[t, det[t, k]])
-    who = ids[t, k]
+    who, e = _taken_embeddings(objs, dets, shown & (np.asarray(objs.det) >= 0))
     out = {}
     for i in np.unique(who).tolist():
         mine = e[who == i]
@@ -751,6 +741,22 @@ def _online_looks(objs: Objects, dets: Detections, ids, shown) -> dict[int, tupl
         if ok.all():
             out[i] = (mean, first)
     return out
+
+
+def _taken_embeddings(objs: Objects, dets: Detections, took) -> tuple[np.ndarray, np.ndarray]:
+    """(ids [n], unit embeddings [n, D]) of the detections the objects took where ``took``
+    [T, K], in frame order (`tracklet_appearance`, `link_online`); raises when ``objs`` do
+    not come from ``dets``."""
+    ids, det = np.asarray(objs.id), np.asarray(objs.det)
+    emb = np.asarray(dets.embeddings, np.float64)
+    if emb.shape[0] != ids.shape[0] or (took & (det >= emb.shape[1])).any():
+        raise ValueError(
+            f"objs ({ids.shape[0]} frames) do not come from these detections "
+            f"(embeddings {emb.shape[0]} frames x {emb.shape[1]} slots)"
+        )
+    t, k = np.nonzero(took)
+    e, _ = _unit_rows(emb[t, det[t, k]])
+    return ids[t, k], e
 
 
 def _unit_rows(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -802,16 +808,9 @@ def tracklet_appearance(objs: Objects, dets: Detections) -> dict[int, np.ndarray
     if ids.ndim != 2:
         raise ValueError(f"tracklet_appearance takes Objects of shape [T, K], got {ids.shape}")
     took = np.asarray(objs.detected, bool) & (det >= 0) & (ids > 0)
-    emb = np.asarray(dets.embeddings, np.float64)
-    if emb.shape[0] != ids.shape[0] or (took & (det >= emb.shape[1])).any():
-        raise ValueError(
-            f"objs ({ids.shape[0]} frames) do not come from these detections "
-            f"(embeddings {emb.shape[0]} frames x {emb.shape[1]} slots)"
-        )
-    t, k = np.nonzero(took)
-    e, _ = _unit_rows(emb[t, det[t, k]])
-    idents = np.unique(ids[t, k])
-    sums = np.array([e[ids[t, k] == i].sum(0) for i in idents]).reshape(len(idents), e.shape[1])
+    who, e = _taken_embeddings(objs, dets, took)
+    idents = np.unique(who)
+    sums = np.array([e[who == i].sum(0) for i in idents]).reshape(len(idents), e.shape[1])
     means, nonzero = _unit_rows(sums)
     return {int(i): m for i, m, ok in zip(idents, means, nonzero, strict=True) if ok}
 

@@ -480,9 +480,7 @@ def _track_all(args, dets, params, init_box) -> int:
     offline = online = None
     if args.online and not args.no_link and dets.fps:
         colour = dets.embeddings is not None  # --video: the colour rule as well
-        mapping = objlib.link_online(
-            objs, float(dets.fps), max_gap=max_gap, dets=dets if colour else None
-        )
+        mapping = objlib.link_online(objs, float(dets.fps), max_gap=max_gap, dets=dets)
         objs = objlib.relabel(objs, mapping)
         rows = mot_rows(objs)
         online = {
