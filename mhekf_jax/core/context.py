@@ -125,12 +125,13 @@ class Messages(NamedTuple):
 
 
 def messages(a, b, iters: int) -> Messages:
-    """The N = ``iters`` iterations of `propagate`'s messages on a [J, M] graph (M ≥ 1).
+    """The N = ``iters`` iterations of `propagate`'s messages on a [J, M] graph.
 
     The first iteration is written out (its l⁽⁰⁾ = 1 needs no division: A · 1 is A), the
-    other N − 1 run in a `jax.lax.fori_loop`; N = 0 leaves ν = 0 and l = 1."""
+    other N − 1 run in a `jax.lax.fori_loop`; N = 0, or a frame without detections (M = 0),
+    leaves ν = 0 and l = 1."""
     big_a, big_b, m = _scaled_rows(a, b)
-    if iters < 1:
+    if iters < 1 or a.shape[1] == 0:
         return Messages(big_a, big_b, m, jnp.zeros_like(a), jnp.zeros_like(a))
     b_col = big_b[:, None]
 
@@ -166,10 +167,6 @@ def propagate(a, b, iters: int):
         uses row 0, the target's), the objects' log marginals [J, M + 1] (detections, then the
         missed state last), and log q [M], the log probability that detection i is no object's.
     """
-    num_j, num_m = a.shape
-    if num_m == 0:
-        log_p = jnp.zeros((num_j, 1), a.dtype)
-        return jnp.zeros_like(a), log_p, jnp.zeros((0,), a.dtype)
     return marginals(a, b, messages(a, b, iters))
 
 

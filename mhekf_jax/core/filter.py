@@ -512,13 +512,9 @@ def _context_objects(
     if a_tgt is not None:  # the target is object 0; b_0 = 0 (SPEC's own missed child)
         a = jnp.concatenate([a_tgt[None, :], a], 0)
         b = jnp.concatenate([jnp.zeros((1,), b.dtype), b])
-    if y.shape[0] == 0:
-        lam, log_p, log_q = ctx_lib.propagate(a, b, config.context_iters)
-        bethe = ctx_lib.bethe_log_evidence(a, b, lam, log_q, used)
-    else:  # one pass of messages for the marginals and the evidence both
-        msg = ctx_lib.messages(a, b, config.context_iters)
-        lam, log_p, log_q = ctx_lib.marginals(a, b, msg)
-        bethe = ctx_lib.bethe_of_messages(a, b, msg, log_q, used)
+    msg = ctx_lib.messages(a, b, config.context_iters)  # for the marginals and the evidence
+    lam, log_p, log_q = ctx_lib.marginals(a, b, msg)
+    bethe = ctx_lib.bethe_of_messages(a, b, msg, log_q, used)
     first = 0 if a_tgt is None else 1
     new_ctx = ctx_lib.update(
         ctx_bar, c_innov, y, starts, log_p[first:], log_q, model, params, births=births, emb=emb
