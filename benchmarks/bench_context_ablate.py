@@ -6,10 +6,10 @@ two variants can never share one process), and times, in that process, K = 0 and
 side by side (alternating repeats): the ratio is the figure, not the absolute time.
 
 - ``full``: `mhekf_jax.track` with 16 context objects, as the library is;
-- ``no BP``: `mhekf_jax.core.context.propagate` (and `messages` / `marginals`, which the
-  filter calls) replaced by one softmax per object row (no messages: every object's
-  marginals as if alone, the target's message λ = 0): the cost of the belief propagation's
-  iterations and of its leave-one-out sums;
+- ``no BP``: `mhekf_jax.core.context.propagate` replaced by one softmax per object row, and
+  `messages` (which the filter calls) by its start, ν = 0 and l = 1 (no iterations: every
+  object's beliefs as if alone, the target's message λ = 0): the cost of the belief
+  propagation's iterations and of its leave-one-out sums;
 - ``no update``: `mhekf_jax.core.context.update` returns the predicted objects (no hard
   update, existence, deletion or birth);
 - ``no Bethe``: `mhekf_jax.core.context.bethe_log_evidence` and `bethe_of_messages` return
@@ -56,7 +56,7 @@ def _ablate(variant: str) -> None:
         log_p = log_p - jax.nn.logsumexp(log_p, 1, keepdims=True)
         return jnp.zeros_like(a), log_p, jnp.zeros((a.shape[1],), a.dtype)
 
-    def predicted(ctx_bar, innov, y, starts, log_p, log_q, model, params, births=True, emb=None):
+    def predicted(ctx_bar, innov, y, starts, choice, log_q, model, params, births=True, emb=None):
         return ctx_bar
 
     def no_bethe(a, b, *rest):
@@ -66,15 +66,12 @@ def _ablate(variant: str) -> None:
         big_a, big_b, m = ctx_lib._scaled_rows(a, b)
         return ctx_lib.Messages(big_a, big_b, m, jnp.zeros_like(a), jnp.zeros_like(a))
 
-    def softmax_marginals(a, b, msg):
-        return softmax_rows(a, b, 0)
-
     def unchanged(log_w, ctx, used, starts, y, *rest):
         return None, ctx, jnp.zeros((), y.dtype)
 
     if variant == "no BP":
         ctx_lib.propagate = softmax_rows
-        ctx_lib.messages, ctx_lib.marginals = no_iterations, softmax_marginals
+        ctx_lib.messages = no_iterations
     elif variant == "no update":
         ctx_lib.update = predicted
     elif variant == "no Bethe":

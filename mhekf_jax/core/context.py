@@ -170,15 +170,55 @@ def propagate(a, b, iters: int):
     return marginals(a, b, messages(a, b, iters))
 
 
+def beliefs(msg: Messages):
+    """``(x, z)``: x = A·l [J, M] and z = B + Σ_i x_ji [J] at the messages ``msg``, object j's
+    association beliefs in the row-scaled linear space of `propagate` (p_ji = x_ji / z_j, its
+    missed state B_j / z_j)."""
+    x = msg.big_a * (1.0 / (1.0 + msg.rest))
+    return x, msg.big_b + jnp.sum(x, 1)
+
+
+def log_messages(rest):
+    """λ = log l = −log(1 + rest) of `Messages`' ``rest``, or of any rows of it (the filter
+    needs only the target's, row 0)."""
+    return -jnp.log1p(rest)
+
+
+def log_unexplained(msg: Messages):
+    """log q [M] = −log(1 + Σ_j ν_ji): the log probability that detection i is no object's."""
+    return -jnp.log1p(jnp.sum(msg.nu, 0))
+
+
 def marginals(a, b, msg: Messages):
     """`propagate`'s outputs ``(lam, log_p, log_q)`` from its `messages`."""
-    lam = -jnp.log1p(msg.rest)
-    lin = 1.0 / (1.0 + msg.rest)
-    log_total = jnp.log(msg.big_b + jnp.sum(msg.big_a * lin, 1))[:, None]
+    lam = log_messages(msg.rest)
+    log_total = jnp.log(beliefs(msg)[1])[:, None]
     m = msg.m[:, None]  # log A_ji = a_ji − m_j and log B_j = b_j − m_j, exactly
     log_p = jnp.concatenate([a - m + lam - log_total, b[:, None] - m - log_total], 1)
-    log_q = -jnp.log1p(jnp.sum(msg.nu, 0))
-    return lam, log_p, log_q
+    return lam, log_p, log_unexplained(msg)
+
+
+class Choice(NamedTuple):
+    """Each object's hard association (DESIGN "Other instances" step 6): ``det`` [J], its most
+    probable detection (the first among ties; M, the missed state, only where that is more
+    probable than every detection), and ``p_miss`` [J], the probability that it took none."""
+
+    det: Int[Array, " J"]
+    p_miss: Float[Array, " J"]
+
+
+def choose(msg: Messages) -> Choice:
+    """The `Choice` of every object at the messages ``msg``: the argmax of its marginals
+    (`marginals`' log p_j, missed last), taken on the `beliefs` x_j and B_j, which are
+    e^{m_j + log z_j} times them (no logarithm per edge, and a first index by a minimum rather
+    than an argmax's two-valued reduction)."""
+    x, z = beliefs(msg)
+    num_m = x.shape[1]
+    if num_m == 0:
+        return Choice(jnp.zeros(z.shape, jnp.int32), msg.big_b / z)
+    top = jnp.max(x, 1)
+    first = jnp.min(jnp.where(x == top[:, None], jnp.arange(num_m), num_m), 1)
+    return Choice(jnp.where(top >= msg.big_b, first, num_m), msg.big_b / z)
 
 
 def bethe_log_evidence(a, b, lam, log_q, used):
@@ -205,26 +245,29 @@ def bethe_log_evidence(a, b, lam, log_q, used):
     if a.shape[1] == 0:
         return jnp.sum(b)  # every object misses
     big_a, big_b, m = _scaled_rows(a, b)  # in linear space, as `propagate`
-    return _bethe(big_a, big_b, m, jnp.exp(lam), log_q, used)
+    x = big_a * jnp.exp(lam)
+    return _bethe(x, big_b + jnp.sum(x, 1), big_b, m, log_q, used)
 
 
 def bethe_of_messages(a, b, msg: Messages, log_q, used):
-    """`bethe_log_evidence` at `messages` ``msg`` (``log_q`` of `marginals`), from their
-    scaled weights and l = 1 / (1 + rest) rather than from λ: no second scaling of the rows
-    and no exponential per edge."""
+    """`bethe_log_evidence` at `messages` ``msg`` (``log_q`` of `log_unexplained`), from their
+    `beliefs` rather than from λ: no second scaling of the rows and no exponential per edge."""
     if a.shape[1] == 0:
         return jnp.sum(b)
-    return _bethe(msg.big_a, msg.big_b, msg.m, 1.0 / (1.0 + msg.rest), log_q, used)
+    return _bethe(*beliefs(msg), msg.big_b, msg.m, log_q, used)
 
 
-def _bethe(big_a, big_b, m, lin, log_q, used):
-    """The sums of `bethe_log_evidence` in the row-scaled linear space (l = e^λ)."""
-    x = big_a * lin
-    z = big_b + jnp.sum(x, 1)  # z_j / e^{m_j}
-    log_zj = m + jnp.log(z)  # [J]
-    rest = big_b[:, None] + loo_sum(x, 1)  # e^{D_ji − m_j}
-    per_edge = jnp.where(used[None, :], jnp.log(rest / z[:, None]), 0.0)  # log(1 − p_ji)
-    return jnp.sum(log_zj) + jnp.sum(jnp.where(used, -log_q, 0.0)) + jnp.sum(per_edge)
+def _bethe(x, z, big_b, m, log_q, used):
+    """The sums of `bethe_log_evidence` from the `beliefs` x, z (row-scaled linear space).
+
+    Row j's terms log z_j + Σ_i log(1 − p_ji) are one logarithm of z_j Π_i (1 − p_ji), not
+    M + 1: the product cannot underflow, since at most one p_ji exceeds ½ (Σ_i p_ji ≤ 1), so
+    the others keep Π ≥ e^{−2} (log(1 − p) ≥ −2p there), and that one's 1 − p_ji =
+    (z_j − x_ji) / z_j ≥ B_j / z_j, with B_j ≥ e^{−39.3} (`_scaled_rows`); z_j Π_i (1 − p_ji)
+    ≥ e^{−41.3}, a normal number in float32."""
+    rest = big_b[:, None] + loo_sum(x, 1)  # z_j − x_ji = z_j (1 − p_ji), without cancellation
+    keep = jnp.prod(jnp.where(used[None, :], rest / z[:, None], 1.0), 1)
+    return jnp.sum(m) + jnp.sum(jnp.log(z * keep)) + jnp.sum(jnp.where(used, -log_q, 0.0))
 
 
 def association_weights(
@@ -271,7 +314,16 @@ def predict(ctx: ContextState, model, params):
 
 
 def update(
-    ctx_bar: ContextState, innov, y, starts, log_p, log_q, model, params, births=True, emb=None
+    ctx_bar: ContextState,
+    innov,
+    y,
+    starts,
+    choice: Choice,
+    log_q,
+    model,
+    params,
+    births=True,
+    emb=None,
 ):
     """Steps 6 and 7: each object's hard update, existence, deletion, then births.
 
@@ -279,7 +331,8 @@ def update(
         ctx_bar: predicted objects; innov: their innovation (leading axis K).
         y: [M, 4] detection boxes (zeros where unused); starts: [M] the used detections
             that may start an object (all used ones but the second stage's low-score ones).
-        log_p: [K, M + 1] context marginals (missed last); log_q: [M].
+        choice: the objects' `Choice` (leading axis K; `choose`); log_q: [M], the
+            detections' `log_unexplained`.
         births: traced bool, False on a frame where the target itself is born (it has no
             active slot, so it claims no detection and every one would look unexplained).
         emb: [M, D] unit embeddings (zeros where unused), or None. With templates: an object
@@ -293,7 +346,7 @@ def update(
     empty_mean, empty_cov = model.empty(num_k, dtype)
 
     # 6. hard update with the most probable association (first among ties, missed last)
-    choice = jnp.argmax(log_p, axis=1)
+    choice, p_miss = choice
     takes = alive & (choice < num_m)
     if num_m > 0:
         y_sel = y[jnp.clip(choice, 0, num_m - 1)]
@@ -307,7 +360,6 @@ def update(
     # r̄ (1 − P_D) / (1 − r̄ P_D), bit for bit)
     p_d = jnp.clip(params.detect_prob, 0.0, _P_MAX)
     r_bar = jnp.minimum(jnp.exp(ctx_bar.log_exist), _P_MAX)
-    p_miss = jnp.exp(log_p[:, -1])
     lr = jnp.exp(patience_factor(ctx_bar.age, params) * jnp.log1p(-p_d))
     r = (1 - p_miss) + jnp.where(
         jnp.isinf(params.context_patience),
@@ -339,7 +391,8 @@ def update(
         n_cand = jnp.sum(cand)
         rank = jnp.cumsum(free) - 1  # the n-th free slot
         born = free & (rank < n_cand) & births
-        src = jnp.argmax(cand[None, :] & (place[None, :] == rank[:, None]), 1)  # [K]
+        match = cand[None, :] & (place[None, :] == rank[:, None])  # at most one per row
+        src = jnp.sum(jnp.where(match, idx[None, :], 0), 1)  # [K]: that one, else 0
         born_mean, born_cov = model.birth(y[src], params)
         mean = jnp.where(born[:, None], born_mean, mean)
         cov = jnp.where(_expand(born, cov), born_cov, cov)

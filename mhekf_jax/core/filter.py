@@ -513,13 +513,15 @@ def _context_objects(
         a = jnp.concatenate([a_tgt[None, :], a], 0)
         b = jnp.concatenate([jnp.zeros((1,), b.dtype), b])
     msg = ctx_lib.messages(a, b, config.context_iters)  # for the marginals and the evidence
-    lam, log_p, log_q = ctx_lib.marginals(a, b, msg)
+    log_q = ctx_lib.log_unexplained(msg)
     bethe = ctx_lib.bethe_of_messages(a, b, msg, log_q, used)
     first = 0 if a_tgt is None else 1
+    choice = jax.tree.map(lambda v: v[first:], ctx_lib.choose(msg))
     new_ctx = ctx_lib.update(
-        ctx_bar, c_innov, y, starts, log_p[first:], log_q, model, params, births=births, emb=emb
+        ctx_bar, c_innov, y, starts, choice, log_q, model, params, births=births, emb=emb
     )
-    return (None if a_tgt is None else lam[0]), new_ctx, bethe
+    lam0 = None if a_tgt is None else ctx_lib.log_messages(msg.rest[0])  # the target's λ_i0
+    return lam0, new_ctx, bethe
 
 
 def _objects_only_step(state, used, starts, y, scores, log_clutter, params, config, emb):

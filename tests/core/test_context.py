@@ -99,6 +99,27 @@ class TestPropagate:
         np.testing.assert_allclose(np.exp(log_q), q, atol=0.05)
         chex.assert_trees_all_close(np.exp(log_p).sum(1), np.ones(3), atol=1e-12)
 
+    def test_choose_is_the_argmax_of_the_marginals(self, x64):
+        # `choose` works on the linear beliefs; `marginals`' log p is its reference (first
+        # detection among ties, the missed state last), ties and a frame without detections
+        rng = np.random.default_rng(2)
+        for trial in range(50):
+            J, M = int(rng.integers(1, 7)), int(rng.integers(0, 7))
+            a = np.round(rng.normal(0, 2, (J, M)), 1)  # rounded: ties within rows happen
+            a[rng.random((J, M)) < 0.3] = -np.inf
+            b = np.round(np.log(rng.uniform(0.05, 1.0, J)), 1)
+            msg = context.messages(jnp.asarray(a), jnp.asarray(b), 3)
+            _, log_p, _ = context.marginals(jnp.asarray(a), jnp.asarray(b), msg)
+            got = context.choose(msg)
+            want = np.argmax(np.round(np.asarray(log_p), 12), 1)  # ulp-level ties are ties
+            np.testing.assert_array_equal(np.asarray(got.det), want, err_msg=f"trial {trial}")
+            np.testing.assert_allclose(np.asarray(got.p_miss), np.exp(log_p[:, -1]), rtol=1e-12)
+
+    def test_choose_prefers_a_detection_to_an_equal_miss(self):
+        # one object alone: A = B = 1 (a = b) is a tie, which the detection wins
+        got = context.choose(context.messages(jnp.array([[0.0, -1.0]]), jnp.array([0.0]), 3))
+        assert int(got.det[0]) == 0 and float(got.p_miss[0]) == pytest.approx(1 / (2 + np.exp(-1)))
+
     def test_no_other_object_means_zero_message(self):
         # only object 0 can take anything: its messages are exactly 0 (nothing changes)
         a = jnp.array([[1.0, -2.0], [-jnp.inf, -jnp.inf]])
@@ -136,6 +157,25 @@ class TestFloat32Range:
             got = np.exp(np.asarray(got_p, np.float64))
             np.testing.assert_allclose(got, want, atol=1e-4, err_msg=f"trial {trial}")
             np.testing.assert_allclose(np.exp(np.asarray(got_q)), np.exp(log_q), atol=1e-4)
+
+    def test_bethe_matches_the_reference_up_to_35_nats(self):
+        # the row product of `_bethe` (one logarithm per object) neither underflows nor loses
+        # more than float32 rounding where one object is nearly sure of a detection
+        from mhekf_jax import reference
+
+        rng = np.random.default_rng(5)
+        for trial in range(60):
+            J, M = int(rng.integers(2, 18)), int(rng.integers(1, 33))
+            a = rng.uniform(-10, 35, (J, M))
+            a[rng.random((J, M)) < 0.3] = -np.inf
+            b = np.log1p(-rng.uniform(0, 1 - 1e-6, J))
+            lam, nu = reference._belief_propagation(a, b, 3)
+            want = reference._bethe_log_evidence(a, b, lam, nu)
+            a32, b32 = jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)
+            msg = context.messages(a32, b32, 3)
+            used = jnp.ones((M,), bool)
+            got = context.bethe_of_messages(a32, b32, msg, context.log_unexplained(msg), used)
+            assert float(got) == pytest.approx(want, rel=1e-5, abs=1e-4), f"trial {trial}"
 
     def test_gradients_stay_finite_at_extreme_weights(self):
         def f(s):
@@ -274,8 +314,8 @@ class TestSteps:
         p = mk.Params.default((640, 480)).replace(detect_prob=0.8, context_death=0.01)
         innov = model.innovate(ctx.mean, ctx.cov, p)
         y, starts = jnp.zeros((1, 4)), jnp.zeros((1,), bool)
-        log_p = jnp.log(jnp.array([[0.0, 1.0]]))  # detection 0 impossible, missed certain
-        new = context.update(ctx, innov, y, starts, log_p, jnp.zeros((1,)), model, p)
+        missed = context.Choice(jnp.array([1]), jnp.array([1.0]))  # missed for sure (det M = 1)
+        new = context.update(ctx, innov, y, starts, missed, jnp.zeros((1,)), model, p)
         want = 0.6 * 0.2 / (1 - 0.6 * 0.8)
         np.testing.assert_allclose(np.exp(np.asarray(new.log_exist)), [want], rtol=1e-5)
         assert int(new.age[0]) == 5 and int(new.det[0]) == -1
@@ -296,8 +336,8 @@ class TestPatience:
         bar = context.predict(ctx, model, p)
         innov = model.innovate(bar.mean, bar.cov, p)
         y, starts = jnp.zeros((1, 4), dtype), jnp.zeros((1,), bool)
-        log_p = jnp.log(jnp.tile(jnp.asarray([[0.0, 1.0]], dtype), (k, 1)))
-        return bar, context.update(bar, innov, y, starts, log_p, jnp.zeros((1,), dtype), model, p)
+        missed = context.Choice(jnp.ones((k,), jnp.int32), jnp.ones((k,), dtype))  # for sure
+        return bar, context.update(bar, innov, y, starts, missed, jnp.zeros((1,), dtype), model, p)
 
     def test_one_miss_by_hand(self, x64):
         p = mk.Params.default((640, 480), jnp.float64, fps=10.0).replace(
@@ -323,12 +363,12 @@ class TestPatience:
             age=jnp.asarray(ages, jnp.int32),
         )
         y, starts = jnp.zeros((1, 4)), jnp.zeros((1,), bool)
-        log_p = jnp.log(jnp.tile(jnp.asarray([[0.0, 1.0]]), (len(ages), 1)))
+        missed = context.Choice(jnp.ones((len(ages),), jnp.int32), jnp.ones((len(ages),)))
         survived = np.zeros(len(ages), int)
         for _ in range(200):
             bar = context.predict(ctx, model, p)
             innov = model.innovate(bar.mean, bar.cov, p)
-            ctx = context.update(bar, innov, y, starts, log_p, jnp.zeros((1,)), model, p)
+            ctx = context.update(bar, innov, y, starts, missed, jnp.zeros((1,)), model, p)
             alive = np.isfinite(np.asarray(ctx.log_exist))
             if not alive.any():
                 return survived
