@@ -86,9 +86,12 @@ def log_likelihood(innov: Innovation, y):
     """log N(y_i; ŷ_k, diag S_k) and d² for all pairs: innov of H slots, y [M, 4] → [H, M]."""
     y_pred, s = innov.y_pred, innov.s
     # Written as four explicit terms: a reduction over a length-4 axis is slower on CPU
-    # (it leaves the elementwise fusion) than the unrolled sum.
-    d2 = sum((y[None, :, j] - y_pred[:, j, None]) ** 2 / s[:, j, None] for j in range(4))
-    log_det = sum(jnp.log(s[:, j]) for j in range(4))
+    # (it leaves the elementwise fusion) than the unrolled sum. 1 / S and log S are taken
+    # once for the [H, 4] block, not per coordinate: XLA:CPU makes each per-slot column a
+    # kernel of its own (eight per call), and 1 / S is what it divides by anyway.
+    inv_s, log_s = 1.0 / s, jnp.log(s)
+    d2 = sum((y[None, :, j] - y_pred[:, j, None]) ** 2 * inv_s[:, j, None] for j in range(4))
+    log_det = sum(log_s[:, j] for j in range(4))
     log_norm = -0.5 * log_det - 2 * math.log(2 * math.pi)
     return log_norm[:, None] - 0.5 * d2, d2
 
