@@ -61,24 +61,60 @@ def empty(model, num: int, dtype, emb_dim: int | None = None) -> ContextState:
     return ContextState(mean, cov, jnp.full((num,), NEG_INF, dtype), minus, minus, template)
 
 
+_ONE_PASS_MINOR = 16
+"""The longest minor axis on which `loo_sum` unbatched keeps `_loo_one_pass`: XLA:CPU
+vectorises its two-valued reduction there and it is one kernel, where `_loo_masked` is two;
+from 24 on it runs 5-10x slower than the plain reductions (`bench_context_vs.md`)."""
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def loo_sum(x, axis):
     """Leave-one-out sum of non-negative entries along ``axis``: entry i is the sum of every
     other entry.
 
-    One pass along ``axis`` (a reduction whose state is the largest entry so far and the sum
-    of the others: combining (m₁, r₁) and (m₂, r₂) gives (max(m₁, m₂), r₁ + r₂ +
-    min(m₁, m₂))) yields the largest entry m and the sum r of all but it; entry i is then r
-    where it equals m (a tie: the others include the other copies of m) and (r + m) − x_i
-    elsewhere, which is at least m ≥ x_i, so no result loses more than M·ε of its own size to
+    With m the largest entry and r the sum of all but one copy of it, entry i is r where it
+    equals m (a tie: the others include the other copies of m) and (r + m) − x_i elsewhere,
+    which is at least m ≥ x_i, so no result loses more than M·ε of its own size to
     cancellation (S − x_i directly would lose the small others of a dominant entry). Its
     derivative is that of the sum of the others, Σ_k dx_k − dx_i.
+
+    Two ways to m and r, the same numbers up to the order of the additions, picked by
+    whether the call is batched (`jax.custom_batching.custom_vmap`), as XLA:CPU runs each
+    fast in one setting only (`benchmarks/results/bench_context_vs.md`): unbatched (one
+    sequence), `_loo_masked`'s maximum and then a masked sum and a count, plain reductions
+    it vectorises; under `jax.vmap` (a sweep's settings), `_loo_one_pass`'s single two-valued
+    reduction, where the plain ones would go to its slower library reductions.
 
     Example:
         >>> loo_sum(jnp.array([1e8, 1.0, 2.0]), 0).tolist()  # 3.0 exactly, not 1e8 + 3 − 1e8
         [3.0, 100000000.0, 100000000.0]
     """
     axis = axis % x.ndim
+    plain = _loo_masked if x.shape[-1] > _ONE_PASS_MINOR else _loo_one_pass
+    one = jax.custom_batching.custom_vmap(lambda v: plain(v, axis))
+
+    @one.def_vmap
+    def _batched(axis_size, in_batched, v):  # the batch axis is 0, so ``axis`` moves by 1
+        (batched,) = in_batched
+        return (_loo_one_pass(v, axis + 1), True) if batched else (one(v), False)
+
+    return one(x)
+
+
+def _loo_masked(x, axis):
+    """`loo_sum` by plain reductions: m = max x, then r from the entries below m and the
+    number n of copies of m, r = Σ_{x_k < m} x_k + (n − 1) m."""
+    top = jnp.max(x, axis, keepdims=True)
+    is_top = x == top
+    below = jnp.sum(jnp.where(is_top, 0.0, x), axis, keepdims=True)
+    rest = below + (jnp.sum(is_top, axis, keepdims=True).astype(x.dtype) - 1) * top
+    return jnp.where(is_top, rest, (rest + top) - x)
+
+
+def _loo_one_pass(x, axis):
+    """`loo_sum` in one pass along ``axis``: a reduction whose state is the largest entry so
+    far and the sum of the others (combining (m₁, r₁) and (m₂, r₂) gives (max(m₁, m₂),
+    r₁ + r₂ + min(m₁, m₂)))."""
     zero = jnp.zeros((), x.dtype)  # (0, 0) is the identity: every entry is non-negative
 
     def combine(p, q):

@@ -43,36 +43,52 @@ def _brute_marginals(a, b):
     return p / total, q / total
 
 
+def _loo(x, axis, way):
+    """`context.loo_sum` unbatched, or under `jax.vmap` over a leading axis of two copies
+    (its batched rule: `_loo_one_pass` whatever the width)."""
+    if way == "unbatched":
+        return np.asarray(context.loo_sum(jnp.asarray(x), axis))
+    both = jax.vmap(lambda v: context.loo_sum(v, axis))(jnp.stack([jnp.asarray(x)] * 2))
+    return np.asarray(both[1])
+
+
 @pytest.mark.usefixtures("x64")
 class TestLeaveOneOut:
-    def test_against_direct_sums(self):
+    # width 7: one pass unbatched; width 24 (> `_ONE_PASS_MINOR`): the masked reductions
+    @pytest.mark.parametrize("way", ["unbatched", "vmapped"])
+    @pytest.mark.parametrize("width", [7, 24])
+    def test_against_direct_sums(self, way, width):
         rng = np.random.default_rng(0)
-        x = np.exp(rng.normal(0, 3, (5, 7)))
+        x = np.exp(rng.normal(0, 3, (5, width)))
         x[1, 3] = 0.0
         x[2, :] = 0.0
-        x[3, :6] = 0.0  # one nonzero entry: its leave-one-out is 0
+        x[3, :-1] = 0.0  # one nonzero entry: its leave-one-out is 0
         x[4, 2] = 1e12  # a dominant entry: the others' sum must survive
-        got = np.asarray(context.loo_sum(jnp.asarray(x), 1))
+        got = _loo(x, 1, way)
         for r in range(5):
-            for i in range(7):
+            for i in range(width):
                 want = np.delete(x[r], i).sum()
                 np.testing.assert_allclose(got[r, i], want, rtol=1e-14, atol=0)
-        np.testing.assert_allclose(
-            np.asarray(context.loo_sum(jnp.asarray(x.T), 0)), got.T, rtol=0, atol=0
-        )
+        np.testing.assert_allclose(_loo(x.T, 0, way), got.T, rtol=1e-15, atol=0)
 
-    def test_tied_largest_entries_each_count_the_other(self):
-        x = jnp.array([[5.0, 1.0, 5.0, 0.0], [2.0, 2.0, 2.0, 2.0], [0.0, 0.0, 0.0, 0.0]])
-        got = np.asarray(context.loo_sum(x, 1))
+    @pytest.mark.parametrize("way", ["unbatched", "vmapped"])
+    @pytest.mark.parametrize("pad", [0, 20])  # 20 zeros more: the masked reductions
+    def test_tied_largest_entries_each_count_the_other(self, way, pad):
+        x = np.array([[5.0, 1.0, 5.0, 0.0], [2.0, 2.0, 2.0, 2.0], [0.0, 0.0, 0.0, 0.0]])
+        x = np.concatenate([x, np.zeros((3, pad))], 1)
+        got = _loo(x, 1, way)[:, :4]
         np.testing.assert_array_equal(got, [[6, 10, 6, 11], [6, 6, 6, 6], [0, 0, 0, 0]])
         # float32: the small others of a dominant entry survive (1e8 + 3.5 − 1e8 would be 0)
-        big = jnp.array([1.0, 1e8, 2.0, 0.5], jnp.float32)
-        assert float(context.loo_sum(big, 0)[1]) == 3.5
+        big = np.concatenate([[1.0, 1e8, 2.0, 0.5], np.zeros(pad)]).astype(np.float32)
+        assert float(_loo(big, 0, way)[1]) == 3.5
 
-    def test_gradient_is_the_others_ones(self):
-        x = jnp.array([0.5, 0.0, 2.0, 0.0])
+    @pytest.mark.parametrize("width", [4, 24])
+    def test_gradient_is_the_others_ones(self, width):
+        x = jnp.zeros(width).at[0].set(0.5).at[2].set(2.0)
         jac = np.asarray(jax.jacobian(lambda v: context.loo_sum(v, 0))(x))
-        np.testing.assert_array_equal(jac, 1.0 - np.eye(4))
+        np.testing.assert_array_equal(jac, 1.0 - np.eye(width))
+        batched = jax.vmap(jax.jacobian(lambda v: context.loo_sum(v, 0)))(jnp.stack([x, x]))
+        np.testing.assert_array_equal(np.asarray(batched[1]), 1.0 - np.eye(width))
 
 
 @pytest.mark.usefixtures("x64")
