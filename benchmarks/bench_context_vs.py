@@ -21,7 +21,6 @@ The figures are medians over the rounds (processes) of each process's figure.
 from __future__ import annotations
 
 import os
-import subprocess
 import time
 from pathlib import Path
 
@@ -78,28 +77,13 @@ def case(spec: dict) -> dict:
     return out
 
 
-def before_tree() -> Path | None:
-    if (BEFORE_TREE / "mhekf_jax" / "__init__.py").exists():
-        return BEFORE_TREE
-    r = subprocess.run(
-        ["git", "-C", str(hz.ROOT), "worktree", "add", "--detach", str(BEFORE_TREE), BEFORE],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    if r.returncode != 0:
-        hz.log(f"no tree of the commit before: {r.stderr.strip()}")
-        return None
-    for so in (hz.ROOT / "mhekf_jax" / "native").glob("_topk*.so"):  # the same optional kernel
-        (BEFORE_TREE / "mhekf_jax" / "native" / so.name).write_bytes(so.read_bytes())
-    return BEFORE_TREE
-
-
 def main() -> int:
     args, command, start = hz.cli(__doc__.splitlines()[0])
     stem = hz.result_name(__file__, args.quick)
     if BEFORE != DEFAULT_BEFORE:
         command, stem = f"BENCH_BEFORE={BEFORE} {command}", f"{stem}_{BEFORE}"
     spec = QUICK if args.quick else FULL
-    old = before_tree()
+    old = hz.before_tree(BEFORE)
     variants = {"before": (True, {}, {}), "after": (False, {}, {})}
     if old is None:
         variants.pop("before")

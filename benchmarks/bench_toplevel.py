@@ -28,7 +28,6 @@ variant sets them.
 from __future__ import annotations
 
 import os
-import subprocess
 import time
 from pathlib import Path
 
@@ -90,22 +89,6 @@ def case(spec: dict) -> dict:
     return out
 
 
-def before_tree() -> Path | None:
-    if (BEFORE_TREE / "mhekf_jax" / "__init__.py").exists():
-        return BEFORE_TREE
-    r = subprocess.run(
-        ["git", "-C", str(hz.ROOT), "worktree", "add", "--detach", str(BEFORE_TREE), BEFORE],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    if r.returncode != 0:
-        hz.log(f"no tree of the commit before: {r.stderr.strip()}")
-        return None
-    native = hz.ROOT / "mhekf_jax" / "native"
-    for so in native.glob("_topk*.so"):  # the same optional kernel in both trees
-        (BEFORE_TREE / "mhekf_jax" / "native" / so.name).write_bytes(so.read_bytes())
-    return BEFORE_TREE
-
-
 def main() -> int:
     args, command, start = hz.cli(__doc__.splitlines()[0])
     stem = hz.result_name(__file__, args.quick)
@@ -114,7 +97,7 @@ def main() -> int:
     for k in CLI_ENV:
         os.environ.pop(k, None)  # the children get only what their variant sets
     spec = QUICK if args.quick else FULL
-    old = before_tree()
+    old = hz.before_tree(BEFORE)
     variants = {k: (o, e, {}) for k, (o, e) in VARIANTS.items() if old is not None or not o}
     rounds = hz.run_rounds(__file__, "case", spec, variants, old)
     machine = hz.machine_info()

@@ -413,6 +413,25 @@ def ensure_old_tree() -> Path | None:
     return OLD_TREE
 
 
+def before_tree(commit: str) -> Path | None:
+    """A worktree of ``commit`` at /tmp/mhekf_before_<commit> (created if missing, with this
+    tree's optional native kernel copied in, so both trees run the same top-k); None if git
+    cannot make it. For the benchmarks that time a change against the commit before it."""
+    tree = Path(f"/tmp/mhekf_before_{commit}")
+    if (tree / "mhekf_jax" / "__init__.py").exists():
+        return tree
+    r = subprocess.run(
+        ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), commit],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    if r.returncode != 0:
+        log(f"no tree of the commit before: {r.stderr.strip()}")
+        return None
+    for so in (ROOT / "mhekf_jax" / "native").glob("_topk*.so"):
+        (tree / "mhekf_jax" / "native" / so.name).write_bytes(so.read_bytes())
+    return tree
+
+
 def old_env(step: str) -> dict:
     return dict(MHEKF_STEP=step, MHEKF_JAX_CACHE=str(OLD_CACHE))
 

@@ -150,6 +150,15 @@ class TestPropagate:
         assert float(lam[0, 1]) == 0.0
 
 
+def _wide_graph(rng, max_j, max_m):
+    """A random association graph of 2..max_j − 1 objects and 1..max_m − 1 detections whose
+    weights span −10 to 35 nats (30 % of edges absent) above missed states down to −13.8."""
+    J, M = int(rng.integers(2, max_j)), int(rng.integers(1, max_m))
+    a = rng.uniform(-10, 35, (J, M))
+    a[rng.random((J, M)) < 0.3] = -np.inf
+    return a, np.log1p(-rng.uniform(0, 1 - 1e-6, J))
+
+
 class TestFloat32Range:
     """The linear-space messages in float32 (`context._scaled_rows`): the same decisions as
     the log-space reference where weights stay within the float32 range of the row scaling,
@@ -160,10 +169,7 @@ class TestFloat32Range:
 
         rng = np.random.default_rng(3)
         for trial in range(40):
-            J, M = int(rng.integers(2, 6)), int(rng.integers(1, 6))
-            a = rng.uniform(-10, 35, (J, M))
-            a[rng.random((J, M)) < 0.3] = -np.inf
-            b = np.log1p(-rng.uniform(0, 1 - 1e-6, J))
+            a, b = _wide_graph(rng, 6, 6)
             lam, nu = reference._belief_propagation(a, b, 3)
             log_p, log_miss, log_q = reference._association_marginals(a, b, lam, nu)
             _, got_p, got_q = context.propagate(
@@ -181,15 +187,12 @@ class TestFloat32Range:
 
         rng = np.random.default_rng(5)
         for trial in range(60):
-            J, M = int(rng.integers(2, 18)), int(rng.integers(1, 33))
-            a = rng.uniform(-10, 35, (J, M))
-            a[rng.random((J, M)) < 0.3] = -np.inf
-            b = np.log1p(-rng.uniform(0, 1 - 1e-6, J))
+            a, b = _wide_graph(rng, 18, 33)
             lam, nu = reference._belief_propagation(a, b, 3)
             want = reference._bethe_log_evidence(a, b, lam, nu)
             a32, b32 = jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)
             msg = context.messages(a32, b32, 3)
-            used = jnp.ones((M,), bool)
+            used = jnp.ones((a.shape[1],), bool)
             got = context.bethe_of_messages(a32, b32, msg, context.log_unexplained(msg), used)
             assert float(got) == pytest.approx(want, rel=1e-5, abs=1e-4), f"trial {trial}"
 
