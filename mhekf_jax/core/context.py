@@ -64,7 +64,7 @@ def empty(model, num: int, dtype, emb_dim: int | None = None) -> ContextState:
 _ONE_PASS_MINOR = 16
 """The longest minor axis on which `loo_sum` unbatched keeps `_loo_one_pass`: XLA:CPU
 vectorises its two-valued reduction there and it is one kernel, where `_loo_masked` is two;
-from 24 on it runs 5-10x slower than the plain reductions (`bench_context_vs.md`)."""
+from 24 on it runs 5-10x slower than the plain reductions (docs/performance.md)."""
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
@@ -78,12 +78,13 @@ def loo_sum(x, axis):
     cancellation (S − x_i directly would lose the small others of a dominant entry). Its
     derivative is that of the sum of the others, Σ_k dx_k − dx_i.
 
-    Two ways to m and r, the same numbers up to the order of the additions, picked by
-    whether the call is batched (`jax.custom_batching.custom_vmap`), as XLA:CPU runs each
-    fast in one setting only (`benchmarks/results/bench_context_vs.md`): unbatched (one
-    sequence), `_loo_masked`'s maximum and then a masked sum and a count, plain reductions
-    it vectorises; under `jax.vmap` (a sweep's settings), `_loo_one_pass`'s single two-valued
-    reduction, where the plain ones would go to its slower library reductions.
+    Two ways to m and r, the same numbers up to the order of the additions, as XLA:CPU runs
+    each fast in one setting only (docs/performance.md): under `jax.vmap` (a sweep's
+    settings), `_loo_one_pass`'s single two-valued reduction, where plain reductions would go
+    to its slower library kernels; unbatched (one sequence), the same on a minor axis of up to
+    `_ONE_PASS_MINOR` entries, and beyond it `_loo_masked`'s maximum, then a masked sum and a
+    count, plain reductions it vectorises. `jax.custom_batching.custom_vmap` tells the cases
+    apart.
 
     Example:
         >>> loo_sum(jnp.array([1e8, 1.0, 2.0]), 0).tolist()  # 3.0 exactly, not 1e8 + 3 − 1e8
@@ -382,7 +383,7 @@ def update(
     empty_mean, empty_cov = model.empty(num_k, dtype)
 
     # 6. hard update with the most probable association (first among ties, missed last)
-    choice, p_miss = choice
+    choice, p_miss = choice.det, choice.p_miss
     takes = alive & (choice < num_m)
     if num_m > 0:
         y_sel = y[jnp.clip(choice, 0, num_m - 1)]
