@@ -2,7 +2,7 @@
 
 The library's inner jit for the defaults (capacity 16, M = 16, T = 300, default regimes) with
 K = 0, K = 16 as it is (``lax.fori_loop`` over `FilterConfig.context_iters`), and K = 16 with
-the loop unrolled (``unroll=True``, by re-executing `context.propagate`'s source with that
+the loop unrolled (``unroll=True``, by re-executing `context.messages`' source with that
 change in the module, this process only). Compiled ahead of time with the elemental emitters;
 run interleaved, median µs per frame. Run with the command's thread setting::
 
@@ -27,7 +27,7 @@ from mhekf_jax.core import context as context_module  # noqa: E402
 from mhekf_jax.core import filter as filter_module  # noqa: E402
 
 FRAMES = 300
-LOOP = "jax.lax.fori_loop(0, iters, body, (jnp.full_like(a, NEG_INF), lam0))"
+LOOP = "(nu, rest)\n    )"  # the end of `context.messages`' fori_loop call
 
 
 def main() -> int:
@@ -46,9 +46,9 @@ def main() -> int:
         return exe, time.perf_counter() - t
 
     fns = {"K=0": compiled(0), "K=16 loop": compiled(16)}
-    src = inspect.getsource(context_module.propagate)
-    assert LOOP in src, "propagate's loop changed: update this benchmark"
-    exec(src.replace(LOOP, LOOP[:-1] + ", unroll=True)"), context_module.__dict__)
+    src = inspect.getsource(context_module.messages)
+    assert LOOP in src, "messages' loop changed: update this benchmark"
+    exec(src.replace(LOOP, "(nu, rest), unroll=True\n    )"), context_module.__dict__)
     fns["K=16 unrolled"] = compiled(16)
     times = {k: [] for k in fns}
     for _ in range(11):
