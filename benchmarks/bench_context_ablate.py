@@ -6,10 +6,10 @@ two variants can never share one process), and times, in that process, K = 0 and
 side by side (alternating repeats): the ratio is the figure, not the absolute time.
 
 - ``full``: `mhekf_jax.track` with 16 context objects, as the library is;
-- ``no BP``: `mhekf_jax.core.context.propagate` replaced by one softmax per object row, and
-  `messages` (which the filter calls) by its start, ν = 0 and l = 1 (no iterations: every
-  object's beliefs as if alone, the target's message λ = 0): the cost of the belief
-  propagation's iterations and of its leave-one-out sums;
+- ``no BP``: `mhekf_jax.core.context.messages` (which the filter calls) replaced by its
+  start, ν = 0 and l = 1 (no iterations: every object's beliefs as if alone, one softmax per
+  row, the target's message λ = 0): the cost of the belief propagation's iterations and of
+  its leave-one-out sums;
 - ``no update``: `mhekf_jax.core.context.update` returns the predicted objects (no hard
   update, existence, deletion or birth);
 - ``no Bethe``: `mhekf_jax.core.context.bethe_log_evidence` and `bethe_of_messages` return
@@ -45,16 +45,10 @@ and the objects' existence, so that no part of the context path is dead code tha
 
 def _ablate(variant: str) -> None:
     """Replace the library function ``variant`` names (in this process only)."""
-    import jax
     import jax.numpy as jnp
 
     from mhekf_jax.core import context as ctx_lib
     from mhekf_jax.core import filter as filt
-
-    def softmax_rows(a, b, iters):
-        log_p = jnp.concatenate([a, b[:, None]], 1)
-        log_p = log_p - jax.nn.logsumexp(log_p, 1, keepdims=True)
-        return jnp.zeros_like(a), log_p, jnp.zeros((a.shape[1],), a.dtype)
 
     def predicted(ctx_bar, innov, y, starts, choice, log_q, model, params, births=True, emb=None):
         return ctx_bar
@@ -70,7 +64,6 @@ def _ablate(variant: str) -> None:
         return None, ctx, jnp.zeros((), y.dtype)
 
     if variant == "no BP":
-        ctx_lib.propagate = softmax_rows
         ctx_lib.messages = no_iterations
     elif variant == "no update":
         ctx_lib.update = predicted

@@ -700,10 +700,12 @@ def link_online(
     looks = _online_looks(objs, dets, shown) if dets is not None else {}
     mapping = {i: i for i in idents.tolist()}
     continued: set[int] = set()
-    births = sorted(idents.tolist(), key=lambda i: (starts[i][0], i))
-    for s in sorted({starts[b][0] for b in births}):
+    born_on: dict[int, list[int]] = {}  # first report's frame -> the ids born there, sorted
+    for i in sorted(idents.tolist()):
+        born_on.setdefault(int(starts[i][0]), []).append(i)
+    for s in sorted(born_on):
         pairs = []
-        for b in (b for b in births if starts[b][0] == s):
+        for b in born_on[s]:
             _, cb, hb = starts[b]
             for a, (e, ca, ha, va) in ends.items():
                 gap = s - e

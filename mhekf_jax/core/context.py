@@ -211,8 +211,13 @@ def beliefs(msg: Messages):
     """``(x, z)``: x = A·l [J, M] and z = B + Σ_i x_ji [J] at the messages ``msg``, object j's
     association beliefs in the row-scaled linear space of `propagate` (p_ji = x_ji / z_j, its
     missed state B_j / z_j)."""
-    x = msg.big_a * (1.0 / (1.0 + msg.rest))
-    return x, msg.big_b + jnp.sum(x, 1)
+    return _beliefs(msg.big_a, msg.big_b, 1.0 / (1.0 + msg.rest))
+
+
+def _beliefs(big_a, big_b, lin):
+    """`beliefs` from the scaled weights and the measurement-to-object messages l [J, M]."""
+    x = big_a * lin
+    return x, big_b + jnp.sum(x, 1)
 
 
 def log_messages(rest):
@@ -282,8 +287,7 @@ def bethe_log_evidence(a, b, lam, log_q, used):
     if a.shape[1] == 0:
         return jnp.sum(b)  # every object misses
     big_a, big_b, m = _scaled_rows(a, b)  # in linear space, as `propagate`
-    x = big_a * jnp.exp(lam)
-    return _bethe(x, big_b + jnp.sum(x, 1), big_b, m, log_q, used)
+    return _bethe(*_beliefs(big_a, big_b, jnp.exp(lam)), big_b, m, log_q, used)
 
 
 def bethe_of_messages(a, b, msg: Messages, log_q, used):
