@@ -124,9 +124,7 @@ class TestPropagate:
             a = np.round(rng.normal(0, 2, (J, M)), 1)  # rounded: ties within rows happen
             a[rng.random((J, M)) < 0.3] = -np.inf
             b = np.round(np.log(rng.uniform(0.05, 1.0, J)), 1)
-            msg = context.messages(jnp.asarray(a), jnp.asarray(b), 3)
-            _, log_p, _ = context.marginals(jnp.asarray(a), jnp.asarray(b), msg)
-            got = context.choose(msg)
+            got, log_p = _choose_and_log_p(jnp.asarray(a), jnp.asarray(b))
             want = np.argmax(np.round(np.asarray(log_p), 12), 1)  # ulp-level ties are ties
             np.testing.assert_array_equal(np.asarray(got.det), want, err_msg=f"trial {trial}")
             np.testing.assert_allclose(np.asarray(got.p_miss), np.exp(log_p[:, -1]), rtol=1e-12)
@@ -148,6 +146,29 @@ class TestPropagate:
         assert float(log_q[1]) == 0.0
         assert np.asarray(jnp.exp(log_p[:, 1])).max() == 0.0
         assert float(lam[0, 1]) == 0.0
+
+
+# The random-graph tests below run these jitted: one compile per graph shape costs a fraction
+# of running the same operations one by one (eagerly, ~1 s a graph at 18 x 33).
+
+
+@jax.jit
+def _choose_and_log_p(a, b):
+    msg = context.messages(a, b, 3)
+    _, log_p, _ = context.marginals(a, b, msg)
+    return context.choose(msg), log_p
+
+
+@jax.jit
+def _propagate3(a, b):
+    return context.propagate(a, b, iters=3)
+
+
+@jax.jit
+def _bethe3(a, b):
+    msg = context.messages(a, b, 3)
+    used = jnp.ones((a.shape[1],), bool)
+    return context.bethe_of_messages(a, b, msg, context.log_unexplained(msg), used)
 
 
 def _wide_graph(rng, max_j, max_m):
@@ -172,9 +193,7 @@ class TestFloat32Range:
             a, b = _wide_graph(rng, 6, 6)
             lam, nu = reference._belief_propagation(a, b, 3)
             log_p, log_miss, log_q = reference._association_marginals(a, b, lam, nu)
-            _, got_p, got_q = context.propagate(
-                jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32), iters=3
-            )
+            _, got_p, got_q = _propagate3(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))
             want = np.concatenate([np.exp(log_p), np.exp(log_miss)[:, None]], 1)
             got = np.exp(np.asarray(got_p, np.float64))
             np.testing.assert_allclose(got, want, atol=1e-4, err_msg=f"trial {trial}")
@@ -190,10 +209,7 @@ class TestFloat32Range:
             a, b = _wide_graph(rng, 18, 33)
             lam, nu = reference._belief_propagation(a, b, 3)
             want = reference._bethe_log_evidence(a, b, lam, nu)
-            a32, b32 = jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)
-            msg = context.messages(a32, b32, 3)
-            used = jnp.ones((a.shape[1],), bool)
-            got = context.bethe_of_messages(a32, b32, msg, context.log_unexplained(msg), used)
+            got = _bethe3(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))
             assert float(got) == pytest.approx(want, rel=1e-5, abs=1e-4), f"trial {trial}"
 
     def test_gradients_stay_finite_at_extreme_weights(self):
