@@ -134,6 +134,12 @@ class TestPropagate:
         got = context.choose(context.messages(jnp.array([[0.0, -1.0]]), jnp.array([0.0]), 3))
         assert int(got.det[0]) == 0 and float(got.p_miss[0]) == pytest.approx(1 / (2 + np.exp(-1)))
 
+    def test_choose_takes_the_first_of_tied_detections(self):
+        # exact ties among detections (the random graphs above rarely tie at the top of a row)
+        a = jnp.array([[0.5, 2.0, 2.0, -jnp.inf], [-jnp.inf, -jnp.inf, -jnp.inf, 1.0]])
+        got = context.choose(context.messages(a, jnp.array([0.0, 0.0]), 3))
+        assert np.asarray(got.det).tolist() == [1, 3]
+
     def test_no_other_object_means_zero_message(self):
         # only object 0 can take anything: its messages are exactly 0 (nothing changes)
         a = jnp.array([[1.0, -2.0], [-jnp.inf, -jnp.inf]])
