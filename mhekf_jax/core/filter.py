@@ -249,8 +249,29 @@ def _parents(state: FilterState, params: Params, config: FilterConfig) -> _Paren
     return _Parents(log_w, mean_bar, cov_bar, template, regime)
 
 
+class _TargetRow(NamedTuple):
+    """The target's row of the context path (docs/DESIGN.md, "Other instances" step 3): its
+    ``"pda"`` updated children ℓ_k + o_i + L_ki before the message λ_i0 [V, M] (−inf where
+    gated), and a_0i [M], their logsumexp over the (virtual) parents."""
+
+    updated: jnp.ndarray
+    log_weight: jnp.ndarray
+
+
 def _branch_and_prune(
-    parents, ancestors, used, starts, scores, log_lik, d2, params, config, log_clutter, app, lam0
+    parents,
+    ancestors,
+    used,
+    starts,
+    scores,
+    log_lik,
+    d2,
+    params,
+    config,
+    log_clutter,
+    app,
+    lam0,
+    row: _TargetRow | None = None,
 ):
     """SPEC §3 steps 3–5 plus birth: one candidate vector, one top_k.
 
@@ -260,23 +281,32 @@ def _branch_and_prune(
     None) is the target's message λ_i0, added to every child updated with, and every birth
     child of, detection i (docs/DESIGN.md, "Other instances" step 5). Only the detections
     that ``starts`` [M] (not the second stage's low-score ones) have birth children.
+    ``row`` (with ``lam0``): the target's `_TargetRow` of the context path. Its children,
+    plus λ_i0, are the ``"pda"`` updated children (not computed a second time), and its
+    a_0i give their Z as a sum over M + V + M terms (`hypotheses.children_log_total`)
+    instead of over all V·(M + 1) + M candidates.
     """
     num_m = used.shape[0]
     num_v = parents.log_weight.shape[0]
     num_r = num_v // config.capacity
     any_active = jnp.any(jnp.isfinite(parents.log_weight))
-    eff_clutter = log_clutter if lam0 is None else log_clutter - lam0
-    c = hypotheses.child_log_weights(
-        parents.log_weight,
-        log_lik,
-        d2,
-        used,
-        scores,
-        params.gate,
-        eff_clutter,
-        config.assoc,
-        app,
-    )
+    shared = row is not None and config.assoc == "pda"
+    if shared:  # ℓ_k + o_i + L_ki + λ_i0: `hypotheses.child_log_weights` with κ_i e^{−λ_i0}
+        upd = row.updated + lam0[None, :]
+        c = jnp.concatenate([upd, parents.log_weight[:, None]], axis=1).reshape(-1)
+    else:
+        eff_clutter = log_clutter if lam0 is None else log_clutter - lam0
+        c = hypotheses.child_log_weights(
+            parents.log_weight,
+            log_lik,
+            d2,
+            used,
+            scores,
+            params.gate,
+            eff_clutter,
+            config.assoc,
+            app,
+        )
     born_c = hypotheses.birth_log_weights(starts, scores, any_active)
     if lam0 is not None:
         born_c = born_c + lam0
@@ -287,6 +317,9 @@ def _branch_and_prune(
         # the children of slot k (all its regimes) are one contiguous block of R·B
         anc = hypotheses.candidate_ancestors(ancestors, b * num_r, num_m)
         allowed = hypotheses.n_scan_allowed(cands, anc)
+    log_total = None
+    if shared:
+        log_total = hypotheses.children_log_total(row.log_weight, lam0, parents.log_weight, born_c)
     sel = hypotheses.normalise_and_prune(
         cands,
         config.capacity,
@@ -294,6 +327,7 @@ def _branch_and_prune(
         params.prune_threshold,
         allowed,
         config.topk,
+        log_total,
     )
     org = hypotheses.decode(sel.index, num_v, num_m, config.assoc)
     z = jnp.where(any_active, sel.log_evidence, 0.0)
@@ -451,9 +485,9 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     app = _appearance(parents.template, emb, params)
 
     # Context objects compete for the detections (docs/DESIGN.md, "Other instances")
-    lam0 = ctx = None
+    lam0 = ctx = row = None
     if config.context > 0:
-        lam0, ctx, bethe = _context_frame(
+        lam0, ctx, bethe, row = _context_frame(
             parents.log_weight, state.context, used, starts, y, scores, log_lik, d2,
             log_clutter, app, params, config, emb,
         )  # fmt: skip
@@ -461,7 +495,7 @@ def step(state: FilterState, frame: Frame, params: Params, config: FilterConfig)
     # 3.–5. branch, normalise, prune (births included)
     sel, org, z = _branch_and_prune(
         parents, _ancestors(state, config), used, starts, scores, log_lik, d2, params, config,
-        log_clutter, app, lam0,
+        log_clutter, app, lam0, row,
     )  # fmt: skip
     template = _survivor_templates(parents.template, org, emb, params, config.capacity)
     # the frame's evidence (docs/DESIGN.md, "The frame's evidence")
@@ -485,16 +519,17 @@ def _context_frame(
     log_w, ctx, used, starts, y, scores, log_lik, d2, log_clutter, app, params, config, emb
 ):
     """Steps 1–4, 6 and 7 of docs/DESIGN.md "Other instances": the target's message λ_i0 [M],
-    the updated context objects and the Bethe evidence, for the (virtual) parents ``log_w``."""
-    a_tgt = hypotheses.detection_log_weights(
-        log_w, log_lik, d2, used, scores, params.gate, log_clutter, app
-    )
+    the updated context objects, the Bethe evidence and the target's `_TargetRow`, for the
+    (virtual) parents ``log_w``."""
+    upd = hypotheses.pda_updated(log_w, log_lik, d2, used, scores, params.gate, log_clutter, app)
+    a_tgt = hypotheses.logsumexp(upd, 0)  # `hypotheses.detection_log_weights`'s a_0i
     # folded (`mhekf_jax.core.reductions`): over the 48 virtual parents of three regimes
     # a plain `jnp.any` is a windowed reduction and two more kernels on one sequence
     target_active = any_along(jnp.isfinite(log_w))
-    return _context_objects(
+    lam0, new_ctx, bethe = _context_objects(
         ctx, used, starts, y, scores, log_clutter, params, config, a_tgt, target_active, emb
     )
+    return lam0, new_ctx, bethe, _TargetRow(upd, a_tgt)
 
 
 def _context_objects(

@@ -59,7 +59,7 @@ def child_log_weights(
     log_g, log_1mg = score_terms(scores)
     parent = log_w[:, None]
     if assoc == "pda":
-        upd = _pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance)
+        upd = pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance)
         c = jnp.concatenate([upd, parent], axis=1)
     else:
         lik_ratio, ok = _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance)
@@ -79,7 +79,7 @@ def _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance):
     return lik_ratio, used[None, :] & ~(d2 > gate)
 
 
-def _pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance):
+def pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance):
     """[H, M] log-weights of the ``"pda"`` updated children: ℓ_k + o_i + L_ki (−inf if gated)."""
     log_g, log_1mg = score_terms(scores)
     lik_ratio, ok = _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance)
@@ -92,7 +92,7 @@ def detection_log_weights(log_w, log_lik, d2, used, scores, gate, log_clutter, a
     The target's association weight in the context-object competition (docs/DESIGN.md,
     "Other instances" step 3); −inf for unused detections and when no parent is active.
     """
-    upd = _pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance)
+    upd = pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance)
     return logsumexp(upd, axis=0)
 
 
@@ -151,6 +151,16 @@ def update_template(template, emb, rate):
     return unit((1 - rate) * template + rate * emb)
 
 
+def children_log_total(a_det, lam, log_w, born_c):
+    """Z = logsumexp of every ``"pda"`` child from per-detection sums, without the flat
+    [V·(M + 1) + M] candidate vector: the children updated with detection i sum to
+    e^{a_0i + λ_i0} (``a_det`` = `detection_log_weights`, whose terms are the children's
+    less the target's message λ_i0, DESIGN "Other instances" step 5), the missed children
+    are the parents' ℓ_k, the births ``born_c``. M + V + M exponentials instead of
+    V·(M + 1) + M; the same Z up to rounding."""
+    return safe_logsumexp(jnp.concatenate([a_det + lam, log_w, born_c]))
+
+
 def birth_log_weights(used, scores, any_active):
     """[M] birth children: log γ_i of used detections, only while no slot is active."""
     log_g, _ = score_terms(scores)
@@ -172,7 +182,13 @@ class Selection(NamedTuple):
 
 
 def normalise_and_prune(
-    c, capacity: int, max_hypotheses, prune_threshold, allowed=None, topk: str = "xla"
+    c,
+    capacity: int,
+    max_hypotheses,
+    prune_threshold,
+    allowed=None,
+    topk: str = "xla",
+    log_total=None,
 ) -> Selection:
     """SPEC §3 steps 4–5: normalise, top-k, threshold (always keep the best), renormalise.
 
@@ -180,9 +196,10 @@ def normalise_and_prune(
     puts the lower index first among equal values, which is the SPEC's tie rule.
     ``allowed`` (optional [K] bool, the N-scan mask) drops candidates after the normalisation:
     Z and the thresholded c̃ = c − Z are those of all candidates, the survivors are
-    renormalised among themselves.
+    renormalised among themselves. ``log_total``: Z = logsumexp(c) when the caller has it
+    from sums it already made (`children_log_total`); None computes it from ``c``.
     """
-    z = safe_logsumexp(c)
+    z = safe_logsumexp(c) if log_total is None else log_total
     c_norm = c - jnp.where(jnp.isfinite(z), z, 0.0)
     if allowed is not None:
         c_norm = jnp.where(allowed, c_norm, NEG_INF)

@@ -170,6 +170,35 @@ def test_safe_logsumexp(x64):
     )
 
 
+def test_children_log_total_is_the_log_sum_of_every_child(x64):
+    # the module's frame with the target's messages λ = (−0.5, −1.2, 0) and no birth (a slot
+    # is active): Z by plain arithmetic over the six updated and two missed children, the
+    # clutter of detection i being κ e^{−λ_i} (DESIGN "Other instances" step 5)
+    lam = [-0.5, -1.2, 0.0]
+    terms = [math.exp(w) for w in LOG_W]
+    for k, w in enumerate(LOG_W):
+        for i in (0, 1):  # the used detections
+            g = SCORES[i]
+            terms.append(math.exp(w + math.log(g / (1 - g)) + LOG_LIK[k][i] - LOG_KAPPA + lam[i]))
+    want = math.log(sum(terms))
+    args = (jnp.asarray(LOG_W), jnp.asarray(LOG_LIK), jnp.asarray(D2), jnp.asarray(USED))
+    upd = hyp.pda_updated(*args, jnp.asarray(SCORES), jnp.inf, LOG_KAPPA, None)
+    born = jnp.full((3,), NEG)
+    got = hyp.children_log_total(hyp.logsumexp(upd, 0), jnp.asarray(lam), args[0], born)
+    assert float(got) == pytest.approx(want, rel=1e-13)
+    # and the Z that normalise_and_prune takes from the flat candidates of the same frame
+    flat = hyp.child_log_weights(
+        *args, jnp.asarray(SCORES), jnp.inf, LOG_KAPPA - jnp.asarray(lam), "pda"
+    )
+    assert float(hyp.safe_logsumexp(flat)) == pytest.approx(want, rel=1e-13)
+    # no parent and no birth: −∞, not NaN
+    none = jnp.full((2,), NEG)
+    empty = hyp.pda_updated(none, *args[1:], jnp.asarray(SCORES), jnp.inf, LOG_KAPPA, None)
+    assert (
+        float(hyp.children_log_total(hyp.logsumexp(empty, 0), jnp.asarray(lam), none, born)) == NEG
+    )
+
+
 # -- normalise and prune -------------------------------------------------------------------------
 # c = (2, −1, 0.5, −∞, 0.5, −6): Z = 2.403050763450664, normalised weights
 # (0.66828, 0.03327, 0.14911, 0, 0.14911, 0.00022).
