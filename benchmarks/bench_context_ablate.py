@@ -61,7 +61,7 @@ def _ablate(variant: str) -> None:
         return ctx_lib.Messages(big_a, big_b, m, jnp.zeros_like(a), jnp.zeros_like(a))
 
     def unchanged(log_w, ctx, used, starts, y, *rest):
-        return None, ctx, jnp.zeros((), y.dtype)
+        return None, ctx, jnp.zeros((), y.dtype), None  # no λ, no target row
 
     if variant == "no BP":
         ctx_lib.messages = no_iterations

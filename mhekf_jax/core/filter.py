@@ -252,7 +252,8 @@ def _parents(state: FilterState, params: Params, config: FilterConfig) -> _Paren
 class _TargetRow(NamedTuple):
     """The target's row of the context path (docs/DESIGN.md, "Other instances" step 3): its
     ``"pda"`` updated children ℓ_k + o_i + L_ki before the message λ_i0 [V, M] (−inf where
-    gated), and a_0i [M], their logsumexp over the (virtual) parents."""
+    gated, for unused detections and for empty parents), and a_0i [M], their logsumexp over
+    the (virtual) parents."""
 
     updated: jnp.ndarray
     log_weight: jnp.ndarray
@@ -522,7 +523,7 @@ def _context_frame(
     the updated context objects, the Bethe evidence and the target's `_TargetRow`, for the
     (virtual) parents ``log_w``."""
     upd = hypotheses.pda_updated(log_w, log_lik, d2, used, scores, params.gate, log_clutter, app)
-    a_tgt = hypotheses.logsumexp(upd, 0)  # `hypotheses.detection_log_weights`'s a_0i
+    a_tgt = hypotheses.logsumexp(upd, 0)  # a_0i: −inf for unused detections, or no parent
     # folded (`mhekf_jax.core.reductions`): over the 48 virtual parents of three regimes
     # a plain `jnp.any` is a windowed reduction and two more kernels on one sequence
     target_active = any_along(jnp.isfinite(log_w))

@@ -86,16 +86,6 @@ def pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance)
     return jnp.where(ok, log_w[:, None] + (log_g - log_1mg)[None, :] + lik_ratio, NEG_INF)
 
 
-def detection_log_weights(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance=None):
-    """[M] a_0i: logsumexp over parents of the ``"pda"`` updated children of detection i.
-
-    The target's association weight in the context-object competition (docs/DESIGN.md,
-    "Other instances" step 3); −inf for unused detections and when no parent is active.
-    """
-    upd = pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance)
-    return logsumexp(upd, axis=0)
-
-
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def logsumexp(x, axis):
     """logsumexp along ``axis``; −∞ (not NaN, with finite gradients) where every entry is −∞.
@@ -154,10 +144,11 @@ def update_template(template, emb, rate):
 def children_log_total(a_det, lam, log_w, born_c):
     """Z = logsumexp of every ``"pda"`` child from per-detection sums, without the flat
     [V·(M + 1) + M] candidate vector: the children updated with detection i sum to
-    e^{a_0i + λ_i0} (``a_det`` = `detection_log_weights`, whose terms are the children's
-    less the target's message λ_i0, DESIGN "Other instances" step 5), the missed children
-    are the parents' ℓ_k, the births ``born_c``. M + V + M exponentials instead of
-    V·(M + 1) + M; the same Z up to rounding."""
+    e^{a_0i + λ_i0} (``a_det``: the target's association row a_0i, the logsumexp over the
+    parents of `pda_updated`, whose terms are the children's less the target's message
+    λ_i0, DESIGN "Other instances" steps 3 and 5), the missed children are the parents' ℓ_k,
+    the births ``born_c``. M + V + M exponentials instead of V·(M + 1) + M; the same Z up
+    to rounding."""
     return safe_logsumexp(jnp.concatenate([a_det + lam, log_w, born_c]))
 
 
@@ -167,11 +158,22 @@ def birth_log_weights(used, scores, any_active):
     return jnp.where(used & ~any_active, log_g, NEG_INF)
 
 
+@jax.custom_jvp
 def safe_logsumexp(x):
-    """logsumexp that returns −inf (not NaN) when every entry is −inf."""
+    """logsumexp that returns −inf (not NaN) when every entry is −inf, with the softmax as
+    its derivative there too (0, where log 0's own derivative would give NaN)."""
     m = jnp.max(x, initial=NEG_INF)
     m_safe = jnp.where(jnp.isfinite(m), m, 0.0)
     return jnp.log(jnp.sum(jnp.exp(x - m_safe))) + m_safe
+
+
+@safe_logsumexp.defjvp
+def _safe_logsumexp_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    out = safe_logsumexp(x)
+    fin = jnp.isfinite(out)
+    w = jnp.where(fin, jnp.exp(x - jnp.where(fin, out, 0.0)), 0.0)
+    return out, jnp.sum(w * dx)
 
 
 class Selection(NamedTuple):

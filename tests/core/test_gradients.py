@@ -226,3 +226,34 @@ def test_fit_objective_gradient(x64):
         np.testing.assert_allclose(
             float(grad[k]), fd, rtol=1e-5, atol=1e-7 * (1 + abs(float(loss))), err_msg=k
         )
+
+
+@pytest.mark.parametrize("context", [0, 4])
+def test_gradient_is_finite_through_frames_where_no_child_exists(x64, context):
+    # no init box and only second-stage detections (below score_threshold: they update, but
+    # start nothing) on the first frames: every candidate is −inf there, and Z's logsumexp
+    # must pass a 0 derivative back (log 0's own is NaN, and 0 · NaN would poison the sum)
+    rng = np.random.default_rng(0)
+    t_len, m = 10, 3
+    boxes = np.stack(
+        [
+            np.column_stack([100 + 5 * np.arange(t_len) + 10 * j, 200 + 0 * np.arange(t_len)])
+            for j in range(m)
+        ],
+        1,
+    )
+    boxes = np.concatenate(
+        [boxes + rng.normal(0, 1, boxes.shape), np.full((t_len, m, 2), 40.0)], -1
+    )
+    scores = np.full((t_len, m), 0.9)
+    scores[:4] = 0.2
+    dets = mk.Detections.from_arrays(
+        boxes, scores, np.ones((t_len, m), bool), image_size=IMAGE, fps=25
+    )
+    p = mk.Params.default(IMAGE, fps=25).replace(low_score_threshold=0.1)
+
+    def f(q):
+        out = mk.track(dets, p.replace(meas_rel_pos=q), capacity=4, context=context)
+        return jnp.sum(out.frame_log_evidence)
+
+    assert np.isfinite(float(jax.grad(f)(jnp.asarray(float(p.meas_rel_pos)))))

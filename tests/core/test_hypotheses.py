@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -163,6 +164,13 @@ def test_birth_log_weights(x64):
 
 def test_safe_logsumexp(x64):
     assert float(hyp.safe_logsumexp(jnp.asarray([NEG, NEG]))) == NEG
+    # its derivative: the softmax, and 0 (not NaN) where every entry is −∞
+    assert np.asarray(jax.grad(hyp.safe_logsumexp)(jnp.asarray([NEG, NEG]))).tolist() == [0, 0]
+    np.testing.assert_allclose(
+        np.asarray(jax.grad(hyp.safe_logsumexp)(jnp.asarray([0.0, math.log(3.0), NEG]))),
+        [0.25, 0.75, 0.0],
+        rtol=1e-14,
+    )
     np.testing.assert_allclose(
         float(hyp.safe_logsumexp(jnp.asarray([2.0, -1.0, 0.5, NEG, 0.5, -6.0]))),
         2.403050763450664,
@@ -172,7 +180,7 @@ def test_safe_logsumexp(x64):
 
 def test_children_log_total_is_the_log_sum_of_every_child(x64):
     # the module's frame with the target's messages λ = (−0.5, −1.2, 0) and no birth (a slot
-    # is active): Z by plain arithmetic over the six updated and two missed children, the
+    # is active): Z by plain arithmetic over the four updated and two missed children, the
     # clutter of detection i being κ e^{−λ_i} (DESIGN "Other instances" step 5)
     lam = [-0.5, -1.2, 0.0]
     terms = [math.exp(w) for w in LOG_W]
@@ -191,8 +199,13 @@ def test_children_log_total_is_the_log_sum_of_every_child(x64):
         *args, jnp.asarray(SCORES), jnp.inf, LOG_KAPPA - jnp.asarray(lam), "pda"
     )
     assert float(hyp.safe_logsumexp(flat)) == pytest.approx(want, rel=1e-13)
-    # no parent and no birth: −∞, not NaN
+    # a birth frame (no parent active): the births' log γ_i + λ_i alone
     none = jnp.full((2,), NEG)
+    born_b = jnp.asarray([math.log(0.9) - 0.5, math.log(0.4) - 1.2, NEG])
+    no_upd = hyp.pda_updated(none, *args[1:], jnp.asarray(SCORES), jnp.inf, LOG_KAPPA, None)
+    got_b = hyp.children_log_total(hyp.logsumexp(no_upd, 0), jnp.asarray(lam), none, born_b)
+    assert float(got_b) == pytest.approx(math.log(0.9 * math.exp(-0.5) + 0.4 * math.exp(-1.2)))
+    # no parent and no birth: −∞, not NaN
     empty = hyp.pda_updated(none, *args[1:], jnp.asarray(SCORES), jnp.inf, LOG_KAPPA, None)
     assert (
         float(hyp.children_log_total(hyp.logsumexp(empty, 0), jnp.asarray(lam), none, born)) == NEG
