@@ -293,8 +293,7 @@ def _branch_and_prune(
     any_active = jnp.any(jnp.isfinite(parents.log_weight))
     shared = row is not None and config.assoc == "pda"
     if shared:  # ℓ_k + o_i + L_ki + λ_i0: `hypotheses.child_log_weights` with κ_i e^{−λ_i0}
-        upd = row.updated + lam0[None, :]
-        c = jnp.concatenate([upd, parents.log_weight[:, None]], axis=1).reshape(-1)
+        c = hypotheses.pda_children(row.updated + lam0[None, :], parents.log_weight)
     else:
         eff_clutter = log_clutter if lam0 is None else log_clutter - lam0
         c = hypotheses.child_log_weights(

@@ -60,15 +60,13 @@ def child_log_weights(
     parent = log_w[:, None]
     if assoc == "pda":
         upd = pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance)
-        c = jnp.concatenate([upd, parent], axis=1)
-    else:
-        lik_ratio, ok = _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance)
-        true = jnp.where(ok, parent + log_g[None, :] + lik_ratio, NEG_INF)
-        false = jnp.where(used[None, :], parent + log_1mg[None, :], NEG_INF)
-        pairs = jnp.stack([true, false], axis=-1).reshape(num_h, 2 * num_m)
-        none = jnp.where(jnp.any(used), NEG_INF, parent)
-        c = jnp.concatenate([pairs, none], axis=1)
-    return c.reshape(-1)
+        return pda_children(upd, log_w)
+    lik_ratio, ok = _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance)
+    true = jnp.where(ok, parent + log_g[None, :] + lik_ratio, NEG_INF)
+    false = jnp.where(used[None, :], parent + log_1mg[None, :], NEG_INF)
+    pairs = jnp.stack([true, false], axis=-1).reshape(num_h, 2 * num_m)
+    none = jnp.where(jnp.any(used), NEG_INF, parent)
+    return jnp.concatenate([pairs, none], axis=1).reshape(-1)
 
 
 def _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance):
@@ -77,6 +75,12 @@ def _lik_ratio(log_lik, d2, used, gate, log_clutter, appearance):
     if appearance is not None:
         lik_ratio = lik_ratio + appearance
     return lik_ratio, used[None, :] & ~(d2 > gate)
+
+
+def pda_children(updated, log_w):
+    """The flat ``"pda"`` children [H·(M + 1)], parent-major: each parent's M updated
+    children ``updated`` [H, M], then its missed child (ℓ_k itself)."""
+    return jnp.concatenate([updated, log_w[:, None]], axis=1).reshape(-1)
 
 
 def pda_updated(log_w, log_lik, d2, used, scores, gate, log_clutter, appearance):
@@ -110,14 +114,20 @@ def _logsumexp(x, axis, sum_fn, max_fn):
     return jnp.squeeze(out, axis)
 
 
+def _lse_tangent(x, dx, out, axis=None):
+    """The tangent of a logsumexp ``out`` of ``x`` along ``axis`` (None: every entry):
+    Σ_i e^{x_i − out} dx_i, the softmax, 0 where every entry is −∞ (never NaN)."""
+    o = out if axis is None else jnp.expand_dims(out, axis)
+    fin = jnp.isfinite(o)
+    w = jnp.where(fin, jnp.exp(x - jnp.where(fin, o, 0.0)), 0.0)
+    return jnp.sum(w * dx, axis)
+
+
 @logsumexp.defjvp
 def _logsumexp_jvp(axis, primals, tangents):
     (x,), (dx,) = primals, tangents
     out = logsumexp(x, axis)
-    o = jnp.expand_dims(out, axis)
-    fin = jnp.isfinite(o)
-    w = jnp.where(fin, jnp.exp(x - jnp.where(fin, o, 0.0)), 0.0)  # softmax; 0 if all −∞
-    return out, jnp.sum(w * dx, axis)
+    return out, _lse_tangent(x, dx, out, axis)
 
 
 def unit(x, axis=-1):
@@ -171,9 +181,7 @@ def safe_logsumexp(x):
 def _safe_logsumexp_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
     out = safe_logsumexp(x)
-    fin = jnp.isfinite(out)
-    w = jnp.where(fin, jnp.exp(x - jnp.where(fin, out, 0.0)), 0.0)
-    return out, jnp.sum(w * dx)
+    return out, _lse_tangent(x, dx, out)
 
 
 class Selection(NamedTuple):

@@ -206,9 +206,8 @@ def test_children_log_total_is_the_log_sum_of_every_child(x64):
     got_b = hyp.children_log_total(hyp.logsumexp(no_upd, 0), jnp.asarray(lam), none, born_b)
     assert float(got_b) == pytest.approx(math.log(0.9 * math.exp(-0.5) + 0.4 * math.exp(-1.2)))
     # no parent and no birth: −∞, not NaN
-    empty = hyp.pda_updated(none, *args[1:], jnp.asarray(SCORES), jnp.inf, LOG_KAPPA, None)
     assert (
-        float(hyp.children_log_total(hyp.logsumexp(empty, 0), jnp.asarray(lam), none, born)) == NEG
+        float(hyp.children_log_total(hyp.logsumexp(no_upd, 0), jnp.asarray(lam), none, born)) == NEG
     )
 
 
