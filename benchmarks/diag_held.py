@@ -12,9 +12,29 @@ synthetic), and per frame with ground truth:
   target's last update (it may be the target come back), *old* where it existed before (an
   occluder, a neighbour, or a second track on the target).
 
+On the real sequences, where every other person has ground truth too, each **loss** (a run
+of at least `MIN_LOSS` frames with ground truth where the target is off, counted from its
+first frame) is classed by what the MAP slot did when it began:
+
+- **coasting**: it took no detection on that frame nor on the two before;
+- **took another person, no object on them**: it took a detection that overlaps another
+  ground-truth person (IoU > `OFF_IOU`) on whom no context object sat the frame before
+  (IoU > `HELD_IOU`); *seen* counts those of them whose person was detected (IoU >
+  `HELD_IOU`) by a detection the target did not take on at least 3 of the 10 frames before,
+  with fewer than K objects alive, so an object could have been born on them (the others:
+  the target took the only detection of both, two people in one box, or the person was not
+  detected);
+- **took another person, held by an object**: the same, but an object sat on that person;
+- **took a box of no other person**: clutter, or the target's own detection badly placed;
+- **no track**: the filter was not tracking.
+
+The first frame of a loss is where the target's overlap with its own ground truth first falls
+below `OFF_IOU`; it may have slid onto the other person over the frames before.
+
 Nothing is chosen here: it says which failure the single-target filter has, so that a change
-aimed at it (a hand-over from context object to target, more or fewer BP iterations) can be
-judged by what it could gain. Rates are fractions of the frames with ground truth.
+aimed at it (a hand-over from context object to target, more or fewer BP iterations, a lower
+birth threshold) can be judged by what it could gain. Rates are fractions of the frames with
+ground truth.
 
     python benchmarks/diag_held.py        # about 5 minutes on 2 cores
 """
@@ -37,6 +57,14 @@ from mhekf_jax.eval import metrics  # noqa: E402
 
 OFF_IOU = 0.3
 HELD_IOU = 0.5
+MIN_LOSS = 5  # frames with ground truth in a loss
+KINDS = (
+    "coasting",
+    "took another person, no object on them",
+    "took another person, held by an object",
+    "took a box of no other person",
+    "no track",
+)
 
 
 def _ages(alive):
@@ -56,8 +84,83 @@ def _misses_run(miss):
     return run
 
 
-def case_counts(case) -> dict:
-    """The counts of the module docstring for one case."""
+def _detected(boxes, valid, gt_box) -> bool:
+    """Some valid detection overlaps ``gt_box`` by IoU > `HELD_IOU`."""
+    d = boxes[valid]
+    return bool(d.size) and float(np.max(np.asarray(metrics.iou(d, gt_box[None])))) > HELD_IOU
+
+
+def loss_onsets(case, out, others: np.ndarray, num_k: int) -> dict:
+    """The losses of one case classed as in the module docstring: ``{kind: [count, frames
+    off]}`` plus ``"seen"`` (the no-object ones whose person was detected and could have had an
+    object). ``others`` [N, T, 4] is every other person's ground truth over the case's frames
+    (NaN where absent)."""
+    n = case.dets.num_frames
+    box = np.nan_to_num(np.asarray(out.map_box, np.float64)[:n])
+    gt = np.asarray(case.gt, np.float64)
+    has = np.isfinite(gt).all(1)
+    off = has & (np.asarray(metrics.iou(box, np.nan_to_num(gt))) < OFF_IOU)
+    det = np.asarray(out.det_index)[:n, 0]
+    tracking = np.asarray(out.tracking)[:n]
+    cbox = np.nan_to_num(np.asarray(out.context_box, np.float64)[:n])
+    alive = np.asarray(out.context_exist)[:n] > 0
+    raw = np.asarray(case.dets.boxes, np.float64)[:n]
+    valid = np.asarray(case.dets.valid)[:n]
+    res = {k: [0, 0] for k in KINDS} | {"seen": 0}
+    t = 0
+    while t < n:
+        if not off[t]:
+            t += 1
+            continue
+        end = t
+        while end < n and (off[end] or not has[end]):
+            end += 1
+        frames = int(has[t:end].sum())
+        if frames >= MIN_LOSS:
+            kind, seen = _onset_kind(t, det, tracking, raw, valid, cbox, alive, others, num_k)
+            res[kind][0] += 1
+            res[kind][1] += frames
+            res["seen"] += int(seen)
+        t = end
+    return res
+
+
+def _onset_kind(t, det, tracking, raw, valid, cbox, alive, others, num_k):
+    """(kind, seen) of a loss that begins on frame t (`loss_onsets`)."""
+    if not tracking[t]:
+        return "no track", False
+    if (det[max(t - 2, 0) : t + 1] < 0).all():
+        return "coasting", False
+    u = t if det[t] >= 0 else max(t - 1, 0) if det[max(t - 1, 0)] >= 0 else t - 2
+    ov = np.asarray(metrics.iou(raw[u, det[u]][None], np.nan_to_num(others[:, u])))
+    if others.shape[0] == 0 or float(ov.max()) <= OFF_IOU:
+        return "took a box of no other person", False
+    j, prev = int(ov.argmax()), max(u - 1, 0)
+    held = float(np.max(np.asarray(metrics.iou(cbox[prev], np.nan_to_num(others[j, prev])[None]))))
+    if held > HELD_IOU:
+        return "took another person, held by an object", False
+    before = range(max(u - 10, 0), u)
+    # the target's own detection of a frame is no chance for an object to be born
+    free = valid & (np.arange(valid.shape[1])[None, :] != det[:, None])
+    hits = sum(_detected(raw[v], free[v], np.nan_to_num(others[j, v])) for v in before)
+    return "took another person, no object on them", hits >= 3 and alive[prev].sum() < num_k
+
+
+def _others(case, seq: str) -> np.ndarray | None:
+    """Every other ground-truth person of a real MOT sequence over the case's frames [N, T, 4],
+    or None for the other groups (their other objects have no ground truth)."""
+    if robust.group_of(seq) != "real":
+        return None
+    me, start = case.label.split()[1], int(case.label.split("@")[1])
+    tracks = robust._mot_tracks(seq)
+    n = case.dets.num_frames
+    rows = [v[start : start + n] for i, v in tracks.items() if str(i) != me]
+    return np.stack(rows) if rows else np.zeros((0, n, 4))
+
+
+def case_counts(case, seq: str = "") -> dict:
+    """The counts of the module docstring for one case (and its losses' onsets on a real
+    sequence)."""
     n = case.dets.num_frames
     dets = protocol.padded(
         case.dets, robust.bucket_t(n), robust.bucket_m(case.dets.max_detections)
@@ -78,7 +181,10 @@ def case_counts(case) -> dict:
     holder = c_iou.argmax(1)
     age = _ages(np.asarray(out.context_exist)[:n] > 0)[np.arange(n), holder]
     young = coast & (age <= _misses_run(miss))
+    others = _others(case, seq)
+    onsets = None if others is None else loss_onsets(case, out, others, num_k=16)
     return dict(
+        onsets=onsets,
         frames=int(has.sum()),
         off=int(off.sum()),
         held=int(held.sum()),
@@ -94,9 +200,13 @@ def main() -> int:
     seqs = robust.sequences(quick=args.quick)
     res = {}
     for s, cases in seqs.items():
-        per = [case_counts(c) for c in cases]
-        tot = {k: sum(r[k] for r in per) for k in per[0] if k != "mean_iou"}
+        per = [case_counts(c, s) for c in cases]
+        tot = {k: sum(r[k] for r in per) for k in per[0] if k not in ("mean_iou", "onsets")}
         tot["mean_iou"] = float(np.mean([r["mean_iou"] for r in per]))
+        if per[0]["onsets"] is not None:
+            tot["onsets"] = {
+                k: (np.sum([r["onsets"][k] for r in per], 0).tolist()) for k in per[0]["onsets"]
+            }
         tot["group"], tot["cases"] = robust.group_of(s), len(cases)
         res[s] = tot
         hz.log(f"{s}: {tot}")
@@ -128,6 +238,29 @@ def main() -> int:
             f"| {r['off'] / f:.3f} | {r['held'] / f:.3f} | {r['coast'] / f:.3f} "
             f"| {r['young']} / {r['old']} |"
         )
+    lines += [
+        "",
+        "## How the losses begin (real sequences)",
+        "",
+        f"A loss: at least {MIN_LOSS} frames with ground truth where the target is off, from "
+        "its first frame; classed by what the MAP slot did when it began (module docstring). "
+        "Cells: losses (frames off in them).",
+        "",
+        "| sequence | " + " | ".join(KINDS) + " | of the no-object ones, seen |",
+        "|---|" + "---:|" * (len(KINDS) + 1),
+    ]
+    total = {k: [0, 0] for k in KINDS} | {"seen": 0}
+    for s, r in res.items():
+        if "onsets" not in r:
+            continue
+        o = r["onsets"]
+        cells = " | ".join(f"{o[k][0]} ({o[k][1]})" for k in KINDS)
+        lines.append(f"| {s} | {cells} | {o['seen']} |")
+        for k in KINDS:
+            total[k] = [total[k][0] + o[k][0], total[k][1] + o[k][1]]
+        total["seen"] += o["seen"]
+    cells = " | ".join(f"{total[k][0]} ({total[k][1]})" for k in KINDS)
+    lines.append(f"| **all five** | {cells} | {total['seen']} |")
     hz.write_results(
         hz.result_name(__file__, args.quick),
         {"command": command, "sequences": res},
