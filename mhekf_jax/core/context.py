@@ -156,13 +156,30 @@ class Messages(NamedTuple):
     rest: Float[Array, "J M"]
 
 
+def _scaled_blocks(a, b):
+    """`_scaled_rows` of the row blocks ``a`` = (a¹, a², ...) [J_k, M] and ``b`` = (b¹, b²,
+    ...) [J_k], block by block, concatenated: the same numbers as `_scaled_rows` of the
+    concatenated rows, since every row is scaled by its own maximum."""
+    parts = [_scaled_rows(x, y) for x, y in zip(a, b, strict=True)]
+    return tuple(jnp.concatenate(p, 0) for p in zip(*parts, strict=True))
+
+
 def messages(a, b, iters: int) -> Messages:
     """The N = ``iters`` iterations of `propagate`'s messages on a [J, M] graph.
+
+    ``a`` [J, M] and ``b`` [J], or the same as tuples of row blocks (the filter's target row
+    and its objects' rows): the blocks are scaled apart and their exponentials concatenated,
+    rather than the concatenated weights exponentiated. The same messages; one sequence at
+    K = 16 and M = 32 takes 0.87x the time (benchmarks/results/bench_context_same_vs_b847ae0.md).
 
     The first iteration is written out (its l⁽⁰⁾ = 1 needs no division: A · 1 is A), the
     other N − 1 run in a `jax.lax.fori_loop`; N = 0, or a frame without detections (M = 0),
     leaves ν = 0 and l = 1."""
-    big_a, big_b, m = _scaled_rows(a, b)
+    if isinstance(a, tuple):
+        big_a, big_b, m = _scaled_blocks(a, b)
+        a = big_a  # for its shape
+    else:
+        big_a, big_b, m = _scaled_rows(a, b)
     if iters < 1 or a.shape[1] == 0:
         return Messages(big_a, big_b, m, jnp.zeros_like(a), jnp.zeros_like(a))
     b_col = big_b[:, None]

@@ -548,9 +548,11 @@ def _context_objects(
         ctx_bar, c_lik, c_d2, used, log_g - log_1mg, log_clutter, params, emb
     )
     if a_tgt is not None:  # the target is object 0; b_0 = 0 (SPEC's own missed child)
-        a = jnp.concatenate([a_tgt[None, :], a], 0)
-        b = jnp.concatenate([jnp.zeros((1,), b.dtype), b])
-    msg = ctx_lib.messages(a, b, config.context_iters)  # for the choices, λ_i0 and the evidence
+        rows = (a_tgt[None, :], a), (jnp.zeros((1,), b.dtype), b)  # row blocks: `messages`
+        a, b = (jnp.concatenate(r, 0) for r in rows)
+    else:
+        rows = a, b
+    msg = ctx_lib.messages(*rows, config.context_iters)  # for the choices, λ_i0 and evidence
     log_q = ctx_lib.log_unexplained(msg)
     bethe = ctx_lib.bethe_of_messages(a, b, msg, log_q, used)
     first = 0 if a_tgt is None else 1

@@ -129,6 +129,22 @@ class TestPropagate:
             np.testing.assert_array_equal(np.asarray(got.det), want, err_msg=f"trial {trial}")
             np.testing.assert_allclose(np.asarray(got.p_miss), np.exp(log_p[:, -1]), rtol=1e-12)
 
+    def test_row_blocks_give_the_messages_of_their_concatenation(self):
+        # the filter hands `messages` the target's row and the objects' rows as two blocks;
+        # rows with very different maxima (one far above its miss, one far below) and a
+        # row of -inf (an empty slot) are scaled apart exactly as in one matrix
+        rng = np.random.default_rng(11)
+        a = rng.normal(0, 3, (6, 5))
+        a[0] += 30.0
+        a[3] -= 60.0
+        a[4] = -np.inf
+        b = np.log(rng.uniform(0.05, 1.0, 6))
+        one = context.messages(jnp.asarray(a), jnp.asarray(b), 3)
+        two = context.messages((jnp.asarray(a[:1]), jnp.asarray(a[1:])),
+                               (jnp.asarray(b[:1]), jnp.asarray(b[1:])), 3)  # fmt: skip
+        for got, want, name in zip(two, one, context.Messages._fields, strict=True):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want), err_msg=name)
+
     def test_choose_prefers_a_detection_to_an_equal_miss(self):
         # one object alone: A = B = 1 (a = b) is a tie, which the detection wins
         got = context.choose(context.messages(jnp.array([[0.0, -1.0]]), jnp.array([0.0]), 3))
