@@ -25,7 +25,8 @@ T[B16]="tests/core/test_toplevel.py::test_the_light_predicate_picks_the_light_op
 T[B17]="tests/cli/test_cli.py::test_track_video_gives_every_detection_its_colour_and_the_chosen_weight"
 T[B18]="tests/core/test_reductions.py"
 T[B19]="tests/test_reference_context.py"
-for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14 B15 B16 B17 B18 B19}; do
+T[B20]="tests/test_reference_context.py"
+for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14 B15 B16 B17 B18 B19 B20}; do
   if ! patch -p1 -s --dry-run < benchmarks/suite_audit/$b.patch >/dev/null 2>&1; then echo "$b: patch does not apply"; continue; fi
   patch -p1 -s < benchmarks/suite_audit/$b.patch
   t0=$(date +%s)
