@@ -532,6 +532,16 @@ def _context_frame(
     return lam0, new_ctx, bethe, _TargetRow(upd, a_tgt)
 
 
+_SPLIT_ROWS_DIM = 128
+"""Embeddings of at least this many dimensions: without a target, `_context_objects` hands
+`context.messages` its rows as two blocks too (the first, the rest), which gives the same
+messages. With the [K, M] appearance product as an input, XLA:CPU otherwise computes the
+rows' exponentials in place over the product's buffer and that kernel runs its scalar loop:
+`track_objects` at K = 32, M = 32 takes 0.48x / 0.68x the time per frame at D = 128 / 512
+(the colour histograms'), the same at D = 64, where the extra concatenation would cost more
+than it saves (benchmarks/results/appearance_cost.md). A performance choice only."""
+
+
 def _context_objects(
     ctx, used, starts, y, scores, log_clutter, params, config, a_tgt, births, emb=None
 ):
@@ -550,6 +560,8 @@ def _context_objects(
     if a_tgt is not None:  # the target is object 0; b_0 = 0 (SPEC's own missed child)
         rows = (a_tgt[None, :], a), (jnp.zeros((1,), b.dtype), b)  # row blocks: `messages`
         a, b = (jnp.concatenate(r, 0) for r in rows)
+    elif emb is not None and emb.shape[1] >= _SPLIT_ROWS_DIM and a.shape[0] > 1:
+        rows = (a[:1], a[1:]), (b[:1], b[1:])  # the same messages, faster (`_SPLIT_ROWS_DIM`)
     else:
         rows = a, b
     msg = ctx_lib.messages(*rows, config.context_iters)  # for the choices, λ_i0 and evidence

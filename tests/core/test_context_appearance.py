@@ -58,9 +58,11 @@ def assert_context_equal(got, want):
         )
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_objects_with_appearance_match_the_reference(x64, seed):
-    dets = crossing_with_colours(seed)
+@pytest.mark.parametrize(("seed", "dim"), [(0, 5), (1, 5), (0, 128)])
+def test_objects_with_appearance_match_the_reference(x64, seed, dim):
+    # dim 128: the filter hands the belief propagation its rows as two blocks
+    # (`filter._SPLIT_ROWS_DIM`), which must give the same messages
+    dets = crossing_with_colours(seed, dim=dim)
     p = Params.default(IMAGE, fps=10.0).replace(appearance_weight=3.0, template_rate=0.3)
     kw = dict(capacity=1, context=4, target=False)
     got = mk.track_objects(dets, p, objects=4)
