@@ -26,7 +26,8 @@ T[B17]="tests/cli/test_cli.py::test_track_video_gives_every_detection_its_colour
 T[B18]="tests/core/test_reductions.py"
 T[B19]="tests/test_reference_context.py"
 T[B20]="tests/test_reference_context.py"
-for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14 B15 B16 B17 B18 B19 B20}; do
+T[B21]="tests/core/test_context_appearance.py"
+for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14 B15 B16 B17 B18 B19 B20 B21}; do
   if ! patch -p1 -s --dry-run < benchmarks/suite_audit/$b.patch >/dev/null 2>&1; then echo "$b: patch does not apply"; continue; fi
   patch -p1 -s < benchmarks/suite_audit/$b.patch
   t0=$(date +%s)
