@@ -538,8 +538,9 @@ _SPLIT_ROWS_DIM = 128
 messages. With the [K, M] appearance product as an input, XLA:CPU otherwise computes the
 rows' exponentials in place over the product's buffer and that kernel runs its scalar loop:
 `track_objects` at K = 32, M = 32 takes 0.48x / 0.68x the time per frame at D = 128 / 512
-(the colour histograms'), the same at D = 64, where the extra concatenation would cost more
-than it saves (benchmarks/results/appearance_cost.md). A performance choice only."""
+(the colour histograms'). Below it the rows stay one block: at D = 32 and 64 the two buffers
+are apart anyway and the extra concatenation would cost more than it saves
+(benchmarks/results/appearance_cost.md). A performance choice only."""
 
 
 def _context_objects(
