@@ -57,6 +57,7 @@ from mhekf_jax.eval import metrics  # noqa: E402
 
 OFF_IOU = 0.3
 HELD_IOU = 0.5
+CONTEXT = 16  # context objects of the runs (and the most that can be alive)
 MIN_LOSS = 5  # frames with ground truth in a loss
 KINDS = (
     "coasting",
@@ -131,7 +132,7 @@ def _onset_kind(t, det, tracking, raw, valid, cbox, alive, others, num_k):
         return "no track", False
     if (det[max(t - 2, 0) : t + 1] < 0).all():
         return "coasting", False
-    u = t if det[t] >= 0 else max(t - 1, 0) if det[max(t - 1, 0)] >= 0 else t - 2
+    u = max(v for v in range(max(t - 2, 0), t + 1) if det[v] >= 0)  # its last detection
     ov = np.asarray(metrics.iou(raw[u, det[u]][None], np.nan_to_num(others[:, u])))
     if others.shape[0] == 0 or float(ov.max()) <= OFF_IOU:
         return "took a box of no other person", False
@@ -166,7 +167,7 @@ def case_counts(case, seq: str = "") -> dict:
         case.dets, robust.bucket_t(n), robust.bucket_m(case.dets.max_detections)
     )  # one compile per bucket
     p = mk.Params.default(case.dets.image_size, fps=case.dets.fps)
-    out = mk.track(dets, p, capacity=16, init_box=case.init_box, context=16)
+    out = mk.track(dets, p, capacity=16, init_box=case.init_box, context=CONTEXT)
     box = np.nan_to_num(np.asarray(out.map_box, np.float64)[:n])
     cbox = np.nan_to_num(np.asarray(out.context_box, np.float64)[:n])
     gt = np.asarray(case.gt, np.float64)
@@ -182,7 +183,7 @@ def case_counts(case, seq: str = "") -> dict:
     age = _ages(np.asarray(out.context_exist)[:n] > 0)[np.arange(n), holder]
     young = coast & (age <= _misses_run(miss))
     others = _others(case, seq)
-    onsets = None if others is None else loss_onsets(case, out, others, num_k=16)
+    onsets = None if others is None else loss_onsets(case, out, others, num_k=CONTEXT)
     return dict(
         onsets=onsets,
         frames=int(has.sum()),

@@ -175,13 +175,9 @@ def messages(a, b, iters: int) -> Messages:
     The first iteration is written out (its l⁽⁰⁾ = 1 needs no division: A · 1 is A), the
     other N − 1 run in a `jax.lax.fori_loop`; N = 0, or a frame without detections (M = 0),
     leaves ν = 0 and l = 1."""
-    if isinstance(a, tuple):
-        big_a, big_b, m = _scaled_blocks(a, b)
-        a = big_a  # for its shape
-    else:
-        big_a, big_b, m = _scaled_rows(a, b)
-    if iters < 1 or a.shape[1] == 0:
-        return Messages(big_a, big_b, m, jnp.zeros_like(a), jnp.zeros_like(a))
+    big_a, big_b, m = (_scaled_blocks if isinstance(a, tuple) else _scaled_rows)(a, b)
+    if iters < 1 or big_a.shape[1] == 0:
+        return Messages(big_a, big_b, m, jnp.zeros_like(big_a), jnp.zeros_like(big_a))
     b_col = big_b[:, None]
 
     def one(x):  # x = A · l: the object → measurement messages, then the rest of each column
