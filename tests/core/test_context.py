@@ -124,10 +124,22 @@ class TestPropagate:
             a = np.round(rng.normal(0, 2, (J, M)), 1)  # rounded: ties within rows happen
             a[rng.random((J, M)) < 0.3] = -np.inf
             b = np.round(np.log(rng.uniform(0.05, 1.0, J)), 1)
-            got, log_p = _choose_and_log_p(jnp.asarray(a), jnp.asarray(b))
-            want = np.argmax(np.round(np.asarray(log_p), 12), 1)  # ulp-level ties are ties
-            np.testing.assert_array_equal(np.asarray(got.det), want, err_msg=f"trial {trial}")
-            np.testing.assert_allclose(np.asarray(got.p_miss), np.exp(log_p[:, -1]), rtol=1e-12)
+            # padded to 6 objects and 6 detections (or none): two compiles for all trials;
+            # objects and detections without edges change no one's messages
+            pm = 6 if M else 0
+            pa = np.full((6, pm), -np.inf)
+            pa[:J, :M] = a
+            pb = np.zeros(6)
+            pb[:J] = b
+            got, log_p = _choose_and_log_p(jnp.asarray(pa), jnp.asarray(pb))
+            log_p = np.asarray(log_p)[:J]
+            want = np.argmax(np.round(log_p, 12), 1)  # ulp-level ties are ties
+            det = np.asarray(got.det)[:J]
+            assert np.all((det < M) | (det == pm)), f"trial {trial}: a padded detection"
+            det = np.where(det == pm, M, det)
+            want = np.where(want == pm, M, want)
+            np.testing.assert_array_equal(det, want, err_msg=f"trial {trial}")
+            np.testing.assert_allclose(np.asarray(got.p_miss)[:J], np.exp(log_p[:, -1]), rtol=1e-12)
 
     def test_row_blocks_give_the_messages_of_their_concatenation(self):
         # the filter hands `messages` the target's row and the objects' rows as two blocks;
@@ -169,8 +181,10 @@ class TestPropagate:
         shift = jnp.asarray(np.linspace(-2.0, 1.5, settings))
         checked = sorted({0, 1, settings // 2, settings - 1})
         alone = {s: jax.jit(one)(a[s], b[s], shift[s]) for s in checked}
-        once = jax.vmap(one)(a, b, shift)
-        nested = jax.vmap(jax.vmap(one, in_axes=(0, 0, None)))(a[:, None], b[:, None], shift)
+        once = jax.jit(jax.vmap(one))(a, b, shift)
+        nested = jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, 0, None))))(
+            a[:, None], b[:, None], shift
+        )
         pairs = [(_member(once, (s,)), alone[s]) for s in checked]
         pairs += [(_member(nested, (s, 0)), alone[s]) for s in checked]
         for got, want in pairs:
@@ -186,9 +200,10 @@ class TestPropagate:
                 np.asarray(got.choice.p_miss), np.asarray(want.choice.p_miss), rtol=1e-12
             )
         loss = lambda a, b, s: one(a, b, s).bethe  # noqa: E731
-        g = jax.vmap(jax.grad(loss, argnums=(0, 2)))(a, b, shift)
+        grad = jax.grad(loss, argnums=(0, 2))
+        g = jax.jit(jax.vmap(grad))(a, b, shift)
         for s in checked:
-            want = jax.grad(loss, argnums=(0, 2))(a[s], b[s], shift[s])
+            want = jax.jit(grad)(a[s], b[s], shift[s])
             np.testing.assert_allclose(
                 np.asarray(g[0][s]), np.asarray(want[0]), rtol=1e-10, atol=1e-14
             )
@@ -225,7 +240,8 @@ def _member(batch, index):
 
 
 # The random-graph tests below run these jitted: one compile per graph shape costs a fraction
-# of running the same operations one by one (eagerly, ~1 s a graph at 18 x 33).
+# of running the same operations one by one (eagerly, ~1 s a graph at 18 x 33), and graphs
+# padded to a few bucket shapes share their compiles.
 
 
 @jax.jit
@@ -236,15 +252,47 @@ def _choose_and_log_p(a, b):
 
 
 @jax.jit
-def _propagate3(a, b):
+def _propagate3_padded(a, b):
     return context.propagate(a, b, iters=3)
 
 
+def _propagate3(a, b, buckets=((2, 6), (1, 6))):
+    """`context.propagate` of a [J, M] graph, run on it padded to the next of ``buckets``
+    along each axis (objects and detections without edges, which send and get no messages:
+    a few compiles for every trial, and the smallest graphs still run as they are)."""
+    (j, m), shape = a.shape, _bucket(a.shape, buckets)
+    pm = shape[1]
+    pa, pb = _padded(a, b, shape)
+    lam, log_p, log_q = _propagate3_padded(pa, pb)
+    return lam[:j, :m], jnp.concatenate([log_p[:j, :m], log_p[:j, pm:]], 1), log_q[:m]
+
+
 @jax.jit
-def _bethe3(a, b):
+def _bethe3_padded(a, b, used):
     msg = context.messages(a, b, 3)
-    used = jnp.ones((a.shape[1],), bool)
     return context.bethe_of_messages(a, b, msg, context.log_unexplained(msg), used)
+
+
+def _bethe3(a, b, buckets=((2, 8, 17), (1, 8, 32))):
+    """The Bethe evidence of a [J, M] graph, run on it padded to the next of ``buckets``
+    along each axis: objects without edges (missed for sure, a factor of 1) and unused
+    detections (a few compiles for every trial)."""
+    shape = _bucket(a.shape, buckets)
+    pa, pb = _padded(a, b, shape)
+    return _bethe3_padded(pa, pb, np.arange(shape[1]) < a.shape[1])
+
+
+def _bucket(shape, buckets):
+    return tuple(next(b for b in bs if b >= n) for n, bs in zip(shape, buckets, strict=True))
+
+
+def _padded(a, b, shape):
+    """float32 ``a`` [J, M] and ``b`` [J] padded to ``shape`` with −∞ edges and b = 0."""
+    pa = np.full(shape, -np.inf, np.float32)
+    pa[: a.shape[0], : a.shape[1]] = a
+    pb = np.zeros(shape[0], np.float32)
+    pb[: b.shape[0]] = b
+    return pa, pb
 
 
 def _wide_graph(rng, max_j, max_m):
@@ -269,7 +317,7 @@ class TestFloat32Range:
             a, b = _wide_graph(rng, 6, 6)
             lam, nu = reference._belief_propagation(a, b, 3)
             log_p, log_miss, log_q = reference._association_marginals(a, b, lam, nu)
-            _, got_p, got_q = _propagate3(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))
+            _, got_p, got_q = _propagate3(a, b)
             want = np.concatenate([np.exp(log_p), np.exp(log_miss)[:, None]], 1)
             got = np.exp(np.asarray(got_p, np.float64))
             np.testing.assert_allclose(got, want, atol=1e-4, err_msg=f"trial {trial}")
@@ -285,7 +333,7 @@ class TestFloat32Range:
             a, b = _wide_graph(rng, 18, 33)
             lam, nu = reference._belief_propagation(a, b, 3)
             want = reference._bethe_log_evidence(a, b, lam, nu)
-            got = _bethe3(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))
+            got = _bethe3(a, b)
             assert float(got) == pytest.approx(want, rel=1e-5, abs=1e-4), f"trial {trial}"
 
     def test_gradients_stay_finite_at_extreme_weights(self):
@@ -296,7 +344,7 @@ class TestFloat32Range:
             ev = context.bethe_log_evidence(a, b, lam, log_q, jnp.array([True, True, True]))
             return ev + jnp.sum(jnp.exp(log_p)) + jnp.sum(lam) + jnp.sum(log_q)
 
-        value, grad = jax.value_and_grad(f)(jnp.float32(1.0))
+        value, grad = jax.jit(jax.value_and_grad(f))(jnp.float32(1.0))
         assert np.isfinite(float(value)) and np.isfinite(float(grad))
 
 
