@@ -61,14 +61,27 @@ from mhekf_jax.core.params import DEFAULTS_FILE  # noqa: E402
 from mhekf_jax.io import atomic_write_text  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
-TRACK_KWARGS = {"capacity": 16, "context": 16}
 GRID = {
     "accel_rel_pos": (2.0, 4.0, 8.0, 16.0),
     "accel_rel_size": (0.5, 1.0, 2.0, 4.0, 8.0),
     "meas_rel_pos": (0.035, 0.05, 0.07),
     "meas_rel_size": (0.1, 0.15, 0.22),
 }
-QUICK_GRID = {"accel_rel_pos": (4.0, 8.0), "accel_rel_size": (0.5, 2.0)}
+#: name -> (grid, `mhekf_jax.track` keywords, quick grid); "noise" is the module docstring's
+#: grid, "hypotheses" the count the top-k keeps (``max_hypotheses``, inf = the capacity) at
+#: `mhekf track`'s capacity 64 (a second run, fixed before it: 4, 8, 16, 32, 64)
+GRIDS = {
+    "noise": (
+        GRID,
+        {"capacity": 16, "context": 16},
+        {"accel_rel_pos": (4.0, 8.0), "accel_rel_size": (0.5, 2.0)},
+    ),
+    "hypotheses": (
+        {"max_hypotheses": (4.0, 8.0, 16.0, 32.0, 64.0)},
+        {"capacity": 64, "context": 16},
+        {"max_hypotheses": (16.0, 64.0)},
+    ),
+}
 
 
 def settings_of(grid: dict) -> list[dict]:
@@ -113,7 +126,9 @@ def choose(scores: np.ndarray, seqs: list[str], keep: list[str], near: list[list
     return int(np.argmax(smooth))  # the first of equals
 
 
-def run_grid(seqs_cases: dict, settings: list[dict]) -> tuple[np.ndarray, np.ndarray, float]:
+def run_grid(
+    seqs_cases: dict, settings: list[dict], track_kwargs: dict
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Mean IoU and AUC [G, S] of every setting on every sequence, and the seconds it took."""
     t0 = time.perf_counter()
     names = list(seqs_cases)
@@ -123,7 +138,7 @@ def run_grid(seqs_cases: dict, settings: list[dict]) -> tuple[np.ndarray, np.nda
         res = robust.run_candidate(
             seqs_cases,
             lambda size, fps, c=change: mk.Params.default(size, fps=fps).replace(**c),
-            TRACK_KWARGS,
+            track_kwargs,
         )
         iou[g] = [res[s]["mean_iou"] for s in names]
         auc[g] = [res[s]["auc"] for s in names]
@@ -141,28 +156,36 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--report", action="store_true", help="rewrite the .md from the .json; run nothing"
     )
+    ap.add_argument("--grid", choices=sorted(GRIDS), default="noise", help="which grid")
     args = ap.parse_args(argv)
+    stem = "calibrate_loso" + ("" if args.grid == "noise" else f"_{args.grid}")
     if args.report:
-        rep = json.loads((RESULTS / "calibrate_loso.json").read_text())
+        rep = json.loads((RESULTS / f"{stem}.json").read_text())
         md = markdown(rep, settings_of(rep["grid"]), np.asarray(rep["mean_iou"]))
-        atomic_write_text(RESULTS / "calibrate_loso.md", md)
+        atomic_write_text(RESULTS / f"{stem}.md", md)
         print(md)
         return 0
     t_start = time.perf_counter()
     seqs_cases = robust.sequences(quick=args.quick)
     seqs = [s for s in seqs_cases if seqs_cases[s]]
     seqs_cases = {s: seqs_cases[s] for s in seqs}
-    grid = QUICK_GRID if args.quick else GRID
+    full, track_kwargs, quick = GRIDS[args.grid]
+    grid = quick if args.quick else full
     settings = settings_of(grid)
     near = neighbours(grid)
-    today = {k: float(getattr(mk.Params.default(), k)) for k in grid}
+    today = {  # max_hypotheses = inf keeps the capacity's worth
+        k: min(float(getattr(mk.Params.default(), k)), float(track_kwargs["capacity"]))
+        if k == "max_hypotheses"
+        else float(getattr(mk.Params.default(), k))
+        for k in grid
+    }
     today_idx = next(
         (g for g, s in enumerate(settings) if all(np.isclose(s[k], today[k]) for k in grid)), None
     )
     print(
         f"{len(settings)} settings x {sum(len(c) for c in seqs_cases.values())} cases", flush=True
     )
-    iou, auc, seconds = run_grid(seqs_cases, settings)
+    iou, auc, seconds = run_grid(seqs_cases, settings, track_kwargs)
 
     held = {}
     for s in seqs:
@@ -170,7 +193,9 @@ def main(argv=None) -> int:
         held[s] = {"setting": g, "values": settings[g], "mean_iou": float(iou[g, seqs.index(s)])}
     final = choose(iou, seqs, seqs, near)
     rep = {
-        "command": "python benchmarks/calibrate_loso.py" + (" --quick" if args.quick else ""),
+        "command": "python benchmarks/calibrate_loso.py"
+        + ("" if args.grid == "noise" else f" --grid {args.grid}")
+        + (" --quick" if args.quick else ""),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "machine": {
             "platform": platform.platform(),
@@ -180,7 +205,7 @@ def main(argv=None) -> int:
         },
         "seconds": {"grid": round(seconds, 1), "total": round(time.perf_counter() - t_start, 1)},
         "split": robust.split(),
-        "track_kwargs": TRACK_KWARGS,
+        "track_kwargs": track_kwargs,
         "grid": {k: list(v) for k, v in grid.items()},
         "sequences": seqs,
         "groups": {s: robust.group_of(s) for s in seqs},
@@ -194,8 +219,8 @@ def main(argv=None) -> int:
     print(md)
     if args.quick:
         return 0
-    atomic_write_text(RESULTS / "calibrate_loso.json", json.dumps(rep, indent=1) + "\n")
-    atomic_write_text(RESULTS / "calibrate_loso.md", md)
+    atomic_write_text(RESULTS / f"{stem}.json", json.dumps(rep, indent=1) + "\n")
+    atomic_write_text(RESULTS / f"{stem}.md", md)
     if args.write:
         data = json.loads(DEFAULTS_FILE.read_text())
         data["values"].update(settings[final])
@@ -203,7 +228,7 @@ def main(argv=None) -> int:
             "benchmarks/calibrate_defaults.py (see benchmarks/results/calibrate_defaults.md); "
             + ", ".join(grid)
             + ": benchmarks/calibrate_loso.py (leave-one-sequence-out over every shared "
-            "sequence, benchmarks/results/calibrate_loso.md); regimes and regime_switch: "
+            f"sequence, benchmarks/results/{stem}.md); regimes and regime_switch: "
             "benchmarks/eval_robust.py (benchmarks/results/eval_robust.md)"
         )
         atomic_write_text(DEFAULTS_FILE, json.dumps(data, indent=2) + "\n")
@@ -227,7 +252,7 @@ def markdown(rep: dict, settings: list[dict], iou: np.ndarray) -> str:
         f"total {rep['seconds']['total']} s). The protocol, fixed before any result was seen, "
         "is the script's docstring: the split of `benchmarks/robust.py`, mean IoU per case, "
         "one vote per group, the neighbour-smoothed best of "
-        f"{len(settings)} settings; `track` at capacity 16, context 16.",
+        f"{len(settings)} settings; `track` with {rep['track_kwargs']}.",
         "",
         "## Held out",
         "",

@@ -70,7 +70,12 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         default="demo",
         help="world: the demo's, or a synthetic preset (default demo)",
     )
-    p.add_argument("--capacity", type=positive_int, default=64, help="hypothesis slots (64)")
+    p.add_argument(
+        "--capacity",
+        type=positive_int,
+        default=64,
+        help="hypothesis slots (64; the default parameters keep 16 of them live)",
+    )
     p.add_argument(
         "--spread",
         type=non_negative_int,

@@ -119,7 +119,13 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         metavar="TRACK",
         help="track file to write (.json, .txt, .csv)",
     )
-    p.add_argument("--capacity", type=positive_int, default=64, help="hypothesis slots (64)")
+    p.add_argument(
+        "--capacity",
+        type=positive_int,
+        default=64,
+        help="hypothesis slots (64; the default parameters keep 16 of them live, "
+        "--set max_hypotheses=inf keeps all)",
+    )
     p.add_argument(
         "--context",
         type=non_negative_int,

@@ -125,9 +125,12 @@ class Params(NamedTuple):
         The values come from ``benchmarks/calibrate_defaults.py`` (a search on a fixed
         training set of real and synthetic sequences, validated on others; the numbers and
         the command are in ``benchmarks/results/calibrate_defaults.md``), stored in
-        ``mhekf_jax/core/default_params.json``. Noise is relative to the box size and time is
-        in seconds: ``dt = 1 / fps`` (``fps`` default 30; `mhekf_jax.track` passes
-        ``Detections.fps`` when it makes the defaults itself). The calibrated fields replace
+        ``mhekf_jax/core/default_params.json``. ``max_hypotheses`` is 16 (the top-k keeps 16
+        hypotheses however large the capacity): leave-one-sequence-out over every shared
+        sequence chose it in every fold (``benchmarks/calibrate_loso.py --grid hypotheses``).
+        Noise is relative to the box size and time is in seconds: ``dt = 1 / fps`` (``fps``
+        default 30; `mhekf_jax.track` passes ``Detections.fps`` when it makes the defaults
+        itself). The calibrated fields replace
         those of `spec_default` (image_size only matters for fields the calibration leaves
         at their SPEC value). dtype defaults to JAX's default float (float32 unless x64 is on).
 

@@ -76,10 +76,10 @@ DEMO_SCENARIO: ScenarioConfig = PRESETS["clutter"].replace(
 DEMO_SEED = 11
 """The demo's default seed: a typical world, at the median of seeds 0-49.
 
-At the defaults (150 frames, 640 x 480, 64 slots) the filter's success AUC over seeds 0-49 has
-median 0.794 (10-90 %: 0.68-0.83); seed 11 scores 0.793 (rank 27 of 50). In 45 of the 50
-worlds the filter holds the target (AUC 0.70-0.85); in 5 it loses it (AUC 0.09-0.50: seeds
-0, 9, 10, 24 and 35). The top-scoring detection alone scores 0.13-0.27. In this world the
+At the defaults (150 frames, 640 x 480, 64 slots, 16 hypotheses kept) the filter's success
+AUC over seeds 0-49 has median 0.805 (10-90 %: 0.755-0.830); seed 11 scores 0.809 (rank 18 of
+50). In 47 of the 50 worlds the filter holds the target (AUC 0.70-0.85); in 3 it loses it (AUC
+0.14-0.45: seeds 0, 9 and 24). The top-scoring detection alone scores 0.13-0.27. In this world the
 MAP box takes two clutter boxes inside the occlusion (frames 80-91) and drifts off the hidden
 target, and another hypothesis wins again when the target reappears. Every seed's scores:
 ``benchmarks/results/demo_seeds.md`` (``python benchmarks/demo_seeds.py``). Until issue 16 the

@@ -227,6 +227,22 @@ def test_vmap_over_params_equals_loop():
         assert_tracks_equal(one, want, atol=1e-4)
 
 
+def test_the_default_keeps_16_hypotheses_at_a_larger_capacity():
+    # `Params.default`'s max_hypotheses = 16 (benchmarks/calibrate_loso.py --grid hypotheses):
+    # at capacity 64 (track's default) the top-k keeps 16, and the track is the one of a
+    # filter of capacity 16; a Params that asks for more (inf) fills the capacity
+    dets, _ = random_dets(14, num_frames=12, num_det=6)
+    wide = mk.track(dets, capacity=64, context=4)
+    narrow = mk.track(dets, capacity=16, context=4)
+    assert int(np.max(wide.n_active)) == 16
+    np.testing.assert_allclose(np.asarray(wide.map_box), np.asarray(narrow.map_box), atol=1e-3)
+    np.testing.assert_allclose(
+        np.asarray(wide.log_evidence), np.asarray(narrow.log_evidence), rtol=1e-4, atol=1e-3
+    )
+    every = mk.Params.default(dets.image_size, fps=dets.fps).replace(max_hypotheses=np.inf)
+    assert int(np.max(mk.track(dets, every, capacity=64, context=4).n_active)) > 16
+
+
 def test_vmap_map_box_as_documented():
     dets, _ = random_dets(12, num_frames=15)
     batched = default_params().stack(5).replace(meas_std_pos=jnp.linspace(2, 10, 5))
