@@ -75,7 +75,7 @@ t1 = time.perf_counter()
 out = jax.block_until_ready(mk.track(dets, params, capacity=32, init_box=gt[0]))
 t2 = time.perf_counter()
 print(f"first call (compile + run) {t1 - t0:.2f} s; second call {1e3 * (t2 - t1):.1f} ms "
-      f"for {T} frames x 32 hypotheses")
+      f"for {T} frames x 32 hypothesis slots")
 
 # %% [markdown]
 # ## Raw detections vs the MAP box vs the mixture
@@ -90,7 +90,7 @@ print(f"first call (compile + run) {t1 - t0:.2f} s; second call {1e3 * (t2 - t1)
 # world it takes the target's box in every frame where the target is detected, and never a
 # look-alike's. The one stretch of trouble is the occlusion (frames 80–91): the MAP takes
 # two clutter boxes there (frames 83 and 86) and, predicting from them, drifts off the
-# hidden target (IoU down to 0.19 at the end of the occlusion), without losing it
+# hidden target (IoU down to 0.10 at the end of the occlusion), without losing it
 # altogether. Hypotheses that only predicted stay in the set, and when the target reappears
 # one of them wins again: from frame 92 the MAP box is back on the target.
 
@@ -150,20 +150,19 @@ for name, m in scores.items():
 # previous frame it came from (`parent`) and the detection it was updated with
 # (`det_index`, −1 for "missed": predict only).
 #
-# Top: how many of the 32 slots are alive. Middle: the weights as a stacked area, best at
-# the bottom. Bottom: the weight of the MAP hypothesis alone, against the total weight of the
-# hypotheses that chose the *same detection* as the MAP — the filter's association
-# probability of the box it reports.
+# Top: how many of the 32 slots are alive. `Params.default` keeps at most 16 hypotheses
+# (`max_hypotheses`, chosen by leave-one-sequence-out over the project's sequences), and the
+# set is full from frame 6 on. Middle: the weights as a stacked area, best at the bottom.
+# Bottom: the weight of the MAP hypothesis alone, against the total weight of the hypotheses
+# that chose the *same detection* as the MAP — the filter's association probability of the
+# box it reports.
 #
-# Before the occlusion one hypothesis holds almost all the weight (0.9 or more), while the
-# number of live hypotheses slowly grows to about 20: alternatives on other boxes, too
-# unlikely to matter. Inside the occlusion, with no detection of the target, the set fills
-# up to 26 and the weight spreads out: the MAP's falls to about 0.35. After the target
-# reappears, the set shrinks to about a dozen (it grows again later) and settles into two
-# copies that keep choosing the same detection: their means converge, they receive the same
-# likelihood every frame, and so their weights stop changing. The MAP weight stays near 0.53
-# and the second copy holds most of the rest, yet the weight on the MAP's detection is ≈ 1 —
-# the filter is sure; the weight is split between hypotheses that no longer differ.
+# Before the occlusion the MAP hypothesis holds 0.28–0.66 of the weight (median 0.44), and
+# nearly all of it sits on the MAP's detection: the best other hypotheses took the same
+# detection, under another motion regime or after another history. Inside the occlusion, with no detection of the target, the MAP's weight
+# holds at 0.27–0.29. After the target reappears the MAP holds about a quarter of the weight
+# and the second hypothesis about a fifth, yet the weight on the MAP's detection is ≈ 1 — the
+# filter is sure; the weight is split between hypotheses that no longer differ.
 
 # %%
 w = np.asarray(out.weights)

@@ -56,7 +56,7 @@ SMOKE = os.environ.get("MHEKF_NB_SMOKE") == "1"  # set by tests/test_notebooks.p
 #
 # The quickstart's world is `DEMO_SEED` (11), a typical one (near the median of seeds 0–49),
 # not one picked for this section. In `01_quickstart` the MAP box took two clutter boxes
-# inside the occlusion and drifted off the hidden target (IoU down to 0.19) until it
+# inside the occlusion and drifted off the hidden target (IoU down to 0.10) until it
 # reappeared. The hindsight trajectory replays the history of the hypothesis that is best at
 # the *end*, and smooths it with everything that came after as well as before.
 
@@ -111,7 +111,7 @@ print("inside the occlusion, the traced hypothesis took: " + (", ".join(
 # about 40 px by the occlusion's end. In this world the filter loses no frame either, so
 # hindsight turns a drift into a close track rather than repairing a loss. The fixed-lag
 # version (online, ten frames late) is as close inside the occlusion, and over the whole
-# sequence it scores higher than the full smoother here (AUC 0.868 against 0.847).
+# sequence it scores higher than the full smoother here (AUC 0.868 against 0.859).
 #
 # Does hindsight help in general? The same scene type over 20 seeds, one vmapped call per
 # estimator (the filter and the smoother run inside one `jit`, batched over the seeds):
@@ -151,12 +151,14 @@ ax.set(xlabel="success AUC, filter (MAP)", ylabel="success AUC, hindsight",
 plt.show()
 
 # %% [markdown]
-# Hindsight moves up every point where the filter holds the target, by 0.01 to 0.10 (smoother
-# boxes, and drifts inside the occlusion bent back, as in seed 11); most, by 0.08 to 0.10, in
-# seeds 16, 0 and 10. It cannot repair a loss: in seed 9 the filter ends on a look-alike, the
+# Hindsight moves up every point where the filter holds the target, by 0.01 to 0.09 (smoother
+# boxes, and drifts inside the occlusion bent back, as in seed 11); most, by 0.07 to 0.09, in
+# seeds 16, 10 and 8. It cannot repair a loss: in seed 9 the filter ends on a look-alike, the
 # best final hypothesis's history is the look-alike's from the switch on, and smoothing it
-# changes nothing. A better tracker, not a better smoother, moves that point (with one motion
-# regime, the defaults before issue 22, seeds 0 and 10 were such losses too).
+# changes nothing; seed 0, lost as well with the default's 16 hypotheses (with all 32 slots
+# live it holds the target, AUC 0.77), stays lost. A better tracker, not a better smoother,
+# moves those points (with one motion regime, the defaults before issue 22, seeds 0 and 10
+# were such losses too).
 #
 # ## 2 · Gradient tuning against the sweep (MOT15 TUD)
 #
