@@ -69,7 +69,9 @@ GRID = {
 }
 #: name -> (grid, `mhekf_jax.track` keywords, quick grid); "noise" is the module docstring's
 #: grid, "hypotheses" the count the top-k keeps (``max_hypotheses``, inf = the capacity) at
-#: `mhekf track`'s capacity 64 (a second run, fixed before it: 4, 8, 16, 32, 64)
+#: `mhekf track`'s capacity 64 (a second run, fixed before it: 4, 8, 16, 32, 64), "target"
+#: the seconds a target may coast before it is lost and the weight below which a child is
+#: pruned
 GRIDS = {
     "noise": (
         GRID,
@@ -80,6 +82,12 @@ GRIDS = {
         {"max_hypotheses": (4.0, 8.0, 16.0, 32.0, 64.0)},
         {"capacity": 64, "context": 16},
         {"max_hypotheses": (16.0, 64.0)},
+    ),
+    # a third run, fixed before it: the target's own rules (no context object uses them)
+    "target": (
+        {"max_coast": (1.0, 2.0, 4.0), "prune_threshold": (1e-5, 1e-4, 1e-3, 1e-2)},
+        {"capacity": 16, "context": 16},
+        {"max_coast": (2.0,), "prune_threshold": (1e-4, 1e-3)},
     ),
 }
 
