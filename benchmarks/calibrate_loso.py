@@ -83,6 +83,13 @@ GRIDS = {
         {"capacity": 64, "context": 16},
         {"max_hypotheses": (16.0, 64.0)},
     ),
+    # a fourth run, fixed before it: the detector's model, shared by the target and the
+    # context objects (adopted only where no group's held-out mean falls)
+    "detection": (
+        {"detect_prob": (0.6, 0.7, 0.8, 0.9), "clutter_rel": (0.003, 0.01, 0.03)},
+        {"capacity": 16, "context": 16},
+        {"detect_prob": (0.8,), "clutter_rel": (0.01, 0.03)},
+    ),
     # a third run, fixed before it: the target's own rules (no context object uses them)
     "target": (
         {"max_coast": (1.0, 2.0, 4.0), "prune_threshold": (1e-5, 1e-4, 1e-3, 1e-2)},
