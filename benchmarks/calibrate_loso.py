@@ -90,6 +90,13 @@ GRIDS = {
         {"capacity": 16, "context": 16},
         {"detect_prob": (0.8,), "clutter_rel": (0.01, 0.03)},
     ),
+    # a fifth run, fixed before it: the context objects' birth and survival (adopted only
+    # where no group's held-out mean falls)
+    "context": (
+        {"context_birth_threshold": (0.8, 0.9, 0.95, 0.99), "context_survival": (0.95, 0.97, 0.99)},
+        {"capacity": 16, "context": 16},
+        {"context_birth_threshold": (0.95,), "context_survival": (0.97, 0.99)},
+    ),
     # a third run, fixed before it: the target's own rules (no context object uses them)
     "target": (
         {"max_coast": (1.0, 2.0, 4.0), "prune_threshold": (1e-5, 1e-4, 1e-3, 1e-2)},
