@@ -1,4 +1,4 @@
-"""The noise of `mhekf_jax.Params.default`, chosen on every shared sequence by cross-validation.
+"""Fields of `mhekf_jax.Params.default`, chosen on every shared sequence by cross-validation.
 
 Issue 22, item 5: the defaults of `benchmarks/calibrate_defaults.py` were searched on TUD-Campus,
 PETS09-S2L1 and three synthetic presets only. This script scores a fixed grid of the four
@@ -24,13 +24,21 @@ Fixed before any result was seen (2026-12-24):
 - **leave one sequence out**: for each sequence, the setting chosen on the other 21 and its
   score on the one left out ("held out"). The shipped default is the choice on all 22.
 
-Writes ``benchmarks/results/calibrate_loso.md`` and ``.json`` (every setting's score on every
-sequence, the held-out choices, the command, the machine); with ``--write`` also the four
-fields of ``mhekf_jax/core/default_params.json``.
+Later grids (``--grid``, `GRIDS`), each fixed before it ran, in this order, with the same
+score, objective, choice and folds: ``hypotheses`` (``max_hypotheses`` 4 to 64 at capacity 64;
+adopted: 16), ``target`` (``max_coast``, ``prune_threshold``), ``detection`` (``detect_prob``,
+``clutter_rel``) and ``context`` (``context_birth_threshold``, ``context_survival``), the last
+two to be adopted only where no group's held-out mean falls. None but ``hypotheses`` was
+adopted (docs/DESIGN.md, "Defaults from data").
+
+Writes ``benchmarks/results/calibrate_loso.md`` and ``.json`` (``calibrate_loso_GRID.*`` for
+the later grids: every setting's score on every sequence, the held-out choices, the command,
+the machine); with ``--write`` also the grid's fields of ``mhekf_jax/core/default_params.json``.
 
 Run from the repository root::
 
     python benchmarks/calibrate_loso.py            # about 6 min on 2 cores
+    python benchmarks/calibrate_loso.py --grid hypotheses   # another grid (about 1 min)
     python benchmarks/calibrate_loso.py --quick    # smoke run: 4 settings, writes nothing
     python benchmarks/calibrate_loso.py --report   # the .md again from the .json
 """
