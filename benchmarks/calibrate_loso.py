@@ -27,9 +27,9 @@ Fixed before any result was seen (2026-12-24):
 Later grids (``--grid``, `GRIDS`), each fixed before it ran, in this order, with the same
 score, objective, choice and folds: ``hypotheses`` (``max_hypotheses`` 4 to 64 at capacity 64;
 adopted: 16), ``target`` (``max_coast``, ``prune_threshold``), ``detection`` (``detect_prob``,
-``clutter_rel``) and ``context`` (``context_birth_threshold``, ``context_survival``), the last
-two to be adopted only where no group's held-out mean falls. None but ``hypotheses`` was
-adopted (docs/DESIGN.md, "Defaults from data").
+``clutter_rel``), ``context`` (``context_birth_threshold``, ``context_survival``) and ``gate``
+(the Mahalanobis gate), the last three to be adopted only where no group's held-out mean
+falls. None but ``hypotheses`` was adopted (docs/DESIGN.md, "Defaults from data").
 
 Writes ``benchmarks/results/calibrate_loso.md`` and ``.json`` (``calibrate_loso_GRID.*`` for
 the later grids: every setting's score on every sequence, the held-out choices, the command,
@@ -104,6 +104,13 @@ GRIDS = {
         {"context_birth_threshold": (0.8, 0.9, 0.95, 0.99), "context_survival": (0.95, 0.97, 0.99)},
         {"capacity": 16, "context": 16},
         {"context_birth_threshold": (0.95,), "context_survival": (0.97, 0.99)},
+    ),
+    # a sixth run, fixed before it: the Mahalanobis gate (d² of 4 coordinates: chi-square
+    # 95 %, 99 %, 99.9 % and 30; inf = none, today's), the same adoption rule
+    "gate": (
+        {"gate": (9.49, 13.28, 18.47, 30.0, float("inf"))},
+        {"capacity": 16, "context": 16},
+        {"gate": (13.28, float("inf"))},
     ),
     # a third run, fixed before it: the target's own rules (no context object uses them)
     "target": (
