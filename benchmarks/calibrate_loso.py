@@ -27,9 +27,10 @@ Fixed before any result was seen (2026-12-24):
 Later grids (``--grid``, `GRIDS`), each fixed before it ran, in this order, with the same
 score, objective, choice and folds: ``hypotheses`` (``max_hypotheses`` 4 to 64 at capacity 64;
 adopted: 16), ``target`` (``max_coast``, ``prune_threshold``), ``detection`` (``detect_prob``,
-``clutter_rel``), ``context`` (``context_birth_threshold``, ``context_survival``) and ``gate``
-(the Mahalanobis gate), the last three to be adopted only where no group's held-out mean
-falls. None but ``hypotheses`` was adopted (docs/DESIGN.md, "Defaults from data").
+``clutter_rel``), ``context`` (``context_birth_threshold``, ``context_survival``), ``gate``
+(the Mahalanobis gate) and ``motion`` (``regime_switch``, ``init_vel_rel``), the last four to
+be adopted only where no group's held-out mean falls. None but ``hypotheses`` was adopted
+(docs/DESIGN.md, "Defaults from data").
 
 Writes ``benchmarks/results/calibrate_loso.md`` and ``.json`` (``calibrate_loso_GRID.*`` for
 the later grids: every setting's score on every sequence, the held-out choices, the command,
@@ -111,6 +112,13 @@ GRIDS = {
         {"gate": (9.49, 13.28, 18.47, 30.0, float("inf"))},
         {"capacity": 16, "context": 16},
         {"gate": (13.28, float("inf"))},
+    ),
+    # a seventh run, fixed before it: how often a hypothesis changes its motion regime and
+    # the spread of a newborn's velocity, the same adoption rule
+    "motion": (
+        {"regime_switch": (0.05, 0.2, 1.0), "init_vel_rel": (0.02, 0.05, 0.2, 0.5)},
+        {"capacity": 16, "context": 16},
+        {"regime_switch": (0.2,), "init_vel_rel": (0.05, 0.2)},
     ),
     # a third run, fixed before it: the target's own rules (no context object uses them)
     "target": (
