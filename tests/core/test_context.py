@@ -127,10 +127,7 @@ class TestPropagate:
             # padded to 6 objects and 6 detections (or none): two compiles for all trials;
             # objects and detections without edges change no one's messages
             pm = 6 if M else 0
-            pa = np.full((6, pm), -np.inf)
-            pa[:J, :M] = a
-            pb = np.zeros(6)
-            pb[:J] = b
+            pa, pb = _padded(a, b, (6, pm), np.float64)
             got, log_p = _choose_and_log_p(jnp.asarray(pa), jnp.asarray(pb))
             log_p = np.asarray(log_p)[:J]
             want = np.argmax(np.round(log_p, 12), 1)  # ulp-level ties are ties
@@ -286,11 +283,11 @@ def _bucket(shape, buckets):
     return tuple(next(b for b in bs if b >= n) for n, bs in zip(shape, buckets, strict=True))
 
 
-def _padded(a, b, shape):
-    """float32 ``a`` [J, M] and ``b`` [J] padded to ``shape`` with −∞ edges and b = 0."""
-    pa = np.full(shape, -np.inf, np.float32)
+def _padded(a, b, shape, dtype=np.float32):
+    """``a`` [J, M] and ``b`` [J] padded to ``shape`` with −∞ edges and b = 0, as ``dtype``."""
+    pa = np.full(shape, -np.inf, dtype)
     pa[: a.shape[0], : a.shape[1]] = a
-    pb = np.zeros(shape[0], np.float32)
+    pb = np.zeros(shape[0], dtype)
     pb[: b.shape[0]] = b
     return pa, pb
 
