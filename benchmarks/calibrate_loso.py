@@ -92,6 +92,12 @@ GRIDS = {
         {"capacity": 64, "context": 16},
         {"max_hypotheses": (16.0, 64.0)},
     ),
+    # a third run, fixed before it: the target's own rules (no context object uses them)
+    "target": (
+        {"max_coast": (1.0, 2.0, 4.0), "prune_threshold": (1e-5, 1e-4, 1e-3, 1e-2)},
+        {"capacity": 16, "context": 16},
+        {"max_coast": (2.0,), "prune_threshold": (1e-4, 1e-3)},
+    ),
     # a fourth run, fixed before it: the detector's model, shared by the target and the
     # context objects (adopted only where no group's held-out mean falls)
     "detection": (
@@ -120,12 +126,6 @@ GRIDS = {
         {"capacity": 16, "context": 16},
         {"regime_switch": (0.2,), "init_vel_rel": (0.05, 0.2)},
     ),
-    # a third run, fixed before it: the target's own rules (no context object uses them)
-    "target": (
-        {"max_coast": (1.0, 2.0, 4.0), "prune_threshold": (1e-5, 1e-4, 1e-3, 1e-2)},
-        {"capacity": 16, "context": 16},
-        {"max_coast": (2.0,), "prune_threshold": (1e-4, 1e-3)},
-    ),
 }
 
 
@@ -152,15 +152,22 @@ def neighbours(grid: dict) -> list[list[int]]:
     return out
 
 
+def group_columns(seqs: list[str], keep=None) -> dict[str, list[int]]:
+    """{group: the columns (indices into ``seqs``) of its sequences in ``keep`` (default all)},
+    for the groups that have any."""
+    cols = {s: i for i, s in enumerate(seqs)}
+    out = {}
+    for grp, members in robust.GROUPS.items():
+        idx = [cols[s] for s in members if s in cols and (keep is None or s in keep)]
+        if idx:
+            out[grp] = idx
+    return out
+
+
 def objective(scores: np.ndarray, seqs: list[str], keep: list[str]) -> np.ndarray:
     """[G] the mean over groups of the mean over each group's sequences in ``keep``, of
     ``scores`` [G, len(seqs)]."""
-    cols = {s: i for i, s in enumerate(seqs)}
-    groups = []
-    for members in robust.GROUPS.values():
-        idx = [cols[s] for s in members if s in keep and s in cols]
-        if idx:
-            groups.append(scores[:, idx].mean(1))
+    groups = [scores[:, idx].mean(1) for idx in group_columns(seqs, keep).values()]
     return np.mean(groups, axis=0)
 
 
@@ -289,7 +296,8 @@ def markdown(rep: dict, settings: list[dict], iou: np.ndarray) -> str:
         return ", ".join(f"{k} {v:g}" for k, v in settings[g].items())
 
     lines = [
-        "# The default noise by leave-one-sequence-out calibration (benchmarks/calibrate_loso.py)",
+        f"# {', '.join(rep['grid'])} of the defaults by leave-one-sequence-out calibration "
+        "(benchmarks/calibrate_loso.py)",
         "",
         f"Command: `{rep['command']}` ({rep['date']}; {rep['machine']['cpus']} CPUs, "
         f"{rep['machine']['platform']}, JAX {rep['machine']['jax']}; "
@@ -314,10 +322,8 @@ def markdown(rep: dict, settings: list[dict], iou: np.ndarray) -> str:
             f"| {s} | {rep['groups'][s]} | {h['mean_iou']:.3f} | {name(h['setting'])} | "
             f"{today} | {iou[final, j]:.3f} |"
         )
-    for grp, members in robust.GROUPS.items():
-        idx = [seqs.index(s) for s in members if s in seqs]
-        if not idx:
-            continue
+    columns = group_columns(seqs)
+    for grp, idx in columns.items():
         ho = np.mean([rep["held_out"][seqs[j]]["mean_iou"] for j in idx])
         today = f"{iou[t, idx].mean():.3f}" if t is not None else "–"
         lines.append(
@@ -335,10 +341,9 @@ def markdown(rep: dict, settings: list[dict], iou: np.ndarray) -> str:
     ]
     obj = objective(iou, seqs, seqs)
     for g in np.argsort(-obj, kind="stable")[:10]:
-        parts = []
-        for members in robust.GROUPS.values():
-            idx = [seqs.index(s) for s in members if s in seqs]
-            parts.append(f"{iou[g, idx].mean():.3f}" if idx else "–")
+        parts = [
+            f"{iou[g, columns[grp]].mean():.3f}" if grp in columns else "–" for grp in robust.GROUPS
+        ]
         lines.append(f"| {name(g)} | {obj[g]:.3f} | " + " | ".join(parts) + " |")
     lines += [
         "",
@@ -347,10 +352,7 @@ def markdown(rep: dict, settings: list[dict], iou: np.ndarray) -> str:
         "| group | best setting | its mean | today's |",
         "|---|---|---:|---:|",
     ]
-    for grp, members in robust.GROUPS.items():
-        idx = [seqs.index(s) for s in members if s in seqs]
-        if not idx:
-            continue
+    for grp, idx in columns.items():
         m = iou[:, idx].mean(1)
         b = int(np.argmax(m))
         today = f"{m[t]:.3f}" if t is not None else "–"
