@@ -377,17 +377,19 @@ level (0.99x) and the 18 of the sequence-level choice lost in `track_objects_ada
 choice only: both ways give the same numbers up to the order of the additions."""
 
 
+def _rows_with(weights, iters: int, loo):
+    return functools.partial(_associate_rows, weights, iters=iters, loo=loo)
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 3))
 def _associate(weights, args, used, iters: int) -> Association:
-    one = functools.partial(_associate_rows, weights, iters=iters, loo=loo_sum)
-    minor = functools.partial(_associate_rows, weights, iters=iters, loo=_loo_one_pass)
+    one, minor = _rows_with(weights, iters, loo_sum), _rows_with(weights, iters, _loo_one_pass)
     return batch_last(one, minor, _MINOR_SETTINGS)(args, used)
 
 
 @_associate.defjvp
-def _associate_jvp(weights, iters, primals, tangents):
-    one = functools.partial(_associate_rows, weights, iters=iters, loo=loo_sum)
-    return jax.jvp(one, primals, tangents)
+def _associate_jvp(weights, iters, primals, tangents):  # the plain path's derivative
+    return jax.jvp(_rows_with(weights, iters, loo_sum), primals, tangents)
 
 
 def association_weights(
