@@ -362,6 +362,8 @@ class _JaxModel:
         else:
             self._meas_noise = jit(lambda box: model.meas_noise(params))
         self._init = jit(lambda y: model.init(y, params))
+        fixed = model.fixed_noise
+        self._fixed_noise = None if fixed is None else jit(lambda m: fixed(m, params))
 
     @staticmethod
     def _np(x):
@@ -375,6 +377,12 @@ class _JaxModel:
     def process_noise(self, mu):
         """Q evaluated at the prior mean μ."""
         return self._np(self._process_noise(self._jnp.asarray(mu)))
+
+    def fixed_noise(self, mu):
+        """The model's `fixed_noise` at μ, which no regime scales (None where it has none)."""
+        if self._fixed_noise is None:
+            return None
+        return self._np(self._fixed_noise(self._jnp.asarray(mu)))
 
     def meas_noise(self, box):
         """R evaluated at ``box`` = h(μ̄), the predicted box."""
@@ -395,13 +403,19 @@ def _predict_innovate(lin, mean: np.ndarray, cov: np.ndarray, q_scale: float = 1
 
     F and Q at the prior mean (SPEC §7), H and R at the predicted mean / box. ``q_scale`` is
     m_r², the square of a motion regime's multiplier of the process-noise standard deviations
-    (DESIGN, issue 22): Σ̄ = F Σ Fᵀ + m_r² Q (1.0 * Q is Q bit for bit).
+    (DESIGN, issue 22): Σ̄ = F Σ Fᵀ + m_r² Q (1.0 * Q is Q bit for bit), plus the model's
+    fixed noise Q₀ where it has one (`mhekf_jax.core.models.detector_bias`: the detector's
+    persistent error, which is not motion).
 
     Returns:
         (μ̄, Σ̄, `Innovation`).
     """
     f_mu, F = lin.motion(mean)
-    mean_bar, cov_bar = predict(f_mu, cov, F, q_scale * lin.process_noise(mean))
+    q = q_scale * lin.process_noise(mean)
+    fixed = lin.fixed_noise(mean) if hasattr(lin, "fixed_noise") else None
+    if fixed is not None:
+        q = q + fixed
+    mean_bar, cov_bar = predict(f_mu, cov, F, q)
     y_hat, H = lin.measure(mean_bar)
     return mean_bar, cov_bar, innovate(mean_bar, cov_bar, y_hat, H, lin.meas_noise(y_hat))
 

@@ -898,3 +898,26 @@ def test_jax_context_with_log_size_model(x64):
     dets, gt = crossing_dets(13, num_frames=15)
     p = jax_params(prune_threshold=1e-4, **CTX)
     compare(dets, p, capacity=8, init_box=gt[0, 0], context=2, model=mk.models.log_size())
+
+
+@needs_jax_context
+def test_jax_context_with_detector_bias_model(x64):
+    # The 12-state model of a persistent detector error through the reference's _JaxModel
+    # (its fixed noise Q₀ added after the regimes' scaling, here R = 1).
+    dets, gt = crossing_dets(14, num_frames=15)
+    p = jax_params(prune_threshold=1e-4, **CTX)
+    compare(
+        dets, p, capacity=8, init_box=gt[0, 0], context=2,
+        model=mk.models.detector_bias(frac=0.4, time=2.0),
+    )  # fmt: skip
+
+
+@needs_jax_context
+def test_jax_context_with_detector_bias_model_and_regimes(x64):
+    # the regimes scale the motion's Q only, in both filters
+    dets, gt = crossing_dets(15, num_frames=15)
+    p = jax_params(prune_threshold=1e-4, **CTX).replace(regime_switch=0.3)
+    compare(
+        dets, p, capacity=8, init_box=gt[0, 0], context=2, regimes=(0.5, 1.0, 2.0),
+        model=mk.models.detector_bias(frac=0.4, time=2.0),
+    )  # fmt: skip

@@ -85,7 +85,7 @@ __all__ = ["add_parser", "run"]
 NOISE_FIELDS = frozenset(ACCEL_FIELDS) | frozenset(MEAS_FIELDS)
 """The `Params` fields whose ``--set`` turns the default sequence-level choice off."""
 
-MODELS = {"cv": "constant_velocity", "log_size": "log_size"}
+MODELS = {"cv": "constant_velocity", "log_size": "log_size", "detector_bias": "detector_bias"}
 TRACK_SUFFIXES = (".json", ".txt", ".csv")
 
 
@@ -159,7 +159,8 @@ def add_parser(subparsers, common: argparse.ArgumentParser) -> argparse.Argument
         "--model",
         choices=tuple(MODELS),
         default="cv",
-        help="motion model: cv (constant velocity) or log_size",
+        help="motion model: cv (constant velocity), log_size, or detector_bias (constant "
+        "velocity with a detector error that persists over about 0.1 s)",
     )
     p.add_argument(
         "--image-size",

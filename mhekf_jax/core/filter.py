@@ -558,7 +558,7 @@ def _context_objects(
     if emb is not None and ctx_bar.template is not None:
         app = hypotheses.appearance_scores(ctx_bar.template, emb, params.appearance_weight)
     # the blocks layout's likelihood is elementwise: computed inside `associate`
-    lik = None if model.layout == "blocks" else model.log_likelihood(c_innov, y)
+    lik = None if model.blockwise else model.log_likelihood(c_innov, y)
     split = a_tgt is None and emb is not None and emb.shape[1] >= _SPLIT_ROWS_DIM
 
     def weights(log_exist, innov, lik, y, used, log_odds, log_clutter, p_d, gate, app, a_tgt):

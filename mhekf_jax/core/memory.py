@@ -149,7 +149,7 @@ def _itemsize(dtype) -> int:
 def _slot_words(model, num_det: int, n_scan: int, emb_dim: int | None) -> float:
     """Working words per hypothesis slot: the carried state and one frame's intermediates."""
     n = model.state_dim
-    if model.layout == "blocks":
+    if model.blockwise:
         words = 4 * (n + 12) + 1.5 * num_det
     else:
         words = 6 * (n + n * n) + (1 + n / 2) * num_det
@@ -162,7 +162,7 @@ def _slot_words(model, num_det: int, n_scan: int, emb_dim: int | None) -> float:
 
 def _context_words(model, num_det: int, emb_dim: int | None = None) -> float:
     n = model.state_dim
-    if model.layout == "blocks":
+    if model.blockwise:
         words = 50 + 6 * num_det
     else:
         words = 6 * (n + n * n) + 20 * num_det

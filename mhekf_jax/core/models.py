@@ -13,22 +13,26 @@ A `Model` is static configuration: the filter takes the Jacobians of ``f`` and `
 
 `constant_velocity()` is the default (the SPEC's linear model, in the exact 2x2-block
 layout); `log_size()` keeps log-width
-and log-height in the state so boxes stay positive. `custom(f, h)` wraps a user's pair of
-functions with the constant-velocity noise and birth of an 8-dimensional state.
+and log-height in the state so boxes stay positive; `detector_bias()` adds a state per
+coordinate for the detector's error that persists over frames (12 states, exact 3x3 blocks).
+`custom(f, h)` wraps a user's pair of functions with the constant-velocity noise and birth of
+an 8-dimensional state.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from mhekf_jax.core import blocks, gaussian
+from mhekf_jax.core import bias_blocks, blocks, gaussian
 
-LAYOUTS = ("dense", "blocks")
+LAYOUTS = ("dense", "blocks", "bias_blocks")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +57,11 @@ class Model:
               [4, 3] per slot (`mhekf_jax.core.blocks`). Only valid with this module's
               constant-velocity f, h, Q, R and birth: a Model that names other functions with
               this layout is refused, so replacing ``f`` or ``h`` can never keep the old maths.
+            - ``"bias_blocks"``: `detector_bias`'s exact per-coordinate 3x3 blocks, [4, 6] per
+              slot (`mhekf_jax.core.bias_blocks`), under the same rule.
+        fixed_noise: optional ``Q_0(mu, params)`` added to the process noise after the
+            motion regime's multiplier scales ``process_noise`` (`detector_bias`: the
+            detector's persistent error, which is not motion); None adds nothing.
 
     The methods below are the one interface `mhekf_jax.core.filter.step` uses; each takes
     all H slots at once (leading axis H).
@@ -66,6 +75,7 @@ class Model:
     init: Callable
     state_dim: int = 8
     layout: str = "dense"
+    fixed_noise: Callable | None = None
 
     def __post_init__(self):
         if self.layout not in LAYOUTS:
@@ -76,6 +86,18 @@ class Model:
                 f"model {self.name!r}: layout='blocks' is exact only for the f, h, "
                 "process_noise, meas_noise and init of this module's constant_velocity and "
                 "log_size; a model with other functions needs layout='dense'"
+            )
+        fns = _BIAS_BY_F.get(self.f)
+        if self.layout == "bias_blocks" and (
+            fns is None
+            or mine != tuple(fns[:5])
+            or self.fixed_noise is not fns.fixed_noise
+            or self.state_dim != 12
+        ):
+            raise ValueError(
+                f"model {self.name!r}: layout='bias_blocks' is exact only for the functions "
+                "of this module's detector_bias; a model with other functions needs "
+                "layout='dense'"
             )
 
     @property
@@ -88,6 +110,12 @@ class Model:
         """True for the ``"blocks"`` layout (the name earlier versions used)."""
         return self.layout == "blocks"
 
+    @property
+    def blockwise(self) -> bool:
+        """True for a per-coordinate layout (``"blocks"`` or ``"bias_blocks"``), whose
+        likelihood is elementwise in the slots and detections."""
+        return self.layout in ("blocks", "bias_blocks")
+
     # -- the layout interface -------------------------------------------------------------
 
     def empty(self, capacity: int, dtype):
@@ -95,6 +123,8 @@ class Model:
         mean = jnp.zeros((capacity, self.state_dim), dtype)
         if self.layout == "blocks":
             return mean, blocks.empty(capacity, dtype)
+        if self.layout == "bias_blocks":
+            return mean, bias_blocks.empty(capacity, dtype)
         return mean, jnp.broadcast_to(
             jnp.eye(self.state_dim, dtype=dtype), (capacity, self.state_dim, self.state_dim)
         )
@@ -106,6 +136,9 @@ class Model:
             return mean.at[..., 2:4].set(jnp.log(floor_size(y)[..., 2:4])), cov
         if self.layout == "blocks":
             return blocks.birth(y, meas_var(params, y), vel_var(params, y))
+        if self.layout == "bias_blocks":
+            white, bias = _BIAS_BY_F[self.f].split(params, y)
+            return bias_blocks.birth(y, white, vel_var(params, y), bias)
         if y.ndim == 1:
             mu, p0 = self.init(y, params)
             return mu.astype(y.dtype), p0.astype(y.dtype)
@@ -118,6 +151,14 @@ class Model:
         ``noise_scale`` [H] (optional) multiplies each slot's Q: the variance multiplier
         m_r² of its motion regime (docs/DESIGN.md, "Motion regimes"); None is Q itself.
         """
+        if self.layout == "bias_blocks":  # f, Q and the fixed Q of `detector_bias` in blocks
+            fns = _BIAS_BY_F[self.f]
+            box = mean[..., :4]
+            var = accel_var(params, box)
+            if noise_scale is not None:
+                var = var * noise_scale[..., None]
+            bias = fns.split(params, box)[1]
+            return bias_blocks.predict(mean, cov, params.dt, var, bias, fns.phi(params.dt))
         if self.layout == "blocks":
             if self._log_blocks:  # `_ls_q` in blocks
                 var = _ls_accel_var(mean, params)
@@ -129,6 +170,8 @@ class Model:
         q = jax.vmap(self.process_noise, in_axes=(0, None))(mean, params)
         if noise_scale is not None:
             q = q * noise_scale[:, None, None]
+        if self.fixed_noise is not None:
+            q = q + jax.vmap(self.fixed_noise, in_axes=(0, None))(mean, params)
         return jax.vmap(gaussian.predict, in_axes=(0, 0, None, 0, None))(
             mean, cov, self.f, q, params.dt
         )
@@ -144,6 +187,9 @@ class Model:
             return blocks.innovate(mean_bar, cov_bar, meas_var(params, box), box, box_jac(box))
         if self.layout == "blocks":
             return blocks.innovate(mean_bar, cov_bar, meas_var(params, mean_bar[..., :4]))
+        if self.layout == "bias_blocks":  # R of `detector_bias`: the white part
+            white = _BIAS_BY_F[self.f].split(params, mean_bar[..., :4])[0]
+            return bias_blocks.innovate(mean_bar, cov_bar, white)
         r = self.meas_noise_at(mean_bar, params).astype(cov_bar.dtype)
         return jax.vmap(gaussian.innovate, in_axes=(0, 0, None, 0))(mean_bar, cov_bar, self.h, r)
 
@@ -156,7 +202,7 @@ class Model:
 
     def log_likelihood(self, innov, y):
         """log N(y_i; ŷ_k, S_k) and d²_ki for every slot k and box y_i [M, 4] → [H, M] each."""
-        if self.layout == "blocks":
+        if self.blockwise:
             return blocks.log_likelihood(innov, y)
         return jax.vmap(gaussian.log_likelihood, in_axes=(0, None))(innov, y)
 
@@ -167,6 +213,8 @@ class Model:
         """
         if self.layout == "blocks":
             return blocks.update_mean(mean_bar, innov, y)
+        if self.layout == "bias_blocks":
+            return bias_blocks.update_mean(mean_bar, innov, y)
         return jax.vmap(gaussian.update_mean)(mean_bar, innov, y)
 
     def observe(self, mean, cov):
@@ -176,12 +224,16 @@ class Model:
             return box, blocks.observe(mean, cov, box_jac(box))[1]
         if self.layout == "blocks":
             return blocks.observe(mean, cov)
+        if self.layout == "bias_blocks":
+            return bias_blocks.observe(mean, cov)
         return jax.vmap(gaussian.observe, in_axes=(0, 0, None))(mean, cov, self.h)
 
     def to_dense(self, cov):
         """Full covariances [..., n, n] from this layout's storage."""
         if self.layout == "blocks":
             return blocks.to_dense(cov)
+        if self.layout == "bias_blocks":
+            return bias_blocks.to_dense(cov)
         return cov
 
 
@@ -388,6 +440,128 @@ def log_size(separable: bool = True) -> Model:
     return Model(name, _cv_f, _ls_h, _ls_q, _cv_r, _ls_init, 8, "blocks" if separable else "dense")
 
 
+class _BiasFns(NamedTuple):
+    """`detector_bias`'s functions for one (frac, time); their identity is what the
+    ``"bias_blocks"`` layout checks, as `_BLOCK_MODELS` does for ``"blocks"``."""
+
+    f: Callable
+    h: Callable
+    process_noise: Callable
+    meas_noise: Callable
+    init: Callable
+    fixed_noise: Callable
+    frac: float
+    time: float
+
+    def phi(self, dt):
+        """φ = exp(−dt / τ): the persistent error's decay over one step."""
+        return _bias_phi(dt, self.time)
+
+    def split(self, params, box):
+        """(white, persistent) measurement variances per coordinate [..., 4] at boxes
+        [..., 4]: `meas_var` split by c into (1 − c)·σ² and c·σ²."""
+        return _bias_split(params, box, self.frac)
+
+
+def _bias_phi(dt, time):
+    return jnp.exp(-dt / time)
+
+
+def _bias_split(params, box, frac):
+    var = meas_var(params, box)
+    return (1 - frac) * var, frac * var
+
+
+@functools.cache
+def _bias_fns(frac: float, time: float) -> _BiasFns:
+    phi = functools.partial(_bias_phi, time=time)
+    split = functools.partial(_bias_split, frac=frac)
+
+    def f(mu, dt):  # (d, v, b) → (d + dt v − (1 − φ) b, v, φ b)
+        p = phi(dt)
+        d, v, b = mu[:4], mu[4:8], mu[8:12]
+        return jnp.concatenate([d + dt * v - (1 - p) * b, v, p * b])
+
+    def q(mu, params):  # the motion: white-noise acceleration on (d, v)
+        q8 = white_noise_accel_q_var(params.dt, accel_var(params, mu[:4]))
+        return jnp.zeros((12, 12), q8.dtype).at[:8, :8].set(q8)
+
+    def q_fixed(mu, params):  # σ_b²(1 − φ²) on b, and so on d = object + b
+        p = phi(params.dt)
+        one = jnp.diag(split(params, mu[:4])[1] * (1 - p * p))
+        zero = jnp.zeros_like(one)
+        return jnp.block([[one, zero, one], [zero, zero, zero], [one, zero, one]])
+
+    def r(box, params):
+        return jnp.diag(split(params, box)[0])
+
+    def init(y, params):
+        white, bias = split(params, y)
+        zero = jnp.zeros_like(y)
+        var = jnp.concatenate([white, vel_var(params, y), bias])
+        return jnp.concatenate([y, zero, zero]).astype(y.dtype), jnp.diag(var).astype(y.dtype)
+
+    fns = _BiasFns(f, _cv_h, q, r, init, q_fixed, frac, time)
+    _BIAS_BY_F[f] = fns
+    return fns
+
+
+_BIAS_BY_F: dict = {}  # motion function -> the `_BiasFns` it belongs to
+
+
+BIAS_FRAC = 0.5
+"""`detector_bias`'s default c, the share of the measurement variance that persists: the
+choice of leave-one-sequence-out over c 0.25 / 0.5 and τ 0.05 / 0.1 / 0.2 s in 21 of 22 folds
+(`benchmarks/results/eval_detector_bias.md`)."""
+BIAS_TIME = 0.1
+"""`detector_bias`'s default τ (time units of ``dt``: seconds with `Params.default`), chosen
+with `BIAS_FRAC`."""
+
+
+@functools.cache
+def detector_bias(
+    separable: bool = True, frac: float = BIAS_FRAC, time: float = BIAS_TIME
+) -> Model:
+    """Constant velocity with a detector error that persists: state (d, v, b) per coordinate.
+
+    A real detector's error is not white: its box for an object is off in the same
+    direction for several frames (lag-1 correlation 0.35-0.75 of the box residuals on the
+    shared MOT15 sequences, `benchmarks/results/detector_bias.md`). Here each coordinate's
+    measurement error is a persistent part b, an AR(1) process of stationary variance c·σ²
+    and time constant τ = ``time``, plus a white part of variance (1 − c)·σ², σ² the
+    measurement variance of `Params` (`meas_var`, so c = 0 is `constant_velocity`'s
+    noise). d is the box the detector reports without its white noise, the object's box plus
+    b, and it is what the filter reports:
+
+        d' = d + dt·v − (1 − φ)·b,  v' = v,  b' = φ·b,  y = d + white,  φ = exp(−dt / τ);
+
+    the object's acceleration noise drives (d, v) as in `constant_velocity`, the AR(1) step
+    adds σ_b²(1 − φ²) to b and d, and motion regimes scale only the former
+    (`Model.fixed_noise`). docs/DESIGN.md, "Detector errors that persist".
+
+    ``frac`` (c, in [0, 1)) and ``time`` (τ > 0, time units of ``dt``) are static: each pair
+    is its own compiled model. ``separable=True`` (default) stores the exact per-coordinate
+    3x3 blocks (`mhekf_jax.core.bias_blocks`); ``separable=False`` the full 12x12 matrices
+    with Jacobians by `jax.jacfwd`, with the same results.
+
+    Example:
+        >>> m = detector_bias()
+        >>> m.state_dim, m.layout
+        (12, 'bias_blocks')
+    """
+    frac, time = float(frac), float(time)
+    if not (0.0 <= frac < 1.0):
+        raise ValueError(f"detector_bias: frac must be in [0, 1), got {frac!r}")
+    if not (time > 0 and math.isfinite(time)):
+        raise ValueError(f"detector_bias: time must be positive and finite, got {time!r}")
+    fns = _bias_fns(frac, time)
+    name = f"detector_bias({frac:g}, {time:g})" + ("" if separable else "_general")
+    return Model(
+        name, fns.f, fns.h, fns.process_noise, fns.meas_noise, fns.init, 12,
+        "bias_blocks" if separable else "dense", fns.fixed_noise,
+    )  # fmt: skip
+
+
 # the (f, h, process_noise, meas_noise, init) the blocks layout is exact for
 _BLOCK_MODELS = ((_cv_f, _cv_h, _cv_q, _cv_r, _cv_init), (_cv_f, _ls_h, _ls_q, _cv_r, _ls_init))
 
@@ -417,7 +591,12 @@ def custom(
     )
 
 
-MODELS = {"constant_velocity": constant_velocity, "cv": constant_velocity, "log_size": log_size}
+MODELS = {
+    "constant_velocity": constant_velocity,
+    "cv": constant_velocity,
+    "log_size": log_size,
+    "detector_bias": detector_bias,
+}
 
 
 def get_model(model) -> Model:

@@ -116,6 +116,16 @@ def test_track_writes_json_with_the_settings_used(files, tmp_path):
     np.testing.assert_allclose(rec.map_box[0], gt[0], atol=2e-3)
 
 
+def test_track_with_the_detector_bias_model_records_it(files, tmp_path, capsys):
+    out = tmp_path / "track.json"
+    argv = ["track", files / "dets.npz", "-o", out, "--capacity", "8", "--model", "detector_bias"]
+    rc, _, err = run([*argv, "--init-from-gt", files / "gt.txt"], capsys)
+    assert rc == 0, err
+    rec = load_track(out)
+    assert rec.metadata["model"] == "detector_bias" and rec.tracking.all()
+    assert np.isfinite(rec.map_box).all()
+
+
 def test_render_writes_a_side_by_side_mp4_and_a_trajectory(files, capsys):
     d = files
     rc, out, err = run(
