@@ -306,6 +306,9 @@ def time_ours(call, t_len: int, *, min_repeats: int = 5, budget_s: float = 1.0):
     return out, first, times
 
 
+OUR_MODEL = None  # --model: the model of our filters (None: the library's default)
+
+
 def ours_call(dets, adapt: bool = False, **kw):
     import jax
 
@@ -330,7 +333,8 @@ def run_sequence(peer: Peer, name: str, repeats: int) -> dict:
             if peer.make is None:
                 import mhekf_jax as mk
 
-                call = ours_call(dets, peer.adapt, params=None, objects=OBJECTS)
+                model = {} if OUR_MODEL is None else {"model": OUR_MODEL}
+                call = ours_call(dets, peer.adapt, params=None, objects=OBJECTS, **model)
                 objs, first, times = time_ours(call, t_len)
                 if peer.relink:
                     import jax
@@ -500,7 +504,15 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per peer and sequence")
     ap.add_argument("--no-synthetic", action="store_true", help="skip the synthetic cost point")
     ap.add_argument("--out", type=Path, default=RESULTS, help="folder of the two result files")
+    ap.add_argument(
+        "--model",
+        default=None,
+        help="our filters' model, a name of mhekf_jax.core.models.MODELS (default: constant "
+        "velocity, the library's)",
+    )
     args = ap.parse_args(argv)
+    global OUR_MODEL
+    OUR_MODEL = args.model
 
     started = datetime.datetime.now(datetime.UTC)
     wall0 = time.perf_counter()
