@@ -80,14 +80,20 @@ def residuals(case) -> list:
 
 
 def error_stats(cases) -> dict:
-    """sd and lag-1 correlation of the residuals per coordinate, pooled over the cases."""
+    """sd and lag-1 correlation of the residuals per coordinate, pooled over the cases; and
+    the correlation with each case's mean residual removed first (``"rho1_demeaned"``: an
+    offset that lasts the whole case, a detector's habit for that object, is not counted)."""
     pairs = [[] for _ in COORDS]
+    centred = [[] for _ in COORDS]
     for c in cases:
         r = residuals(c)
+        seen = [x for x in r if x is not None]
+        mu = np.mean(seen, 0) if seen else np.zeros(4)
         for t in range(len(r) - 1):
             if r[t] is not None and r[t + 1] is not None:
                 for q in range(4):
                     pairs[q].append((r[t][q], r[t + 1][q]))
+                    centred[q].append((r[t][q] - mu[q], r[t + 1][q] - mu[q]))
     dt = 1.0 / float(cases[0].dets.fps)
     out = {"pairs": len(pairs[0])}
     for q, name in enumerate(COORDS):
@@ -97,7 +103,9 @@ def error_stats(cases) -> dict:
             continue
         rho = float(np.corrcoef(a[:, 0], a[:, 1])[0, 1])
         tau = -dt / math.log(rho) if 0 < rho < 1 else math.nan
-        out[name] = {"sd": float(a[:, 0].std()), "rho1": rho, "tau_s": tau}
+        b = np.asarray(centred[q])
+        rho_c = float(np.corrcoef(b[:, 0], b[:, 1])[0, 1])
+        out[name] = {"sd": float(a[:, 0].std()), "rho1": rho, "tau_s": tau, "rho1_demeaned": rho_c}
     return out
 
 
@@ -161,10 +169,11 @@ def main() -> int:
         "",
         "Residual of the detection that overlaps the target's ground truth best (IoU ≥ "
         f"{MIN_IOU}), per coordinate: centre offsets in box sizes, log size ratios. sd, "
-        "lag-1 correlation ρ₁ over consecutive frames, and τ = −dt / log ρ₁ (s).",
+        "lag-1 correlation ρ₁ over consecutive frames, τ = −dt / log ρ₁ (s), and ρ₁ with each "
+        "case's mean residual removed first (ρ₁ − mean; a case is one target from one start).",
         "",
         "| sequence | group | fps | pairs | "
-        + " | ".join(f"{c}: sd / ρ₁ / τ" for c in COORDS)
+        + " | ".join(f"{c}: sd / ρ₁ / τ / ρ₁ − mean" for c in COORDS)
         + " |",
         "|---|---|---:|---:|" + "---|" * 4,
     ]
@@ -174,7 +183,10 @@ def main() -> int:
         for c in COORDS:
             v = e[c]
             cells.append(
-                "–" if v is None else f"{v['sd']:.3f} / {v['rho1']:.2f} / {v['tau_s']:.3f}"
+                "–"
+                if v is None
+                else f"{v['sd']:.3f} / {v['rho1']:.2f} / {v['tau_s']:.3f} / "
+                f"{v['rho1_demeaned']:.2f}"
             )
         lines.append(
             f"| {s} | {robust.group_of(s)} | {float(seqs[s][0].dets.fps):g} | {e['pairs']} | "

@@ -5,7 +5,8 @@
     mhekf demo   [-o DIR] [--frames T] [--size WxH] [--seed S]
     mhekf detect VIDEO --query TEXT [--detector NAME] -o DETS
     mhekf track  DETS -o TRACK [--capacity N] [--assoc pda|paper] [--set name=value ...]
-                 [--init-box x,y,w,h | --init-from-gt GT] [--model cv|log_size]
+                 [--init-box x,y,w,h | --init-from-gt GT]
+                 [--model cv|log_size|detector_bias]
                  [--no-adapt | --adapt-evidence target|frame|blend]
     mhekf track  DETS --all -o tracks.txt [--objects K] [--online] [--max-gap S] [--no-adapt]
     mhekf render VIDEO DETS TRACK -o OUT.mp4 [--side-by-side] [--gt GT] [--trajectory PNG]

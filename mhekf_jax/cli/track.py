@@ -5,7 +5,8 @@ multi-query file).
 
     mhekf track DETS -o TRACK [--capacity N] [--context K] [--assoc pda|paper]
                 [--set name=value ...]
-                [--init-box x,y,w,h | --init-from-gt GT] [--model cv|log_size]
+                [--init-box x,y,w,h | --init-from-gt GT]
+                [--model cv|log_size|detector_bias]
                 [--adapt | --no-adapt] [--adapt-evidence target|frame|blend]
                 [--regimes M,...]
     mhekf track DETS --all -o tracks.txt [--objects K] [--confirm R] [--no-adapt]

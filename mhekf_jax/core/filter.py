@@ -101,7 +101,8 @@ def init(
     `mhekf_jax.appearance.init_embedding`) is given, which becomes slot 0's unit template.
 
     ``cov`` is in the model's layout: per-coordinate 2x2 blocks [H, 4, 3] for
-    `constant_velocity` (`mhekf_jax.core.blocks`), full matrices [H, n, n] otherwise.
+    `constant_velocity` and `log_size` (`mhekf_jax.core.blocks`), 3x3 blocks [H, 4, 6] for
+    `detector_bias` (`mhekf_jax.core.bias_blocks`), full matrices [H, n, n] otherwise.
 
     Example:
         >>> s = init(Params.default(), make_config(4), init_box=jnp.array([50., 50, 10, 10]))

@@ -18,7 +18,8 @@ The model of the memory (bytes; b = 4 in float32, 8 in float64):
 - outputs: every kept `Track` field, T times its per-frame size (exact: weights, parent and
   det_index are H each, the context fields K each).
 - temporaries: the scan's carried state and one frame's working set, per hypothesis slot
-  ``4 (n + 12) + 1.5 M`` words in the blockwise layout and ``6 (n + n²) + (1 + n/2) M`` in the
+  ``4 (n + c) + 1.5 M`` words in a blockwise layout (c = 12 covariance words for the 2x2
+  blocks, 24 for the 3x3 ones) and ``6 (n + n²) + (1 + n/2) M`` in the
   dense one (n the state length), plus ``50 + 6 M`` (blocks) or ``6 (n + n²) + 20 M`` (dense)
   per context object, and a second copy of the outputs with ``init_box`` (the scan's T − 1
   frames are concatenated after the first). A sweep keeps the MAP box, the tracking flag and
@@ -149,8 +150,9 @@ def _itemsize(dtype) -> int:
 def _slot_words(model, num_det: int, n_scan: int, emb_dim: int | None) -> float:
     """Working words per hypothesis slot: the carried state and one frame's intermediates."""
     n = model.state_dim
-    if model.blockwise:
-        words = 4 * (n + 12) + 1.5 * num_det
+    if model.blockwise:  # 12 covariance words per slot (2x2 blocks), 24 (3x3 blocks)
+        cov_words = 24 if model.layout == "bias_blocks" else 12
+        words = 4 * (n + cov_words) + 1.5 * num_det
     else:
         words = 6 * (n + n * n) + (1 + n / 2) * num_det
     if n_scan:  # ancestors of every slot and of every candidate child

@@ -81,7 +81,9 @@ class Model:
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
         mine = (self.f, self.h, self.process_noise, self.meas_noise, self.init)
-        if self.layout == "blocks" and (mine not in _BLOCK_MODELS or self.state_dim != 8):
+        if self.layout == "blocks" and (
+            mine not in _BLOCK_MODELS or self.state_dim != 8 or self.fixed_noise is not None
+        ):
             raise ValueError(
                 f"model {self.name!r}: layout='blocks' is exact only for the f, h, "
                 "process_noise, meas_noise and init of this module's constant_velocity and "
@@ -526,10 +528,10 @@ def detector_bias(
 
     A real detector's error is not white: its box for an object is off in the same
     direction for several frames (lag-1 correlation 0.35-0.75 of the box residuals on the
-    shared MOT15 sequences, `benchmarks/results/detector_bias.md`). Here each coordinate's
+    shared MOT15 sequences, `benchmarks/results/eval_detector_bias.md`). Here each coordinate's
     measurement error is a persistent part b, an AR(1) process of stationary variance c·σ²
     and time constant τ = ``time``, plus a white part of variance (1 − c)·σ², σ² the
-    measurement variance of `Params` (`meas_var`, so c = 0 is `constant_velocity`'s
+    measurement variance of `Params` (`meas_var`, so c → 0 is `constant_velocity`'s
     noise). d is the box the detector reports without its white noise, the object's box plus
     b, and it is what the filter reports:
 
@@ -539,10 +541,11 @@ def detector_bias(
     adds σ_b²(1 − φ²) to b and d, and motion regimes scale only the former
     (`Model.fixed_noise`). docs/DESIGN.md, "Detector errors that persist".
 
-    ``frac`` (c, in [0, 1)) and ``time`` (τ > 0, time units of ``dt``) are static: each pair
-    is its own compiled model. ``separable=True`` (default) stores the exact per-coordinate
-    3x3 blocks (`mhekf_jax.core.bias_blocks`); ``separable=False`` the full 12x12 matrices
-    with Jacobians by `jax.jacfwd`, with the same results.
+    ``frac`` (c, in (0, 1); c → 0 is `constant_velocity`) and ``time`` (τ > 0, time units
+    of ``dt``) are static: each pair is its own compiled model. ``separable=True`` (default)
+    stores the exact per-coordinate 3x3 blocks (`mhekf_jax.core.bias_blocks`);
+    ``separable=False`` the full 12x12 matrices with Jacobians by `jax.jacfwd`, with the same
+    results.
 
     Example:
         >>> m = detector_bias()
@@ -550,8 +553,11 @@ def detector_bias(
         (12, 'bias_blocks')
     """
     frac, time = float(frac), float(time)
-    if not (0.0 <= frac < 1.0):
-        raise ValueError(f"detector_bias: frac must be in [0, 1), got {frac!r}")
+    if not (0.0 < frac < 1.0):
+        raise ValueError(
+            f"detector_bias: frac must be in (0, 1), got {frac!r} (0 is model='cv': the "
+            "persistent error's zero variance would leave the smoother a singular covariance)"
+        )
     if not (time > 0 and math.isfinite(time)):
         raise ValueError(f"detector_bias: time must be positive and finite, got {time!r}")
     fns = _bias_fns(frac, time)

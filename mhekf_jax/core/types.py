@@ -14,8 +14,9 @@ class FilterState(NamedTuple):
 
     ``cov`` is stored in the model's layout (`mhekf_jax.core.models.Model.layout`): full
     matrices [H, n, n] (``"dense"``), or the constant-velocity model's per-coordinate 2x2
-    blocks [H, 4, 3], (a, b, c) of [[a, b], [b, c]] (``"blocks"``); ``model.to_dense`` (or
-    `mhekf_jax.core.filter.state_covariances`) gives full matrices for either.
+    blocks [H, 4, 3], (a, b, c) of [[a, b], [b, c]] (``"blocks"``), or `detector_bias`'s 3x3
+    blocks [H, 4, 6] (``"bias_blocks"``); ``model.to_dense`` (or
+    `mhekf_jax.core.filter.state_covariances`) gives full matrices for any.
 
     ``ancestors[k, j]`` is the slot, j + 1 frames back, that slot k descends from (-1 before
     the slot's trajectory began, and for empty slots); its width is the static N-scan depth

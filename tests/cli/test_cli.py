@@ -124,6 +124,10 @@ def test_track_with_the_detector_bias_model_records_it(files, tmp_path, capsys):
     rec = load_track(out)
     assert rec.metadata["model"] == "detector_bias" and rec.tracking.all()
     assert np.isfinite(rec.map_box).all()
+    cv = tmp_path / "cv.json"  # the same command with constant velocity tracks differently
+    rc, _, err = run([*argv[:-1], "cv", "-o", cv, "--init-from-gt", files / "gt.txt"], capsys)
+    assert rc == 0, err
+    assert np.abs(load_track(cv).map_box - rec.map_box).max() > 1e-3
 
 
 def test_render_writes_a_side_by_side_mp4_and_a_trajectory(files, capsys):

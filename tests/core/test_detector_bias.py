@@ -7,6 +7,7 @@ import dataclasses
 import math
 
 import chex
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -68,15 +69,47 @@ def test_layouts_track_alike_with_objects_and_regimes(x64):
         np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-9, atol=1e-9)
 
 
-def test_no_persistent_part_is_constant_velocity(x64):
+def test_a_vanishing_persistent_part_is_constant_velocity(x64):
     dets, gt = mk.synthetic.make_scenario("distractors", seed=5, num_frames=50)
     p = mk.Params.default(dets.image_size, jnp.float64, fps=30.0)
     kw = dict(init_box=gt[0], capacity=8, context=4)
-    a = mk.track(dets, p, model=models.detector_bias(frac=0.0), **kw)
+    a = mk.track(dets, p, model=models.detector_bias(frac=1e-12), **kw)
     b = mk.track(dets, p, model="cv", **kw)
     np.testing.assert_array_equal(a.tracking, b.tracking)
     for f in ("map_box", "context_box", "log_evidence", "frame_log_evidence"):
-        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-8, atol=1e-8)
+
+
+def test_predict_is_the_motion_written_out(x64):
+    """F P Fᵀ + Q with F and Q written here from the model's definition (docs/DESIGN.md,
+    "Detector errors that persist"), against the blocks and the dense model's f, Q, Q₀."""
+    rng = np.random.default_rng(4)
+    frac, tau = 0.3, 0.15
+    p = mk.Params.default((640, 480), jnp.float64, fps=20.0)
+    dt = float(p.dt)
+    phi, k = math.exp(-dt / tau), 1 - math.exp(-dt / tau)
+    mean, bl = _state(rng, 1)
+    box = np.asarray(mean[0, :4])
+    qa = np.asarray(models.accel_var(p, jnp.asarray(box)))
+    qb = frac * np.asarray(models.meas_var(p, jnp.asarray(box))) * (1 - phi**2)
+    eye, zero = np.eye(4), np.zeros((4, 4))
+    f_mat = np.block([[eye, dt * eye, -k * eye], [zero, eye, zero], [zero, zero, phi * eye]])
+    q_dd, q_dv, q_vv, q_b = (
+        np.diag(x) for x in (qa * dt**4 / 4 + qb, qa * dt**3 / 2, qa * dt**2, qb)
+    )
+    q_mat = np.block([[q_dd, q_dv, q_b], [q_dv, q_vv, zero], [q_b, zero, q_b]])
+    cov = np.asarray(bias_blocks.to_dense(bl))[0]
+    want_cov = f_mat @ cov @ f_mat.T + q_mat
+    want_mean = f_mat @ np.asarray(mean[0])
+    mb, md = models.detector_bias(frac=frac, time=tau), models.detector_bias(False, frac, tau)
+    got_mean, got_cov = mb.predict(mean, bl, p)
+    np.testing.assert_allclose(np.asarray(got_mean)[0], want_mean, rtol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(mb.to_dense(got_cov))[0], want_cov, rtol=1e-10, atol=1e-12
+    )
+    np.testing.assert_allclose(np.asarray(jax.jacfwd(md.f)(mean[0], dt)), f_mat, atol=1e-15)
+    q_dense = md.process_noise(mean[0], p) + md.fixed_noise(mean[0], p)
+    np.testing.assert_allclose(np.asarray(q_dense), q_mat, rtol=1e-12, atol=1e-15)
 
 
 def _walker(error: str, seed: int, num_frames: int = 400, fps: float = 25.0):
@@ -119,16 +152,23 @@ def test_each_error_is_best_explained_by_its_own_model(seed, x64):
     assert totals["white", "cv"] > totals["white", "bias"] + 20
 
 
-def test_smoother_runs_with_the_model():
+@pytest.mark.parametrize("separable", [True, False])
+def test_the_smoother_refilters_the_track(separable, x64):
+    # its forward pass (the model's f, Q and fixed Q₀ along the chain) is the filter's MAP box
     dets, gt = mk.synthetic.make_scenario("easy", seed=1, num_frames=40)
-    model = models.detector_bias()
-    out = mk.track(dets, init_box=gt[0], capacity=8, model=model)
-    sm = mk.smooth(out, dets, model=model, init_box=gt[0])
+    p = mk.Params.default(dets.image_size, jnp.float64, fps=30.0)
+    model = models.detector_bias(separable)
+    out = mk.track(dets, p, init_box=gt[0], capacity=8, model=model)
+    sm = mk.smooth(out, dets, p, model=model, init_box=gt[0])
     tr = np.asarray(out.tracking)
-    assert np.isfinite(np.asarray(sm.box)[tr]).all()
+    assert tr.all()
+    np.testing.assert_allclose(np.asarray(sm.filtered_box), np.asarray(out.map_box), atol=1e-8)
+    assert np.isfinite(np.asarray(sm.box)).all()
 
 
-@pytest.mark.parametrize("frac, time", [(1.0, 0.1), (-0.1, 0.1), (0.2, 0.0), (0.2, math.inf)])
+@pytest.mark.parametrize(
+    "frac, time", [(1.0, 0.1), (0.0, 0.1), (-0.1, 0.1), (0.2, 0.0), (0.2, math.inf)]
+)
 def test_bad_arguments_are_refused(frac, time):
     with pytest.raises(ValueError, match="detector_bias"):
         models.detector_bias(frac=frac, time=time)
@@ -142,5 +182,6 @@ def test_blocks_layout_refuses_other_functions():
         dataclasses.replace(m, fixed_noise=None)
     with pytest.raises(ValueError, match="bias_blocks"):  # another (c, τ)'s noise
         dataclasses.replace(m, meas_noise=models.detector_bias(frac=0.3).meas_noise)
-    assert mk.track  # the name is public
+    with pytest.raises(ValueError, match="blocks"):  # the 2x2 blocks have no fixed noise
+        dataclasses.replace(models.constant_velocity(), fixed_noise=m.fixed_noise)
     assert models.get_model("detector_bias") == models.detector_bias()
