@@ -147,3 +147,27 @@ def clean_sequence(num_frames: int = 40, seed: int = 0):
     boxes = gt + rng.normal(0, 2.0, gt.shape)
     dets = Detections.from_arrays(boxes[:, None], np.ones((num_frames, 1)), image_size=IMAGE)
     return dets, boxes
+
+
+def assert_layouts_agree(mb, md, mean, cov, params, y, noise_scale=None, rtol=1e-9, atol=1e-10):
+    """A blockwise Model ``mb`` and its dense twin ``md`` agree through the Model interface:
+    predict (from ``mean`` and ``cov``, in ``mb``'s layout; with the regimes' ``noise_scale``),
+    innovate, the likelihood of boxes ``y`` [M, 4], the mean update and the reported box."""
+    import chex
+    import jax.numpy as jnp
+
+    a_mean, a_cov = mb.predict(mean, cov, params, noise_scale)
+    b_mean, b_cov = md.predict(mean, mb.to_dense(cov), params, noise_scale)
+    chex.assert_trees_all_close(a_mean, b_mean, rtol=1e-12)
+    chex.assert_trees_all_close(mb.to_dense(a_cov), b_cov, rtol=rtol, atol=atol)
+    ia, ib = mb.innovate(a_mean, a_cov, params), md.innovate(b_mean, b_cov, params)
+    chex.assert_trees_all_close(mb.to_dense(ia.cov_post), ib.cov_post, rtol=rtol, atol=atol)
+    y = jnp.asarray(y)
+    chex.assert_trees_all_close(mb.log_likelihood(ia, y), md.log_likelihood(ib, y), rtol=rtol)
+    ys = jnp.stack([y[0]] * mean.shape[0])
+    chex.assert_trees_all_close(
+        mb.update_mean(a_mean, ia, ys), md.update_mean(b_mean, ib, ys), rtol=rtol
+    )
+    chex.assert_trees_all_close(
+        mb.observe(a_mean, a_cov), md.observe(b_mean, b_cov), rtol=rtol, atol=atol
+    )

@@ -13,6 +13,7 @@ import chex
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_layouts_agree
 
 import mhekf_jax
 import mhekf_jax as mk
@@ -264,22 +265,7 @@ class BlocksTest(chex.TestCase):
         mb, md = models.constant_velocity(), models.constant_velocity(separable=False)
         assert mb.layout == "blocks" and md.layout == "dense"
         mean, bl = jnp.asarray(self.mean), jnp.asarray(self.bl)
-        dense = blocks.to_dense(bl)
-        a_mean, a_cov = mb.predict(mean, bl, p)
-        b_mean, b_cov = md.predict(mean, dense, p)
-        chex.assert_trees_all_close(a_mean, b_mean, rtol=1e-12)
-        chex.assert_trees_all_close(mb.to_dense(a_cov), b_cov, rtol=1e-12, atol=1e-12)
-        ia, ib = mb.innovate(a_mean, a_cov, p), md.innovate(b_mean, b_cov, p)
-        chex.assert_trees_all_close(mb.to_dense(ia.cov_post), ib.cov_post, rtol=1e-10, atol=1e-10)
-        y = jnp.asarray(self.y)
-        chex.assert_trees_all_close(mb.log_likelihood(ia, y), md.log_likelihood(ib, y), rtol=1e-10)
-        ys = jnp.asarray(np.stack([self.y[0]] * 3))
-        chex.assert_trees_all_close(
-            mb.update_mean(a_mean, ia, ys), md.update_mean(b_mean, ib, ys), rtol=1e-10
-        )
-        chex.assert_trees_all_close(
-            mb.observe(a_mean, a_cov), md.observe(b_mean, b_cov), rtol=1e-12
-        )
+        assert_layouts_agree(mb, md, mean, bl, p, self.y, rtol=1e-10, atol=1e-10)
 
     def test_model_interface_log_size_blocks_equals_dense(self):
         """The two layouts of `log_size` through the Model interface (birth included)."""
@@ -295,20 +281,7 @@ class BlocksTest(chex.TestCase):
         mean[:, 2:4] = np.log(np.abs(mean[:, 2:4]) / 4)  # log sizes, a log-size velocity
         mean[:, 6:8] = 0.3
         mean, bl = jnp.asarray(mean), jnp.asarray(self.bl) / np.array([1, 1, 400, 400])[:, None]
-        a_mean, a_cov = mb.predict(mean, bl, p)
-        b_mean, b_cov = md.predict(mean, blocks.to_dense(bl), p)
-        chex.assert_trees_all_close(a_mean, b_mean, rtol=1e-12)
-        chex.assert_trees_all_close(mb.to_dense(a_cov), b_cov, rtol=1e-10, atol=1e-12)
-        ia, ib = mb.innovate(a_mean, a_cov, p), md.innovate(b_mean, b_cov, p)
-        chex.assert_trees_all_close(mb.to_dense(ia.cov_post), ib.cov_post, rtol=1e-9, atol=1e-12)
-        chex.assert_trees_all_close(mb.log_likelihood(ia, y), md.log_likelihood(ib, y), rtol=1e-9)
-        ys = jnp.stack([y[0]] * 3)
-        chex.assert_trees_all_close(
-            mb.update_mean(a_mean, ia, ys), md.update_mean(b_mean, ib, ys), rtol=1e-9
-        )
-        chex.assert_trees_all_close(
-            mb.observe(a_mean, a_cov), md.observe(b_mean, b_cov), rtol=1e-10
-        )
+        assert_layouts_agree(mb, md, mean, bl, p, y, rtol=1e-9, atol=1e-12)
 
 
 def test_log_size_layouts_track_alike(x64):

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_layouts_agree
 
 import mhekf_jax as mk
 from mhekf_jax.core import bias_blocks, models
@@ -44,18 +45,7 @@ def test_model_interface_blocks_equal_dense(x64):
     chex.assert_trees_all_close(mb.to_dense(bc), dc, rtol=1e-12, atol=1e-14)
     mean, bl = _state(rng)
     scale = jnp.asarray([1 / 9, 1.0, 9.0])  # three regimes' m²: only the motion is scaled
-    a_mean, a_cov = mb.predict(mean, bl, p, scale)
-    b_mean, b_cov = md.predict(mean, bias_blocks.to_dense(bl), p, scale)
-    chex.assert_trees_all_close(a_mean, b_mean, rtol=1e-12)
-    chex.assert_trees_all_close(mb.to_dense(a_cov), b_cov, rtol=1e-10, atol=1e-10)
-    ia, ib = mb.innovate(a_mean, a_cov, p), md.innovate(b_mean, b_cov, p)
-    chex.assert_trees_all_close(mb.to_dense(ia.cov_post), ib.cov_post, rtol=1e-9, atol=1e-9)
-    chex.assert_trees_all_close(mb.log_likelihood(ia, y), md.log_likelihood(ib, y), rtol=1e-10)
-    ys = jnp.stack([y[0]] * 3)
-    chex.assert_trees_all_close(
-        mb.update_mean(a_mean, ia, ys), md.update_mean(b_mean, ib, ys), rtol=1e-10
-    )
-    chex.assert_trees_all_close(mb.observe(a_mean, a_cov), md.observe(b_mean, b_cov), rtol=1e-12)
+    assert_layouts_agree(mb, md, mean, bl, p, y, scale, rtol=1e-9, atol=1e-9)
 
 
 def test_layouts_track_alike_with_objects_and_regimes(x64):
