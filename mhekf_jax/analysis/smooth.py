@@ -181,13 +181,10 @@ def backtrace(parent, det_index, tracking, regime=None) -> Backtrace:
 
 
 def _process_noise(mean, params, model: Model, noise_scale, dtype):
-    """Q at ``mean``, times the regime's variance multiplier m_r² (None: Q itself), plus the
-    model's `fixed_noise` (which the regimes leave unscaled), as `Model.predict` does."""
-    q = model.process_noise(mean, params).astype(dtype)
-    q = q if noise_scale is None else q * noise_scale.astype(dtype)
-    if model.fixed_noise is not None:
-        q = q + model.fixed_noise(mean, params).astype(dtype)
-    return q
+    """`Model.noise` at ``mean`` in ``dtype``: Q times the regime's variance multiplier m_r²
+    (None: Q itself), plus the model's fixed noise."""
+    scale = None if noise_scale is None else noise_scale.astype(dtype)
+    return model.noise(mean, params, scale).astype(dtype)
 
 
 def _kf_frame(

@@ -169,14 +169,22 @@ class Model:
             if noise_scale is not None:
                 var = var * noise_scale[..., None]
             return blocks.predict(mean, cov, params.dt, var)
-        q = jax.vmap(self.process_noise, in_axes=(0, None))(mean, params)
-        if noise_scale is not None:
-            q = q * noise_scale[:, None, None]
-        if self.fixed_noise is not None:
-            q = q + jax.vmap(self.fixed_noise, in_axes=(0, None))(mean, params)
+        scale_axis = None if noise_scale is None else 0
+        q = jax.vmap(self.noise, in_axes=(0, None, scale_axis))(mean, params, noise_scale)
         return jax.vmap(gaussian.predict, in_axes=(0, 0, None, 0, None))(
             mean, cov, self.f, q, params.dt
         )
+
+    def noise(self, mu, params, noise_scale=None):
+        """The dense Q of one prior mean μ [n]: ``process_noise`` times the regime's variance
+        multiplier m_r² (None: unscaled), plus ``fixed_noise`` where the model has one (the
+        dense layout's `predict` and the smoother, `mhekf_jax.analysis.smooth`)."""
+        q = self.process_noise(mu, params)
+        if noise_scale is not None:
+            q = q * noise_scale
+        if self.fixed_noise is not None:
+            q = q + self.fixed_noise(mu, params)
+        return q
 
     def innovate(self, mean_bar, cov_bar, params):
         """Innovate every slot once (SPEC §3 step 2): ŷ, S, K and the updated covariance.
