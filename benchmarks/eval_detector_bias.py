@@ -32,13 +32,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import calibrate_loso  # noqa: E402
 import harness as hz  # noqa: E402
+import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import robust  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
 from mhekf_jax.analysis.adapt import settings_grid  # noqa: E402
 from mhekf_jax.core.models import BIAS_FRAC, BIAS_TIME, detector_bias  # noqa: E402
+from mhekf_jax.eval import metrics  # noqa: E402
 
 GROUPS = ("real", "sim-real", "synthetic")
 GRID = [(c, t) for c in (0.25, 0.5) for t in (0.05, 0.1, 0.2)]
@@ -46,25 +49,19 @@ MIN_IOU = 0.5
 COORDS = ("cx", "cy", "w", "h")
 
 
-def _iou(b, g):
-    x1 = np.maximum(b[:, 0] - b[:, 2] / 2, g[0] - g[2] / 2)
-    x2 = np.minimum(b[:, 0] + b[:, 2] / 2, g[0] + g[2] / 2)
-    y1 = np.maximum(b[:, 1] - b[:, 3] / 2, g[1] - g[3] / 2)
-    y2 = np.minimum(b[:, 1] + b[:, 3] / 2, g[1] + g[3] / 2)
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    return inter / (b[:, 2] * b[:, 3] + g[2] * g[3] - inter)
-
-
 def residuals(case) -> list:
     """Per frame, the best-overlapping detection's residual [4] (or None)."""
     out = []
     d, g = case.dets, case.gt
+    with jax.enable_x64(True):  # the boxes' own float64 (`metrics.iou`, every frame at once)
+        ious = np.asarray(metrics.iou(np.asarray(d.boxes, np.float64), g[:, None]))
     for t in range(d.num_frames):
-        b = np.asarray(d.boxes[t])[np.asarray(d.valid[t])]
+        valid = np.asarray(d.valid[t])
+        b = np.asarray(d.boxes[t])[valid]
         if not np.isfinite(g[t]).all() or len(b) == 0:
             out.append(None)
             continue
-        iou = _iou(b, g[t])
+        iou = ious[t][valid]
         j = int(np.argmax(iou))
         if iou[j] < MIN_IOU:
             out.append(None)
@@ -110,11 +107,15 @@ def error_stats(cases) -> dict:
 
 
 def group_means(scores: dict, seqs) -> dict:
-    return {g: float(np.mean([scores[s] for s in seqs if robust.group_of(s) == g])) for g in GROUPS}
+    """{group: the mean of ``scores`` over its sequences in ``seqs``} (NaN for a group with
+    none, as in a ``--quick`` run)."""
+    cols = calibrate_loso.group_columns(seqs)
+    return {g: float(np.mean([scores[seqs[i]] for i in cols.get(g, [])])) for g in GROUPS}
 
 
 def objective(scores: dict, seqs) -> float:
-    return float(np.mean(list(group_means(scores, seqs).values())))
+    """`calibrate_loso.objective` (each group one vote) of one model's scores."""
+    return float(calibrate_loso.objective(np.array([[scores[s] for s in seqs]]), seqs, seqs)[0])
 
 
 def main() -> int:
@@ -138,11 +139,12 @@ def main() -> int:
         hz.log(f"{name}: {group_means(fixed[name], names)} ({res['_timing']['seconds']:.0f} s)")
         loads.append(hz.load_avg())
     held = {}
+    table = np.array([[fixed[m][s] for s in names] for m in models])  # [models, sequences]
     for s in names:
         rest = [r for r in names if r != s]
-        if not all(any(robust.group_of(r) == g for r in rest) for g in GROUPS):
+        if len(calibrate_loso.group_columns(names, rest)) < len(GROUPS):
             continue
-        best = max(models, key=lambda m: (objective(fixed[m], rest), -list(models).index(m)))
+        best = list(models)[int(np.argmax(calibrate_loso.objective(table, names, rest)))]
         held[s] = (best, fixed[best][s])
 
     grid = settings_grid(meas=(1.0, 2.0), size=(1.0, 4.0, 16.0))
