@@ -306,9 +306,6 @@ def time_ours(call, t_len: int, *, min_repeats: int = 5, budget_s: float = 1.0):
     return out, first, times
 
 
-OUR_MODEL = None  # --model: the model of our filters (None: the library's default)
-
-
 def ours_call(dets, adapt: bool = False, **kw):
     import jax
 
@@ -322,7 +319,8 @@ def ours_call(dets, adapt: bool = False, **kw):
     return call
 
 
-def run_sequence(peer: Peer, name: str, repeats: int) -> dict:
+def run_sequence(peer: Peer, name: str, repeats: int, model: str | None = None) -> dict:
+    """One tracker on one sequence; ``model``: our filters' model (None: the library's)."""
     info = protocol.seqinfo(name)
     dets = protocol.detections(name)
     t_len = dets.num_frames
@@ -333,8 +331,8 @@ def run_sequence(peer: Peer, name: str, repeats: int) -> dict:
             if peer.make is None:
                 import mhekf_jax as mk
 
-                model = {} if OUR_MODEL is None else {"model": OUR_MODEL}
-                call = ours_call(dets, peer.adapt, params=None, objects=OBJECTS, **model)
+                ours = {} if model is None else {"model": model}
+                call = ours_call(dets, peer.adapt, params=None, objects=OBJECTS, **ours)
                 objs, first, times = time_ours(call, t_len)
                 if peer.relink:
                     import jax
@@ -511,8 +509,6 @@ def main(argv=None) -> int:
         "velocity, the library's)",
     )
     args = ap.parse_args(argv)
-    global OUR_MODEL
-    OUR_MODEL = args.model
 
     started = datetime.datetime.now(datetime.UTC)
     wall0 = time.perf_counter()
@@ -538,7 +534,7 @@ def main(argv=None) -> int:
         results[peer.name] = {}
         for name in seqs:
             log(f"{peer.name}: {name}")
-            results[peer.name][name] = run_sequence(peer, name, args.repeats)
+            results[peer.name][name] = run_sequence(peer, name, args.repeats, args.model)
     ran = [p for p in rows if p.name in results]
     synth = None
     if not args.no_synthetic and any(p.make is None for p in ran):
