@@ -482,37 +482,46 @@ def _bias_split(params, box, frac):
     return (1 - frac) * var, frac * var
 
 
+def _bias_f(mu, dt, time):  # (d, v, b) → (d + dt v − (1 − φ) b, v, φ b)
+    p = _bias_phi(dt, time)
+    d, v, b = mu[:4], mu[4:8], mu[8:12]
+    return jnp.concatenate([d + dt * v - (1 - p) * b, v, p * b])
+
+
+def _bias_q(mu, params):  # the motion: white-noise acceleration on (d, v)
+    q8 = white_noise_accel_q_var(params.dt, accel_var(params, mu[:4]))
+    return jnp.zeros((12, 12), q8.dtype).at[:8, :8].set(q8)
+
+
+def _bias_q_fixed(mu, params, frac, time):  # σ_b²(1 − φ²) on b, and so on d = object + b
+    p = _bias_phi(params.dt, time)
+    one = jnp.diag(_bias_split(params, mu[:4], frac)[1] * (1 - p * p))
+    zero = jnp.zeros_like(one)
+    return jnp.block([[one, zero, one], [zero, zero, zero], [one, zero, one]])
+
+
+def _bias_r(box, params, frac):
+    return jnp.diag(_bias_split(params, box, frac)[0])
+
+
+def _bias_init(y, params, frac):
+    white, bias = _bias_split(params, y, frac)
+    zero = jnp.zeros_like(y)
+    var = jnp.concatenate([white, vel_var(params, y), bias])
+    return jnp.concatenate([y, zero, zero]).astype(y.dtype), jnp.diag(var).astype(y.dtype)
+
+
 @functools.cache
 def _bias_fns(frac: float, time: float) -> _BiasFns:
-    phi = functools.partial(_bias_phi, time=time)
-    split = functools.partial(_bias_split, frac=frac)
-
-    def f(mu, dt):  # (d, v, b) → (d + dt v − (1 − φ) b, v, φ b)
-        p = phi(dt)
-        d, v, b = mu[:4], mu[4:8], mu[8:12]
-        return jnp.concatenate([d + dt * v - (1 - p) * b, v, p * b])
-
-    def q(mu, params):  # the motion: white-noise acceleration on (d, v)
-        q8 = white_noise_accel_q_var(params.dt, accel_var(params, mu[:4]))
-        return jnp.zeros((12, 12), q8.dtype).at[:8, :8].set(q8)
-
-    def q_fixed(mu, params):  # σ_b²(1 − φ²) on b, and so on d = object + b
-        p = phi(params.dt)
-        one = jnp.diag(split(params, mu[:4])[1] * (1 - p * p))
-        zero = jnp.zeros_like(one)
-        return jnp.block([[one, zero, one], [zero, zero, zero], [one, zero, one]])
-
-    def r(box, params):
-        return jnp.diag(split(params, box)[0])
-
-    def init(y, params):
-        white, bias = split(params, y)
-        zero = jnp.zeros_like(y)
-        var = jnp.concatenate([white, vel_var(params, y), bias])
-        return jnp.concatenate([y, zero, zero]).astype(y.dtype), jnp.diag(var).astype(y.dtype)
-
-    fns = _BiasFns(f, _cv_h, q, r, init, q_fixed, frac, time)
-    _BIAS_BY_F[f] = fns
+    """The functions of one (frac, time): module-level ones with the pair bound by
+    `functools.partial`, so a stored program can name them in every process
+    (`mhekf_jax.io.programs.stable_spelling`); cached, so each pair has one set."""
+    part = functools.partial
+    fns = _BiasFns(
+        part(_bias_f, time=time), _cv_h, _bias_q, part(_bias_r, frac=frac),
+        part(_bias_init, frac=frac), part(_bias_q_fixed, frac=frac, time=time), frac, time,
+    )  # fmt: skip
+    _BIAS_BY_F[fns.f] = fns
     return fns
 
 

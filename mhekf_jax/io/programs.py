@@ -51,7 +51,8 @@ def stable_spelling(x) -> str:
     """A text for ``x`` that is the same in every process (no memory addresses).
 
     None, bools, numbers and strings by ``repr``; tuples, lists, dicts, named tuples and
-    dataclasses by their parts; a module-level function by module and qualified name. Raises
+    dataclasses by their parts; a module-level function by module and qualified name, a
+    `functools.partial` by its function and arguments. Raises
     `Unstable` for anything else (a lambda, a local function, an arbitrary object)."""
     if x is None or isinstance(x, bool | int | float | str | bytes):
         return repr(x)
@@ -70,6 +71,9 @@ def stable_spelling(x) -> str:
     if isinstance(x, dict):
         items = sorted((stable_spelling(k), stable_spelling(v)) for k, v in x.items())
         return "dict(" + ",".join(f"{k}:{v}" for k, v in items) + ")"
+    if isinstance(x, functools.partial):  # a stable function with stable arguments
+        args = ",".join(map(stable_spelling, (x.func, x.args, x.keywords)))
+        return f"functools.partial({args})"
     if callable(x) and hasattr(x, "__qualname__") and hasattr(x, "__module__"):
         name = f"{x.__module__}.{x.__qualname__}"
         if "<" in name:  # <lambda>, <locals>: not the same object in another process

@@ -5,6 +5,7 @@ file that cannot be read, goes the usual way."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import numpy as np
@@ -104,9 +105,40 @@ def test_stable_spelling_has_no_addresses_and_refuses_what_has_none():
     spelled = stable_spelling(make_config(capacity=16, context=16))
     assert "0x" not in spelled and "constant_velocity" in spelled and "capacity=16" in spelled
     assert stable_spelling({"b": (1.0, "x"), "a": None}) == "dict('a':None,'b':tuple(1.0,'x'))"
-    for bad in (lambda x: x, object()):
+    for bad in (lambda x: x, object(), functools.partial(lambda x, k: x, k=1)):
         with pytest.raises(Unstable):
             stable_spelling(bad)
+
+
+def test_a_partial_is_spelled_by_its_function_and_arguments():
+    bound = functools.partial(stable_spelling, 1.5, k=(2, "x"))
+    name = "mhekf_jax.io.programs.stable_spelling"
+    assert stable_spelling(bound) == f"functools.partial({name},tuple(1.5),dict('k':tuple(2,'x')))"
+    assert stable_spelling(functools.partial(stable_spelling, 2.5)) != stable_spelling(bound)
+
+
+def test_the_detector_bias_model_is_stored_and_loaded(store_in):
+    """Its functions are module-level ones bound by `functools.partial` (frac, time), so
+    ``mhekf track --model detector_bias`` keeps its program like ``cv`` (it used to be
+    refused, as a local function is); another (frac, time) is another program."""
+    dets, gt = mk.synthetic.make_scenario("clutter", seed=4, num_frames=12, max_detections=5)
+
+    def run(model="detector_bias"):
+        return mk.track(dets, capacity=4, context=2, init_box=gt[0], model=model)
+
+    usual = run()
+    first = store_in()
+    stored = run()
+    files = sorted(first.folder.glob("*.exported"))
+    assert len(files) == 1 and not first._refused
+    second = store_in()
+    loaded = run()
+    assert len(second._loaded) == 1 and sorted(second.folder.glob("*.exported")) == files
+    _same(usual, stored)
+    _same(usual, loaded)
+    other = run(mk.models.detector_bias(frac=0.25))
+    assert len(sorted(second.folder.glob("*.exported"))) == 2
+    assert not np.array_equal(np.asarray(other.map_box), np.asarray(usual.map_box))
 
 
 def test_a_local_model_goes_the_usual_way(store_in):
