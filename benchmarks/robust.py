@@ -450,6 +450,7 @@ def run_adaptive(
     settings: list[dict] | None = None,
     *,
     per_case: bool = False,
+    fixed: bool = False,
 ) -> dict[str, dict[str, dict]]:
     """The sequence-level choice of `mhekf_jax.track_adaptive`, scored on every case.
 
@@ -459,7 +460,8 @@ def run_adaptive(
     `mhekf_jax.analysis.adapt.EVIDENCES` the setting `adapt.choose_setting` keeps ("target":
     the largest Σ_t log Z_t; "frame": the largest Σ_t E_t; "blend": the largest
     Σ_t log Z_t + `adapt.FRAME_WEIGHT` · Σ_t E_t) is scored.
-    "hindsight" is the best setting per case by mean IoU: a ceiling, not a tracker. Returns
+    "hindsight" is the best setting per case by mean IoU: a ceiling, not a tracker. With
+    ``fixed``, ``"fixed LABEL"`` is every case at one setting of the grid. Returns
     {rule: {sequence: {"mean_iou", "auc", "n", ...}}}; each rule's result also holds
     ``"_chosen"`` (how often each setting was kept, and with ``per_case`` each sequence's
     ``"per_case_setting"``), the "target" one ``"_timing"``.
@@ -497,6 +499,11 @@ def run_adaptive(
             for (seq, k, _, _), g in zip(flat, pick, strict=True):
                 out[rule][seq].setdefault("per_case_setting", [None] * len(cases_by_seq[seq]))
                 out[rule][seq]["per_case_setting"][k] = labels[g]
+    if fixed:
+        for g, lab in enumerate(labels):
+            out[f"fixed {lab}"] = _per_sequence(
+                cases_by_seq, flat, vals[:, g, IOU], vals[:, g, AUC], per_case
+            )
     best = np.argmax(vals[..., IOU], axis=1)
     out["hindsight"] = _per_sequence(
         cases_by_seq, flat, vals[rows, best, IOU], vals[rows, best, AUC], per_case
