@@ -12,7 +12,8 @@ frame rate, the library's default grid), it scores:
 - the fixed setting chosen leave-one-sequence-out (each group one vote,
   `calibrate_loso.objective`), scored on the held-out sequence;
 - the best fixed setting of each group, chosen on that group's own ground truth (a ceiling
-  for any fixed default: it is chosen on the sequences it is scored on);
+  for any fixed default: it is chosen on the sequences it is scored on), and of each sequence
+  on its own ground truth (a ceiling for any rule that keeps one setting per sequence);
 - the library's rules (`mhekf_jax.analysis.adapt.EVIDENCES`, "blend" the default), and the
   per-case hindsight (a ceiling, not a tracker).
 
@@ -61,14 +62,16 @@ def main() -> int:
     for g, cols in calibrate_loso.group_columns(names).items():
         in_group[g] = fixed[int(np.argmax(table[:, cols].mean(1)))]
     ceiling = {s: score[in_group[robust.group_of(s)]][s] for s in names}
+    per_seq = {s: max(score[r][s] for r in fixed) for s in names}  # each sequence's own best
 
     rows = [(f"{r} (the library's rule)" if r == "blend" else r, score[r]) for r in EVIDENCES]
     if held:
         rows.append(
-            ("fixed, chosen on the other 21 (held out)", {s: v[1] for s, v in held.items()})
+            ("fixed, chosen on the other sequences (held out)", {s: v[1] for s, v in held.items()})
         )
     rows += [
         ("fixed, best of each group on its own truth (a ceiling)", ceiling),
+        ("fixed, best of each sequence on its own truth (a ceiling)", per_seq),
         ("hindsight per case (a ceiling)", score["hindsight"]),
     ]
     rows += [(r, score[r]) for r in fixed]
@@ -102,7 +105,7 @@ def main() -> int:
         + ". Settings: accel x meas, s the size's process-noise factor "
         "(`mhekf_jax.analysis.adapt.settings_grid`).",
         "",
-        "Chosen on the other 21 (held out): "
+        "Chosen on the other sequences (held out): "
         + ", ".join(f"{s} {v[0].removeprefix('fixed ')}" for s, v in held.items())
         + ".",
     ]

@@ -462,7 +462,7 @@ def run_adaptive(
     Σ_t log Z_t + `adapt.FRAME_WEIGHT` · Σ_t E_t) is scored.
     "hindsight" is the best setting per case by mean IoU: a ceiling, not a tracker. With
     ``fixed``, ``"fixed LABEL"`` is every case at one setting of the grid. Returns
-    {rule: {sequence: {"mean_iou", "auc", "n", ...}}}; each rule's result also holds
+    {rule: {sequence: {"mean_iou", "auc", "n", ...}}}; each `EVIDENCES` rule's result also holds
     ``"_chosen"`` (how often each setting was kept, and with ``per_case`` each sequence's
     ``"per_case_setting"``), the "target" one ``"_timing"``.
     """

@@ -11,8 +11,9 @@ inputs), so its results are the same.
 
 The key of a program: the function's module and name; the structure of the arguments and
 every array's shape and dtype; every static argument, spelled stably (functions by module and
-qualified name; a lambda, a local function or an object without a stable spelling makes the
-call go the usual way, with nothing stored); JAX's and jaxlib's versions, whether float64 is on,
+qualified name, a `functools.partial` by its function and arguments; a lambda, a local
+function or an object without a stable spelling makes the call go the usual way, with nothing
+stored); JAX's and jaxlib's versions, whether float64 is on,
 the top-k backend (`mhekf_jax.native.topk_backend`, ``MHEKF_TOPK``); and a hash of the source of
 every module of the package, so an edited or upgraded library never loads a stale program.
 
