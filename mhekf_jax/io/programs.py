@@ -72,7 +72,7 @@ def stable_spelling(x) -> str:
     if isinstance(x, dict):
         items = sorted((stable_spelling(k), stable_spelling(v)) for k, v in x.items())
         return "dict(" + ",".join(f"{k}:{v}" for k, v in items) + ")"
-    if isinstance(x, functools.partial):  # a stable function with stable arguments
+    if type(x) is functools.partial:  # a stable function with stable arguments (no subclass)
         args = ",".join(map(stable_spelling, (x.func, x.args, x.keywords)))
         return f"functools.partial({args})"
     if callable(x) and hasattr(x, "__qualname__") and hasattr(x, "__module__"):

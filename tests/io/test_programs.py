@@ -105,7 +105,8 @@ def test_stable_spelling_has_no_addresses_and_refuses_what_has_none():
     spelled = stable_spelling(make_config(capacity=16, context=16))
     assert "0x" not in spelled and "constant_velocity" in spelled and "capacity=16" in spelled
     assert stable_spelling({"b": (1.0, "x"), "a": None}) == "dict('a':None,'b':tuple(1.0,'x'))"
-    for bad in (lambda x: x, object(), functools.partial(lambda x, k: x, k=1)):
+    subclass = type("Bound", (functools.partial,), {})  # may call differently: not spelled
+    for bad in (lambda x: x, object(), functools.partial(lambda x, k: x, k=1), subclass(min, 1)):
         with pytest.raises(Unstable):
             stable_spelling(bad)
 
