@@ -301,6 +301,10 @@ class _ConstantVelocity:
         """(f(μ), F at μ)."""
         return self.F @ mu, self.F
 
+    def fixed_noise(self, mu):
+        """None: the SPEC model's Q is all motion (`_JaxModel.fixed_noise`)."""
+        return None
+
     def process_noise(self, mu):
         """Q_j = σ_a,j² [[dt⁴/4, dt³/2], [dt³/2, dt²]], σ_a,j² at the prior mean's box μ[:4]."""
         dt = self.dt
@@ -412,7 +416,7 @@ def _predict_innovate(lin, mean: np.ndarray, cov: np.ndarray, q_scale: float = 1
     """
     f_mu, F = lin.motion(mean)
     q = q_scale * lin.process_noise(mean)
-    fixed = lin.fixed_noise(mean) if hasattr(lin, "fixed_noise") else None
+    fixed = lin.fixed_noise(mean)
     if fixed is not None:
         q = q + fixed
     mean_bar, cov_bar = predict(f_mu, cov, F, q)
