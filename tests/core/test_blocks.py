@@ -265,7 +265,7 @@ class BlocksTest(chex.TestCase):
         mb, md = models.constant_velocity(), models.constant_velocity(separable=False)
         assert mb.layout == "blocks" and md.layout == "dense"
         mean, bl = jnp.asarray(self.mean), jnp.asarray(self.bl)
-        assert_layouts_agree(mb, md, mean, bl, p, self.y, rtol=1e-10, atol=1e-10)
+        assert_layouts_agree(mb, md, mean, bl, p, self.y, rtol=1e-12, atol=1e-12)
 
     def test_model_interface_log_size_blocks_equals_dense(self):
         """The two layouts of `log_size` through the Model interface (birth included)."""
@@ -281,7 +281,7 @@ class BlocksTest(chex.TestCase):
         mean[:, 2:4] = np.log(np.abs(mean[:, 2:4]) / 4)  # log sizes, a log-size velocity
         mean[:, 6:8] = 0.3
         mean, bl = jnp.asarray(mean), jnp.asarray(self.bl) / np.array([1, 1, 400, 400])[:, None]
-        assert_layouts_agree(mb, md, mean, bl, p, y, rtol=1e-9, atol=1e-12)
+        assert_layouts_agree(mb, md, mean, bl, p, y, rtol=1e-10, atol=1e-12)
 
 
 def test_log_size_layouts_track_alike(x64):
