@@ -2,9 +2,9 @@
 by hand; `benchmarks/results/sim_detector_noise.md`).
 
 For each variant of the detector's error (white at today's size; AR(1) along the frames with
-τ = 0.1 s at today's size; the same at twice the size), `synthetic._noisy_boxes` is replaced
-for this process by one whose unit normals are that AR(1) (ρ = exp(−1 / (fps · τ)), the same
-marginal variance) and whose ``pos_noise`` and ``size_noise`` are multiplied by the scale;
+τ = 0.1 s at today's size; the same at twice the size), `synthetic._noisy_boxes` is wrapped
+for this process: it draws its unit normals as that AR(1) (ρ = exp(−1 / (fps · τ)), the same
+marginal variance) and takes ``pos_noise`` and ``size_noise`` multiplied by the scale;
 the nine sim-real sequences of `robust.py` are drawn again and scored with
 `robust.run_candidate` (capacity 16, context 16) at four noise settings of `Params.default`.
 Prints one line per (variant, setting): the mean IoU over the nine and per sequence.
@@ -14,6 +14,7 @@ Prints one line per (variant, setting): the mean IoU over the nine and per seque
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -41,20 +42,30 @@ SETTINGS = {
 }
 
 
-def noisy_boxes(tau: float, scale: float):
-    """A `synthetic._noisy_boxes` with AR(1) normals of time constant ``tau`` (0: white)
-    along the frames (axis 0) and its noise multiplied by ``scale``."""
+class _ARNormals:
+    """The one draw `synthetic._noisy_boxes` takes from its generator, made AR(1) along
+    axis 0 with coefficient ``rho`` (the same marginal variance; 0: white)."""
+
+    def __init__(self, rng, rho: float):
+        self.rng, self.rho = rng, rho
+
+    def standard_normal(self, shape):
+        eps = self.rng.standard_normal(shape)
+        for t in range(1, eps.shape[0]):
+            eps[t] = self.rho * eps[t - 1] + math.sqrt(1 - self.rho * self.rho) * eps[t]
+        return eps
+
+
+def noisy_boxes(tau: float, scale: float, original=synthetic._noisy_boxes):
+    """`synthetic._noisy_boxes` itself, on AR(1) normals of time constant ``tau`` (0: white)
+    along the frames (axis 0), with its ``pos_noise`` and ``size_noise`` times ``scale``."""
 
     def noisy(rng, boxes, cfg):
-        eps = rng.standard_normal(boxes.shape)
-        if tau > 0:
-            rho = math.exp(-1.0 / cfg.fps / tau)
-            for t in range(1, boxes.shape[0]):
-                eps[t] = rho * eps[t - 1] + math.sqrt(1 - rho * rho) * eps[t]
-        wh = boxes[..., 2:]
-        centre = boxes[..., :2] + scale * cfg.pos_noise * wh * eps[..., :2]
-        size = wh * np.exp(scale * cfg.size_noise * eps[..., 2:])
-        return np.concatenate([centre, size], axis=-1)
+        rho = math.exp(-1.0 / cfg.fps / tau) if tau > 0 else 0.0
+        scaled = dataclasses.replace(
+            cfg, pos_noise=scale * cfg.pos_noise, size_noise=scale * cfg.size_noise
+        )
+        return original(_ARNormals(rng, rho) if tau > 0 else rng, boxes, scaled)
 
     return noisy
 
