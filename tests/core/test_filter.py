@@ -184,9 +184,10 @@ def test_frame_without_detection_is_predict_only(x64, assoc):
     cfg = mk.make_config(8, assoc)
     state = mk.init(p, cfg)
     frames = mk.Frame(jnp.asarray(dets.boxes), jnp.asarray(dets.scores), jnp.asarray(dets.valid))
+    step = jax.jit(mk.step, static_argnames="config")  # one program, not one per operation
     for t in range(6):
-        state, _ = mk.step(state, jax.tree.map(lambda a, t=t: a[t], frames), p, cfg)
-    new, info = mk.step(state, jax.tree.map(lambda a: a[6], frames), p, cfg)
+        state, _ = step(state, jax.tree.map(lambda a, t=t: a[t], frames), p, config=cfg)
+    new, info = step(state, jax.tree.map(lambda a: a[6], frames), p, config=cfg)
     alive = np.isfinite(np.asarray(state.log_weight))
     n = int(alive.sum())
     np.testing.assert_array_equal(np.asarray(info.parent)[:n], np.arange(n))

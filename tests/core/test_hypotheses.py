@@ -11,6 +11,7 @@ detection slots with scores (0.9, 0.4, 0.8), the third unused, log N = [[âˆ’5, â
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -370,15 +371,21 @@ def _params(**kw):
     )
 
 
-def _step(assoc, capacity, params, init_box=BOX0):
+@functools.partial(jax.jit, static_argnames=("assoc", "capacity"))
+def _jitted_step(params, init_box, assoc, capacity):
     cfg = mhekf_jax.make_config(capacity, assoc, topk="xla")
-    state = mhekf_jax.init(
-        params, cfg, init_box=None if init_box is None else jnp.asarray(init_box)
-    )
+    state = mhekf_jax.init(params, cfg, init_box=init_box)
     frame = mhekf_jax.Frame(
         jnp.asarray(FRAME[0]), jnp.asarray(FRAME[1]), jnp.asarray([True, True, True])
     )
     return mhekf_jax.step(state, frame, params, cfg)
+
+
+def _step(assoc, capacity, params, init_box=BOX0):
+    """`init` then one `step` on FRAME, in one jitted call (one program per configuration,
+    where running them op by op compiles every operation's own)."""
+    box = None if init_box is None else jnp.asarray(init_box)
+    return _jitted_step(params, box, assoc=assoc, capacity=capacity)
 
 
 def test_step_pda_from_init_box(x64):

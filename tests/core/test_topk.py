@@ -38,9 +38,14 @@ def awkward(rng, shape, dtype, nan=False):
     return x
 
 
+# one jitted function each (k and the backend static): the trials of a shape share a program
+_LAX_TOP_K = jax.jit(jax.lax.top_k, static_argnums=1)
+_TOP_K = jax.jit(selection.top_k, static_argnums=(1, 2))
+
+
 def assert_same(x, k, backend="xla"):
-    want_v, want_i = jax.lax.top_k(x, k)
-    got_v, got_i = jax.jit(lambda v: selection.top_k(v, k, backend))(x)
+    want_v, want_i = _LAX_TOP_K(x, k)
+    got_v, got_i = _TOP_K(x, k, backend)
     np.testing.assert_array_equal(np.asarray(got_i), np.asarray(want_i))
     itype = np.int32 if x.dtype == np.float32 else np.int64
     np.testing.assert_array_equal(np.asarray(got_v).view(itype), np.asarray(want_v).view(itype))

@@ -47,8 +47,11 @@ def ks(n: int) -> list[int]:
     return sorted({k for k in (1, 5, n) if k <= n})
 
 
+_LAX_TOP_K = jax.jit(jax.lax.top_k, static_argnums=1)  # one program per shape and k
+
+
 def expected(x, k: int) -> np.ndarray:
-    return np.asarray(jax.jit(lambda v: jax.lax.top_k(v, k)[1])(x))
+    return np.asarray(_LAX_TOP_K(x, k)[1])
 
 
 def check(got, x, k: int) -> None:
