@@ -24,7 +24,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.signal import lfilter
 
 import mhekf_jax as mk
 from mhekf_jax.core.filter import DEFAULT_CONTEXT, make_config, state_covariances
@@ -42,6 +41,8 @@ def _smooth(rng, num, dims, rate):
     """[num, dims] values in [-1, 1]: sin of a phase driven by an AR(1) angular velocity (std
     ``rate`` rad / frame, time constant 60 frames), so they change smoothly, turning gently
     at the ends of their range."""
+    from scipy.signal import lfilter  # here, not at collection: scipy.signal takes a second
+
     a = np.exp(-1.0 / 60)
     noise = rng.standard_normal((num, dims))
     omega = lfilter([np.sqrt(1 - a * a) * rate], [1.0, -a], noise, axis=0)

@@ -4,6 +4,7 @@ and the one-sentence errors when weights are missing offline. No network: HF_HUB
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import string
 
@@ -16,8 +17,11 @@ from mhekf_jax.detect.transformers_detectors import grounding_dino_boxes
 
 os.environ["HF_HUB_OFFLINE"] = "1"  # before transformers is first imported (in a fixture)
 
-pytest.importorskip("torch")
-pytest.importorskip("transformers")
+# found, not imported: torch and transformers take seconds to import, and every test worker
+# collects this module, including those that run none of its tests (the fixtures import them)
+for _name in ("torch", "transformers"):
+    if importlib.util.find_spec(_name) is None:
+        pytest.skip(f"could not find {_name!r}", allow_module_level=True)
 
 W, H = 120, 80  # frame size
 
