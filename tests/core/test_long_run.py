@@ -41,7 +41,7 @@ def _smooth(rng, num, dims, rate):
     """[num, dims] values in [-1, 1]: sin of a phase driven by an AR(1) angular velocity (std
     ``rate`` rad / frame, time constant 60 frames), so they change smoothly, turning gently
     at the ends of their range."""
-    from scipy.signal import lfilter  # here, not at collection: scipy.signal takes a second
+    from scipy.signal import lfilter  # here: collection, in every worker, skips scipy.signal
 
     a = np.exp(-1.0 / 60)
     noise = rng.standard_normal((num, dims))

@@ -17,8 +17,9 @@ from mhekf_jax.detect.transformers_detectors import grounding_dino_boxes
 
 os.environ["HF_HUB_OFFLINE"] = "1"  # before transformers is first imported (in a fixture)
 
-# found, not imported: torch and transformers take seconds to import, and every test worker
-# collects this module, including those that run none of its tests (the fixtures import them)
+# found, not imported: torch and transformers are slow to import, and every test worker
+# collects this module, including those that run none of its tests (the fixtures import
+# them). Installed but broken, they now fail the tests instead of skipping them.
 for _name in ("torch", "transformers"):
     if importlib.util.find_spec(_name) is None:
         pytest.skip(f"could not find {_name!r}", allow_module_level=True)
