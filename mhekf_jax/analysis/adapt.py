@@ -57,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mhekf_jax.core import memory
-from mhekf_jax.core.detections import Detections, bucket_size
+from mhekf_jax.core.detections import Detections, bucket_size, trim_frames
 from mhekf_jax.core.filter import DEFAULT_CONTEXT, _check_init_box, _check_init_embedding, track
 from mhekf_jax.core.params import Params, resolve_regimes
 from mhekf_jax.core.toplevel import TopLevel
@@ -297,7 +297,10 @@ def track_adaptive(
             "target" (log Z_t, the target alone), "frame" (E_t, every object) or "blend"
             (log Z_t + `FRAME_WEIGHT` · E_t; `DEFAULT_EVIDENCE`).
         **track_kwargs: passed to `mhekf_jax.track` (``capacity``, ``init_box``,
-            ``context``, ``regimes``, ``outputs``, ...).
+            ``context``, ``regimes``, ``outputs``, ...); ``pad_frames`` (as for `track`) pads
+            the S settings' one run, and the evidences sum the T real frames (in float64 on
+            the host, to float rounding the sums without padding: a near-tie may choose
+            another setting).
 
     Returns:
         An `Adaptive`: the track, the chosen setting and every setting's evidence.
@@ -327,6 +330,11 @@ def track_adaptive(
     z = np.array([s["size"] for s in settings])
     batch = scale_noise(params.stack(n), a, m, z)
     regimes = resolve_regimes(track_kwargs.pop("regimes", None))
+    frames, padded = dets.num_frames, track_kwargs.pop("pad_frames", False)
+    if memory.is_traced(dets.boxes, params):
+        padded = False  # a caller's trace runs its T as it is
+    if padded:
+        dets = dets.padded_frames()  # T to its bucket (`frame_bucket`); cut back below
     if not memory.is_traced(dets.boxes, params):
         need = memory.track_memory(
             dets.num_frames, bucket_size(dets.max_detections),
@@ -345,13 +353,18 @@ def track_adaptive(
     init_embedding = _check_init_embedding(track_kwargs.pop("init_embedding", None), dets, init_box)
     static = tuple(sorted({**track_kwargs, "outputs": outputs, "regimes": regimes}.items()))
     outs = _track_settings(dets, batch, init_box, init_embedding, static=static)
-    sums = {f: np.asarray(jnp.sum(getattr(outs, f), axis=1), np.float64) for f in fields}
+    if padded:  # the T real frames, summed on the host: no program for each T
+        sums = {f: np.asarray(getattr(outs, f))[:, :frames].sum(1, np.float64) for f in fields}
+    else:
+        sums = {f: np.asarray(jnp.sum(getattr(outs, f), axis=1), np.float64) for f in fields}
     ev = rule_score(sums, evidence)
     i, w = choose_setting(ev, settings)
     best, chosen = _pick((outs, batch), i)
+    if padded:
+        best = trim_frames(best, frames)
     if mode == "weighted":
-        boxes = np.asarray(outs.map_box, np.float64)  # [S, T, 4]
-        all_track = np.asarray(outs.tracking).all(0)
+        boxes = np.asarray(outs.map_box, np.float64)[:, :frames]  # [S, T, 4]
+        all_track = np.asarray(outs.tracking)[:, :frames].all(0)
         avg = np.einsum("s,std->td", w, np.where(np.isfinite(boxes), boxes, 0.0))
         mixed = np.where(all_track[:, None], avg, np.asarray(best.map_box, np.float64))
         best = best._replace(map_box=jnp.asarray(mixed, best.map_box.dtype))

@@ -57,7 +57,7 @@ from mhekf_jax.analysis.adapt import (
     settings_grid,
 )
 from mhekf_jax.core import memory
-from mhekf_jax.core.detections import Detections, bucket_size, pad_slots
+from mhekf_jax.core.detections import Detections, bucket_size, pad_slots, trim_frames
 from mhekf_jax.core.filter import (
     _NO_BOX,
     _check_init_box,
@@ -146,7 +146,9 @@ def assign_ids(born, alive):
     return jnp.where(alive & (latest > 0), latest, -1).astype(jnp.int32)
 
 
-def _assemble(out, confirm, has_target: bool) -> Objects:
+def _assemble(out, confirm, has_target: bool, frames=None) -> Objects:
+    """The `Objects` of a run's outputs; with ``frames`` (traced), only the first ``frames``
+    frames count for confirmation (the others are `Detections.padded_frames`' empty ones)."""
     box, exist, age, det = out.context_box, out.context_exist, out.context_age, out.context_det
     born = age == 0
     alive = exist > 0
@@ -160,11 +162,14 @@ def _assemble(out, confirm, has_target: bool) -> Objects:
         alive = jnp.concatenate([tracking[:, None], alive], 1)
         det = jnp.concatenate([out.det_index[:, :1], det], 1)  # −1 where not tracking
     ids = assign_ids(born, alive)
+    reached = exist >= confirm
+    if frames is not None:
+        reached = reached & (jnp.arange(exist.shape[0]) < frames)[:, None]
     return Objects(
         box=box,
         id=ids,
         exist=exist,
-        confirmed=confirmed_lives(ids, exist >= confirm),
+        confirmed=confirmed_lives(ids, reached),
         detected=det >= 0,
         det=det,
     )
@@ -190,8 +195,10 @@ def confirmed_lives(ids, reached):
 
 @functools.partial(TopLevel, light=_has_context, static_argnames=("config", "has_init"))
 def _objects_arrays(
-    boxes, scores, valid, params, init_box, confirm, embeddings, init_template, config, has_init
-):
+    boxes, scores, valid, params, init_box, confirm, embeddings, init_template, config, has_init,
+    frames=None,
+):  # fmt: skip
+    """The `Objects` of one query; ``frames`` (traced, default all): the real frames."""
     out = _track_arrays(
         boxes,
         scores,
@@ -204,7 +211,7 @@ def _objects_arrays(
         embeddings=embeddings,
         init_template=init_template,
     )
-    return _assemble(out, confirm, has_init)
+    return _assemble(out, confirm, has_init, frames)
 
 
 def track_objects(
@@ -219,6 +226,7 @@ def track_objects(
     model=None,
     topk: str = "auto",
     init_embedding=None,
+    pad_frames: bool = False,
 ) -> Objects:
     """Track every instance of the query: boxes, stable ids, existence, confirmation.
 
@@ -238,6 +246,9 @@ def track_objects(
         model: as for `mhekf_jax.track` (the target's).
         topk: as for `mhekf_jax.track` (the target's).
         init_embedding: as for `mhekf_jax.track` (the target's).
+        pad_frames: as for `mhekf_jax.track` (one query's `Detections` only): T runs as its
+            `mhekf_jax.core.detections.frame_bucket`, and an object's confirmation counts
+            the T real frames only.
 
     Returns:
         `Objects` with leading axis T (Q, T for many queries).
@@ -258,6 +269,8 @@ def track_objects(
 
     objects = _check_objects(objects)
     if isinstance(dets, MultiDetections):
+        if pad_frames:
+            raise ValueError("pad_frames takes one query's Detections, not a MultiDetections")
         return _track_objects_many(
             dets, params, objects, capacity, init_box, confirm, assoc, model, topk
         )
@@ -268,10 +281,16 @@ def track_objects(
     dets, params, init_box, has_init, config = _one_query(
         dets, params, objects, capacity, init_box, assoc, model, topk
     )
-    if not memory.is_traced(dets.boxes, dets.scores, dets.valid, dets.embeddings, params, init_box):
-        # before anything is allocated or compiled
+    frames = dets.num_frames
+    host = not memory.is_traced(
+        dets.boxes, dets.scores, dets.valid, dets.embeddings, params, init_box
+    )
+    padded = host and pad_frames
+    if padded:
+        dets = dets.padded_frames()  # T to its bucket (`frame_bucket`); cut back to T below
+    if host:  # before anything is allocated or compiled
         memory.check_memory(_memory_of(dets, params, objects, capacity, has_init, config))
-    return _objects_arrays(
+    objs = _objects_arrays(
         dets.boxes,
         dets.scores,
         dets.valid,
@@ -282,7 +301,9 @@ def track_objects(
         _check_init_embedding(init_embedding, dets, init_box),
         config=config,
         has_init=has_init,
+        frames=_real_frames(frames) if padded else None,  # a T at its bucket too: one program
     )
+    return trim_frames(objs, frames) if padded else objs
 
 
 _EVIDENCE = "frame"  # the rule of `track_objects_adaptive`, a key of `adapt.EVIDENCES`
@@ -314,10 +335,12 @@ class AdaptiveObjects(NamedTuple):
 
 
 def _objects_settings_fn(
-    boxes, scores, valid, batch, init_box, confirm, embeddings, init_template, *, config, has_init
-):
+    boxes, scores, valid, batch, init_box, confirm, embeddings, init_template, frames=None, *,
+    config, has_init,
+):  # fmt: skip
     """The `Objects` and the summed frame evidence [S] of every setting of ``batch`` (each
-    setting's tables assembled inside the vmap, so its raw scan outputs are never kept)."""
+    setting's tables assembled inside the vmap, so its raw scan outputs are never kept);
+    ``frames`` (traced, default all): the real frames, the only ones summed."""
 
     def one(p):
         out = _track_arrays(
@@ -325,8 +348,12 @@ def _objects_settings_fn(
             outputs=_OUTPUTS + tuple(EVIDENCES[_EVIDENCE]), embeddings=embeddings,
             init_template=init_template,
         )  # fmt: skip
-        sums = {f: jnp.sum(getattr(out, f)) for f in EVIDENCES[_EVIDENCE]}
-        return _assemble(out, confirm, has_init), sums
+        if frames is None:
+            sums = {f: jnp.sum(getattr(out, f)) for f in EVIDENCES[_EVIDENCE]}
+        else:
+            real = jnp.arange(boxes.shape[0]) < frames
+            sums = {f: jnp.sum(jnp.where(real, getattr(out, f), 0)) for f in EVIDENCES[_EVIDENCE]}
+        return _assemble(out, confirm, has_init, frames), sums
 
     return jax.vmap(one)(batch)
 
@@ -353,6 +380,7 @@ def track_objects_adaptive(
     model=None,
     topk: str = "auto",
     init_embedding=None,
+    pad_frames: bool = False,
 ) -> AdaptiveObjects:
     """`track_objects` with the noise scaling the sequence's frame evidence prefers.
 
@@ -384,6 +412,8 @@ def track_objects_adaptive(
         model: as for `track_objects`.
         topk: as for `track_objects`.
         init_embedding: as for `track_objects`.
+        pad_frames: as for `track_objects`; the evidences sum the T real frames (to float
+            rounding the sums without padding, so a near-tie may choose another setting).
 
     Returns:
         An `AdaptiveObjects`: the objects, the chosen setting and every setting's evidence.
@@ -413,6 +443,9 @@ def track_objects_adaptive(
         raise ValueError("track_objects_adaptive needs an unbatched Params")
     settings = settings_grid(accel, meas, size)
     n = len(settings)
+    frames = dets.num_frames
+    if pad_frames:
+        dets = dets.padded_frames()  # T to its bucket (`frame_bucket`); cut back to T below
     need = _memory_of(dets, params, objects, capacity, has_init, config)
     label = f"{n} noise settings"
     memory.check_memory(memory.scaled(need, n, "track_objects_adaptive", label, shared_inputs=True))
@@ -422,12 +455,22 @@ def track_objects_adaptive(
     every, sums = _objects_settings(
         dets.boxes, dets.scores, dets.valid, batch,
         _NO_BOX if init_box is None else init_box, confirm, dets.embeddings,
-        _check_init_embedding(init_embedding, dets, init_box), config=config, has_init=has_init,
+        _check_init_embedding(init_embedding, dets, init_box),
+        _real_frames(frames) if pad_frames else None,
+        config=config, has_init=has_init,
     )  # fmt: skip
     ev = rule_score(sums, _EVIDENCE)
     i, w = choose_setting(ev, settings)
     objs, chosen = _pick((every, batch), i)
+    if pad_frames:
+        objs = trim_frames(objs, frames)
     return AdaptiveObjects(objs, dict(settings[i]), i, settings, ev, w, chosen, _EVIDENCE)
+
+
+def _real_frames(t: int) -> np.ndarray:
+    """The real frame count of a padded run: a 0-d int32 array (traced, so every T of a bucket
+    runs one program, and an array leaf, so the ``mhekf`` command's program store keeps it)."""
+    return np.asarray(t, np.int32)
 
 
 def _check_objects(objects) -> int:

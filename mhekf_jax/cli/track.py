@@ -322,6 +322,7 @@ def run(args) -> int:
         model=MODELS[args.model],
         context=args.context,
         regimes=args.regimes,
+        pad_frames=True,  # one call per process: nearby lengths share the cached programs
     )
     adaptive = None
     knob = "--capacity (or --context, or --no-adapt)" if args.adapt else "--capacity (or --context)"
@@ -473,6 +474,7 @@ def _track_all(args, dets, params, init_box) -> int:
         confirm=confirm,
         assoc=args.assoc,
         model=MODELS[args.model],
+        pad_frames=True,  # one call per process: nearby lengths share the cached programs
     )
     adaptive = None
     with _refused_if_too_big(knob):

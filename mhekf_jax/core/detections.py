@@ -41,6 +41,53 @@ def bucket_size(m: int) -> int:
     return -(-m // DETECTION_BUCKET) * DETECTION_BUCKET
 
 
+def frame_bucket(t: int) -> int:
+    """The frames a call from the host runs for a sequence of T frames: T itself up to 16,
+    else T rounded up to a multiple of 2^(⌈log2 T⌉ − 4): 8 lengths in every doubling, so at
+    most 12.5 % more frames.
+
+    The scan over frames is compiled for its length, so every new T is a new program. With
+    ``pad_frames=True`` (what the ``mhekf`` command passes), `mhekf_jax.track`,
+    `mhekf_jax.track_adaptive`, `mhekf_jax.track_objects` and
+    `mhekf_jax.analysis.objects.track_objects_adaptive` append empty frames up to this length
+    (`Detections.padded_frames`) and cut the outputs back to T (`trim_frames`): the filter is
+    causal, so frame t's outputs do not depend on the frames after it and are the same, bit
+    for bit; what the whole sequence decides (an object's confirmation, the evidence that
+    chooses a setting, whose sums agree to float rounding) counts the T real frames only.
+    Sequences of nearby lengths then share one compiled program, in a process and in the
+    command's compilation cache; each call pays for the extra frames and a host copy of its
+    outputs (``benchmarks/results/bench_frame_buckets.md``).
+
+    >>> [frame_bucket(t) for t in (0, 1, 16, 17, 71, 129, 179, 1000)]
+    [0, 1, 16, 18, 72, 144, 192, 1024]
+    """
+    t = int(t)
+    step = 1 << max(0, (t - 1).bit_length() - 4)
+    return -(-t // step) * step
+
+
+def trim_frames(tree, t: int, axis: int = 0):
+    """``tree`` with the frame axis ``axis`` of every array cut back to its first ``t``
+    frames: the outputs of a run on `Detections.padded_frames`. A host array is cut through
+    NumPy and put back on the default device with ``jax.device_put`` (a copy, through the host
+    on an accelerator; no program is compiled for the cut), a traced one with ``jax.lax``;
+    None stays None, and an array of ``t`` frames is returned as it is.
+
+    >>> trim_frames({"a": jax.numpy.arange(6).reshape(3, 2)}, 2)["a"].tolist()
+    [[0, 1], [2, 3]]
+    """
+
+    def cut(a):
+        if a.shape[axis] == t:
+            return a
+        if isinstance(a, jax.core.Tracer):
+            return jax.lax.slice_in_dim(a, 0, t, axis=axis)
+        index = (slice(None),) * axis + (slice(0, t),)
+        return jax.device_put(np.asarray(a)[index])
+
+    return jax.tree.map(cut, tree)
+
+
 def pad_slots(a, extra: int, axis: int = 1):
     """``a`` with ``extra`` zero (False) slots appended on ``axis``: NumPy for a host array (no
     device work), ``jax.numpy`` for one a transformation traces; None stays None.
@@ -419,6 +466,29 @@ class Detections:
             scores=pad_slots(self.scores, extra),
             valid=pad_slots(self.valid, extra),
             embeddings=pad_slots(self.embeddings, extra),
+        )
+
+    def padded_frames(self, t: int | None = None) -> Detections:
+        """A copy with ``t`` frames (default `frame_bucket` of T): the new frames come last and
+        are empty (every slot invalid). Host arrays stay NumPy; traced ones are padded with
+        ``jax.numpy``.
+
+        >>> d = Detections.from_frames([([[10, 10, 4, 4]], [0.9])] * 17, image_size=(64, 48))
+        >>> e = d.padded_frames()
+        >>> e.num_frames, bool(e.valid[16:].any()), bool(e.valid[17:].any())
+        (18, True, False)
+        """
+        t = frame_bucket(self.num_frames) if t is None else int(t)
+        extra = t - self.num_frames
+        if extra < 0:
+            raise ValueError(f"cannot pad {self.num_frames} frames to {t}")
+        if extra == 0:
+            return self
+        return self.replace(
+            boxes=pad_slots(self.boxes, extra, axis=0),
+            scores=pad_slots(self.scores, extra, axis=0),
+            valid=pad_slots(self.valid, extra, axis=0),
+            embeddings=pad_slots(self.embeddings, extra, axis=0),
         )
 
     def slice_frames(self, start: int, stop: int) -> Detections:

@@ -29,7 +29,7 @@ import numpy as np
 
 from mhekf_jax.core import context as ctx_lib
 from mhekf_jax.core import gaussian, hypotheses, memory
-from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.detections import Detections, trim_frames
 from mhekf_jax.core.models import floor_size, get_model
 from mhekf_jax.core.params import (
     FilterConfig,
@@ -771,13 +771,14 @@ def track(
     context: int = DEFAULT_CONTEXT,
     init_embedding=None,
     regimes=None,
+    pad_frames: bool = False,
 ) -> Track:
     """Run the MHEKF over a whole sequence in one jitted `lax.scan`.
 
     Args:
         dets: validated `Detections` (T frames, M slots; the filter runs with M padded to
             `mhekf_jax.core.detections.bucket_size` of it: the same outputs, floats to
-            rounding).
+            rounding, and nearby M share one compiled program).
         params: traced `Params` (default ``Params.default(dets.image_size, fps=dets.fps)``);
             may be traced,
             e.g. under ``jax.vmap`` over a batched Params.
@@ -809,6 +810,12 @@ def track(
             nominal regime lives whatever R is, and a call from the host then computes it
             alone and reports the R regimes' outputs from it
             (`mhekf_jax.core.params.live_regimes`).
+        pad_frames: run T frames as `mhekf_jax.core.detections.frame_bucket` of T (static;
+            default False; the ``mhekf`` command sets it): empty frames are appended and the
+            outputs cut back to T, the same bit for bit, so sequences of nearby lengths share
+            one compiled program, at the cost of up to 12.5 % more frames and a host copy of
+            the outputs on every call (``benchmarks/results/bench_frame_buckets.md``). For a
+            loop over many sequences; a call inside a caller's trace runs its T as it is.
 
     Appearance: when ``dets.embeddings`` is set, each hypothesis carries a unit template and
     an updated child gets + ``params.appearance_weight`` · cos(template, ê_i) in its
@@ -853,7 +860,10 @@ def track(
         has_init = False
     box0 = _NO_BOX if init_box is None else init_box
     outputs = _check_outputs(outputs)
+    frames = dets.num_frames
     if not memory.is_traced(dets.boxes, dets.scores, dets.valid, dets.embeddings, params, init_box):
+        if pad_frames:
+            dets = dets.padded_frames()  # T to its bucket: the same outputs, cut back below
         emb_dim = None if dets.embeddings is None else dets.embeddings.shape[-1]
         need = memory.track_memory(
             dets.num_frames, dets.max_detections, capacity=config.capacity,
@@ -863,7 +873,7 @@ def track(
             regimes=len(regimes), computed_regimes=len(run_regimes),
         )  # fmt: skip
         memory.check_memory(need)  # before anything is allocated or compiled
-    return _track_arrays(
+    out = _track_arrays(
         dets.boxes,
         dets.scores,
         dets.valid,
@@ -876,6 +886,7 @@ def track(
         init_template=_check_init_embedding(init_embedding, dets, init_box),
         report_regimes=report,
     )
+    return trim_frames(out, frames) if dets.num_frames > frames else out
 
 
 def _check_init_embedding(emb, dets: Detections, init_box):

@@ -25,22 +25,30 @@ CACHE_SETTINGS = ("MHEKF_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR", "XDG_CACHE
 
 
 @pytest.fixture(scope="module")
-def dets(tmp_path_factory):
-    path = tmp_path_factory.mktemp("cache") / "dets.npz"
+def sequences(tmp_path_factory):
+    """Two detection files: 20 frames, and its first 19 (the same frame bucket)."""
+    folder = tmp_path_factory.mktemp("cache")
     dets, _ = mk.synthetic.make_scenario("clutter", seed=2, num_frames=20, max_detections=5)
-    save_detections(dets, path)
-    return path
+    save_detections(dets, folder / "dets.npz")
+    save_detections(dets.slice_frames(0, 19), folder / "shorter.npz")
+    return folder / "dets.npz", folder / "shorter.npz"
 
 
-def mhekf(dets, out, home, *flags, **env):
-    """``mhekf track`` in a fresh process with ``home`` as XDG_CACHE_HOME; the track."""
+@pytest.fixture(scope="module")
+def dets(sequences):
+    return sequences[0]
+
+
+def mhekf(dets, out, home, *flags, check_track=True, **env):
+    """``mhekf track`` in a fresh process with ``home`` as XDG_CACHE_HOME; the track (None
+    unless ``check_track``)."""
     full = {k: v for k, v in os.environ.items() if k not in CACHE_SETTINGS}
     full.update(env, XDG_CACHE_HOME=str(home), JAX_PLATFORMS="cpu")
     cmd = [sys.executable, "-m", "mhekf_jax", "track", str(dets), "-o", str(out), "-q"]
     cmd += ["--capacity", "4", "--context", "2", *flags]
     done = subprocess.run(cmd, env=full, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    return load_track(out)
+    return load_track(out) if check_track else None
 
 
 def entries(folder):
@@ -48,8 +56,12 @@ def entries(folder):
     return {p.name: (p.stat().st_size, p.stat().st_mtime_ns) for p in folder.iterdir()}
 
 
-def test_a_second_run_compiles_nothing_and_writes_the_same_track(dets, tmp_path):
-    first = mhekf(dets, tmp_path / "a.json", tmp_path)
+def test_a_second_run_compiles_nothing_and_writes_the_same_track(sequences, tmp_path):
+    # the first run is of the first 19 frames, the second of all 20: lengths of one frame
+    # bucket (`mhekf_jax.core.detections.frame_bucket`; 20 is the bucket's own), so the same
+    # programs, and a causal filter's track of 19 frames is the first 19 frames of 20's
+    dets, shorter = sequences
+    first = mhekf(shorter, tmp_path / "a.json", tmp_path)
     folder = tmp_path / "mhekf-jax" / "jax"  # XDG_CACHE_HOME/mhekf-jax/jax
     assert folder.is_dir()
     kept = entries(folder)
@@ -61,7 +73,20 @@ def test_a_second_run_compiles_nothing_and_writes_the_same_track(dets, tmp_path)
     assert entries(folder) == kept  # every program found: nothing compiled, nothing rewritten
     assert entries(folder / process.PROGRAMS) == programs  # nothing traced again
     for name in ("map_box", "tracking", "n_active", "det_index"):
-        np.testing.assert_array_equal(getattr(first, name), getattr(second, name), err_msg=name)
+        a, b = getattr(first, name), getattr(second, name)
+        assert len(a) == 19 and len(b) == 20, name
+        np.testing.assert_array_equal(a, b[:19], err_msg=name)
+
+
+def test_every_instance_of_a_nearby_length_compiles_nothing(sequences, tmp_path):
+    dets, shorter = sequences
+    mhekf(shorter, tmp_path / "a.txt", tmp_path, "--all", check_track=False)
+    folder = tmp_path / "mhekf-jax" / "jax"
+    kept, programs = entries(folder), entries(folder / process.PROGRAMS)
+    assert any(name.startswith("jit__objects_settings_fn") for name in kept), sorted(kept)
+    assert any(name.endswith(".exported") for name in programs), sorted(programs)
+    mhekf(dets, tmp_path / "b.txt", tmp_path, "--all", check_track=False)
+    assert entries(folder) == kept and entries(folder / process.PROGRAMS) == programs
 
 
 @pytest.mark.parametrize(
