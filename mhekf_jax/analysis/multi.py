@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mhekf_jax.core.detections import Detections, bucket_size
+from mhekf_jax.core.detections import Detections, bucket_size, frame_bucket, pad_slots, trim_frames
 from mhekf_jax.core.params import Params
 from mhekf_jax.core.toplevel import TopLevel
 from mhekf_jax.core.types import Track
@@ -322,6 +322,7 @@ def track_many(
     n_scan: int = 0,
     context: int | None = None,
     regimes=None,
+    pad_frames: bool = False,
 ) -> Track:
     """Track every query of a `MultiDetections` in one vmapped, jitted call.
 
@@ -337,6 +338,8 @@ def track_many(
         context: as for `mhekf_jax.track` (static; None = `mhekf_jax.track`'s default).
         regimes: as for `mhekf_jax.track` (static; None = `mhekf_jax.DEFAULT_REGIMES`).
         init_boxes: None, or [Q, 4] (cx, cy, w, h) boxes, one per query, at frame 0.
+        pad_frames: as for `mhekf_jax.track` (static): the stacked T runs as its
+            `mhekf_jax.core.detections.frame_bucket`, the outputs cut back to it.
 
     Returns:
         A `Track` whose fields have a leading query axis: ``map_box`` [Q, T, 4], ...
@@ -363,8 +366,16 @@ def track_many(
     run_regimes = live_regimes(regimes, params)  # the nominal one alone if nothing switches
     report = None if run_regimes == regimes else regimes
     outputs = _check_outputs(outputs)
-    if not memory.is_traced(stacked.boxes, stacked.scores, params, boxes0):
-        q, t, m = stacked.boxes.shape[:3]
+    boxes, scores, valid = stacked.boxes, stacked.scores, stacked.valid
+    frames = boxes.shape[1]
+    host = not memory.is_traced(boxes, scores, params, boxes0)
+    if host and pad_frames:  # T to its bucket (`frame_bucket`); cut back to T below
+        extra = frame_bucket(frames) - frames
+        boxes, scores, valid = (
+            pad_slots(np.asarray(a), extra, axis=1) for a in (boxes, scores, valid)
+        )
+    if host:
+        q, t, m = boxes.shape[:3]
         one = memory.track_memory(
             t, bucket_size(m), capacity=int(capacity), context=context,
             outputs=_outputs_for_regimes(outputs, report), has_init=has_init,
@@ -372,10 +383,10 @@ def track_many(
             regimes=len(regimes), computed_regimes=len(run_regimes),
         )  # fmt: skip
         memory.check_memory(memory.scaled(one, q, "track_many", f"{q} queries"))
-    return _track_many(
-        jnp.asarray(stacked.boxes),
-        jnp.asarray(stacked.scores),
-        jnp.asarray(stacked.valid),
+    out = _track_many(
+        jnp.asarray(boxes),
+        jnp.asarray(scores),
+        jnp.asarray(valid),
         params,
         boxes0,
         image_size=tuple(stacked.image_size),
@@ -390,6 +401,7 @@ def track_many(
         regimes=run_regimes,
         report_regimes=report,
     )
+    return trim_frames(out, frames, axis=1) if boxes.shape[1] > frames else out
 
 
 def unstack(track: Track, stacked: MultiDetections) -> list[Track]:

@@ -609,6 +609,7 @@ def _track_multi_query(args, changes) -> int:
         assoc=args.assoc,
         model=MODELS[args.model],
         context=args.context,
+        pad_frames=True,  # one call per process: nearby lengths share the cached programs
     )
     for query, one in zip(stacked.queries, multi.unstack(out, stacked), strict=True):
         path = _query_output(args.output, query)

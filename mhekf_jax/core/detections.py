@@ -48,8 +48,9 @@ def frame_bucket(t: int) -> int:
 
     The scan over frames is compiled for its length, so every new T is a new program. With
     ``pad_frames=True`` (what the ``mhekf`` command passes), `mhekf_jax.track`,
-    `mhekf_jax.track_adaptive`, `mhekf_jax.track_objects` and
-    `mhekf_jax.analysis.objects.track_objects_adaptive` append empty frames up to this length
+    `mhekf_jax.track_adaptive`, `mhekf_jax.track_objects`,
+    `mhekf_jax.analysis.objects.track_objects_adaptive` and `mhekf_jax.track_many` (the
+    stacked T) append empty frames up to this length
     (`Detections.padded_frames`) and cut the outputs back to T (`trim_frames`): the filter is
     causal, so frame t's outputs do not depend on the frames after it and are the same, bit
     for bit; what the whole sequence decides (an object's confirmation, the evidence that
@@ -459,14 +460,7 @@ class Detections:
         extra = m - self.max_detections
         if extra < 0:
             raise ValueError(f"cannot pad {self.max_detections} detection slots to {m}")
-        if extra == 0:
-            return self
-        return self.replace(
-            boxes=pad_slots(self.boxes, extra),
-            scores=pad_slots(self.scores, extra),
-            valid=pad_slots(self.valid, extra),
-            embeddings=pad_slots(self.embeddings, extra),
-        )
+        return self._appended(extra, axis=1)
 
     def padded_frames(self, t: int | None = None) -> Detections:
         """A copy with ``t`` frames (default `frame_bucket` of T): the new frames come last and
@@ -482,13 +476,18 @@ class Detections:
         extra = t - self.num_frames
         if extra < 0:
             raise ValueError(f"cannot pad {self.num_frames} frames to {t}")
+        return self._appended(extra, axis=0)
+
+    def _appended(self, extra: int, axis: int) -> Detections:
+        """A copy with ``extra`` invalid, zero entries appended on ``axis`` (0: frames, 1:
+        slots) of every array; itself when ``extra`` is 0."""
         if extra == 0:
             return self
         return self.replace(
-            boxes=pad_slots(self.boxes, extra, axis=0),
-            scores=pad_slots(self.scores, extra, axis=0),
-            valid=pad_slots(self.valid, extra, axis=0),
-            embeddings=pad_slots(self.embeddings, extra, axis=0),
+            boxes=pad_slots(self.boxes, extra, axis),
+            scores=pad_slots(self.scores, extra, axis),
+            valid=pad_slots(self.valid, extra, axis),
+            embeddings=pad_slots(self.embeddings, extra, axis),
         )
 
     def slice_frames(self, start: int, stop: int) -> Detections:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import mhekf_jax as mk
-from mhekf_jax.analysis import adapt
+from mhekf_jax.analysis import adapt, multi
 from mhekf_jax.analysis import objects as objects_module
 from mhekf_jax.core import filter as filter_module
 from mhekf_jax.core.detections import frame_bucket, trim_frames
@@ -155,3 +155,16 @@ def test_the_adaptive_choices_sum_the_real_frames_only(world, x64):
     want = adapt.rule_score({k: np.asarray(v, np.float64) for k, v in sums.items()}, objs.evidence)
     np.testing.assert_allclose(objs.log_evidence, want, rtol=1e-9)
     assert objs.objects.box.shape == (T, 6, 4)
+
+
+def test_track_many_is_the_unpadded_filter_and_nearby_lengths_share_its_program(world):
+    d, box, p = world
+    short = d.slice_frames(0, T)
+    stacked = mk.stack_detections([short, short.slice_frames(0, 30)])
+    kw = dict(capacity=4, context=2, init_boxes=np.stack([box, box]))
+    got = mk.track_many(stacked, p, pad_frames=True, **kw)
+    before = multi._track_many._cache_size()
+    mk.track_many(mk.stack_detections([d, d]), p, pad_frames=True, **kw)  # 40 frames
+    assert multi._track_many._cache_size() == before
+    assert got.map_box.shape == (2, T, 4)
+    equal(got, mk.track_many(stacked, p, **kw))
