@@ -330,12 +330,12 @@ def track_adaptive(
     z = np.array([s["size"] for s in settings])
     batch = scale_noise(params.stack(n), a, m, z)
     regimes = resolve_regimes(track_kwargs.pop("regimes", None))
-    frames, padded = dets.num_frames, track_kwargs.pop("pad_frames", False)
-    if memory.is_traced(dets.boxes, params):
-        padded = False  # a caller's trace runs its T as it is
+    frames, host = dets.num_frames, not memory.is_traced(dets.boxes, params)
+    pad_frames = track_kwargs.pop("pad_frames", False)
+    padded = host and pad_frames  # a caller's trace runs its own T
     if padded:
         dets = dets.padded_frames()  # T to its bucket (`frame_bucket`); cut back below
-    if not memory.is_traced(dets.boxes, params):
+    if host:
         need = memory.track_memory(
             dets.num_frames, bucket_size(dets.max_detections),
             capacity=track_kwargs.get("capacity", 64),
