@@ -55,7 +55,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from mhekf_jax.core import memory
-from mhekf_jax.core.detections import Detections, bucket_size
+from mhekf_jax.core.detections import Detections, bucket_size, frame_bucket
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.params import Params, grid_params, live_regimes, resolve_regimes
 from mhekf_jax.core.toplevel import CPU_COMPILER_OPTIONS
@@ -285,14 +285,17 @@ def _check_case(k: int, case: SweepCase):
     return gt, box
 
 
-def _padded(cases: list[SweepCase]):
+def _padded(cases: list[SweepCase], pad_frames: bool = False):
     """Stack sequences padded to common T and M: boxes, scores, valid, gt, counted, init,
-    and the embeddings [S, T, M, D] when the sequences carry them (all or none must)."""
+    and the embeddings [S, T, M, D] when the sequences carry them (all or none must). T is
+    the longest sequence's, or its `frame_bucket` with ``pad_frames``."""
     checked = [_check_case(k, c) for k, c in enumerate(cases)]
     has_init = {b is not None for _, b in checked}
     if len(has_init) > 1:
         raise ValueError("either every sequence has an init_box or none has")
     t_max = max(c.dets.num_frames for c in cases)
+    if pad_frames:
+        t_max = frame_bucket(t_max)
     m_max = bucket_size(max(max(c.dets.max_detections for c in cases), 1))
     s = len(cases)
     boxes = np.zeros((s, t_max, m_max, 4))
@@ -519,6 +522,7 @@ def sweep(
     context: int = DEFAULT_CONTEXT,
     progress: bool | None = None,
     regimes=None,
+    pad_frames: bool = False,
 ) -> SweepResult:
     """Filter + metrics for every setting of ``grid`` as one compiled, vmapped computation.
 
@@ -542,9 +546,18 @@ def sweep(
         progress: progress on stderr, counted in settings as each chunk's metrics reach the
             host, "compiling" shown first (`mhekf_jax.progress.Bar`): None, a bar only on a
             terminal; True, also a summary line elsewhere; False, nothing.
+        pad_frames: run the frame axis at `mhekf_jax.core.detections.frame_bucket` of the
+            longest sequence (at most 12.5 % more frames, 8 lengths in every doubling), so
+            that sweeps of sequences of nearby lengths share one compiled program (this
+            process's cache, and the persistent compilation cache where one is on). The
+            frames added are empty and, like the frames that pad a shorter sequence to the
+            longest, count in no metric; the metrics are the unpadded sweep's to float
+            rounding (their sums run over a longer axis). Costs the added frames' run time,
+            so off by default.
 
     Returns:
-        A `SweepResult`; its metrics are averaged over the sequences.
+        A `SweepResult`; its metrics are averaged over the sequences. ``timing["num_frames"]``
+        is the frames run (the longest sequence's, or its bucket).
 
     Raises:
         ValueError: bad grid, ground truth, init box or chunk size.
@@ -557,7 +570,7 @@ def sweep(
         raise ValueError("grid is required")
     t0 = time.perf_counter()
     params, settings = _batched_params(grid, base, cases[0].dets.image_size, cases[0].dets.fps)
-    arrays, has_init = _padded(cases)
+    arrays, has_init = _padded(cases, bool(pad_frames))
     n = len(settings)
     if not isinstance(chunk_size, int | np.integer) or chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")

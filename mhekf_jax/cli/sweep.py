@@ -286,13 +286,14 @@ def _run(args) -> int:
         chunk_size=args.chunk_size,
         context=args.context,
         progress=not args.quiet,
+        pad_frames=True,  # one sweep per process: nearby lengths share the cached programs
     )
 
     t = result.timing
     head = (
         f"# mhekf sweep\n\nCommand: `{_command(args)}`\n\n"
         f"`{Path(args.dets).name}` vs `{Path(args.gt).name}`: "
-        f"{t['num_settings']} settings, {t['num_frames']} frames, capacity {args.capacity}, "
+        f"{t['num_settings']} settings, {dets.num_frames} frames, capacity {args.capacity}, "
         f"assoc {args.assoc}; {t['total_s']:.1f} s ({t['compile_s']:.1f} s compile) on "
         f"{t['num_devices']} {t['backend']} device(s).\n\n"
     )

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import mhekf_jax as mk
+from mhekf_jax.analysis import sweep as sweep_module
 from mhekf_jax.analysis.sweep import METRICS, SweepResult, single_target, sweep
 from mhekf_jax.cli import sweep as sweep_cli
 from mhekf_jax.eval import metrics
@@ -100,6 +101,25 @@ def test_multi_sequence_pads_t_and_m_and_averages(scenes, single, x64):
         np.testing.assert_allclose(res.per_sequence[m][:, 0], single[1][m], atol=1e-9)
         np.testing.assert_allclose(res.per_sequence[m][:, 1], alone[m], atol=1e-9)
     np.testing.assert_allclose(res.auc, res.per_sequence["auc"].mean(1))
+
+
+def _first_frames(d, t):
+    return mk.Detections(d.boxes[:t], d.scores[:t], d.valid[:t], d.image_size, fps=d.fps)
+
+
+def test_pad_frames_runs_the_bucket_with_the_same_metrics_and_shares_its_program(scenes, x64):
+    # T = 17 runs as frame_bucket(17) = 18 frames (empty ones, counted in no metric), and a
+    # sweep of 18 frames then reuses that program
+    d, g = scenes[1]
+    short = _first_frames(d, 17)
+    plain = sweep(short, g[:17], GRID, capacity=4, init_box=g[0], chunk_size=8)
+    padded = sweep(short, g[:17], GRID, capacity=4, init_box=g[0], chunk_size=8, pad_frames=True)
+    assert plain.timing["num_frames"] == 17 and padded.timing["num_frames"] == 18
+    for m in (*METRICS, "log_evidence"):
+        np.testing.assert_allclose(padded.metric(m), plain.metric(m), atol=1e-9, err_msg=m)
+    assert plain.auc.min() < plain.auc.max()  # the grid matters: not a vacuous comparison
+    full = sweep(d, g, GRID, capacity=4, init_box=g[0], chunk_size=8, pad_frames=True)
+    assert full.timing["num_frames"] == 18 and full.timing["cached_executable"]
 
 
 def test_best_table_and_pivot():
@@ -226,6 +246,28 @@ def test_cli_writes_table_csv_and_heatmap(files, capsys):
     assert "| meas_std_pos | gate | auc |" in md
     assert len((out / "sweep_results.csv").read_text().splitlines()) == 5
     assert (out / "sweep_heatmap.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cli_pads_the_frames_and_reports_the_sequences_own(files, capsys, monkeypatch):
+    # `mhekf sweep` runs T at its bucket (one sweep per process: the compilation cache then
+    # serves nearby lengths) and reports the frames of the sequence, not of the bucket
+    d = mk.io.load_detections(files / "dets.npz")
+    mk.io.save_detections(_first_frames(d, 17), files / "short.npz")
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("pad_frames"))
+        return sweep(*args, **kwargs)
+
+    monkeypatch.setattr(sweep_module, "sweep", spy)  # the command imports it when it runs
+    gt17 = files / "gt17.txt"
+    gt17.write_text("".join((files / "gt.txt").read_text().splitlines(keepends=True)[:17]))
+    out = files / "out17"
+    args = ["sweep", str(files / "short.npz"), "--gt", str(gt17)]
+    args += ["--grid", str(files / "grid.json"), "--capacity", "4", "--init-from-gt"]
+    assert sweep_cli.main([*args, "-o", str(out)]) == 0
+    assert seen == [True]
+    assert "4 settings, 17 frames," in (out / "sweep_results.md").read_text()
 
 
 @pytest.mark.parametrize(
