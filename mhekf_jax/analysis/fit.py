@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mhekf_jax.analysis.multi import pad_arrays
-from mhekf_jax.core.detections import Detections
+from mhekf_jax.core.detections import Detections, bucket_size, frame_bucket
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.models import get_model
 from mhekf_jax.core.params import Params, live_regimes, resolve_regimes
@@ -300,6 +300,7 @@ def fit(
     box: str = "mixture",
     schedule: str = "constant",
     progress: bool | None = None,
+    pad_frames: bool = False,
 ) -> FitResult:
     """Tune ``fields`` of ``params`` by Adam on their logarithms, through the jitted filter.
 
@@ -331,6 +332,12 @@ def fit(
         progress: progress on stderr, one count per step with the loss it evaluated,
             "compiling" during the first (`mhekf_jax.progress.Bar`): None, a bar only on a
             terminal; True, also a summary line elsewhere; False, nothing.
+        pad_frames: run the frame axis at `mhekf_jax.core.detections.frame_bucket` of the
+            longest sequence (at most 12.5 % more frames), so that fits of sequences of nearby
+            lengths share one compiled objective. The added frames are empty and, like those
+            that pad a shorter sequence to the longest, count in neither the evidence nor the
+            tracking loss: the same losses to float rounding, at the added frames' run time,
+            so off by default. (M is always padded to its `bucket_size`, as `track` pads it.)
 
     Returns:
         A `FitResult`; ``params`` is the best iterate.
@@ -378,7 +385,9 @@ def fit(
     gts = _as_list(gt, n_seq, "gt")
     dtype = jnp.result_type(params.dt)
 
-    boxes, scores, valid, lengths = pad_arrays(seqs)
+    t_run = frame_bucket(max(d.num_frames for d in seqs)) if pad_frames else None
+    m_run = bucket_size(max(d.max_detections for d in seqs))  # what `track` pads M to anyway
+    boxes, scores, valid, lengths = pad_arrays(seqs, num_frames=t_run, max_detections=m_run)
     t_len = boxes.shape[1]
     frame_mask = np.arange(t_len)[None, :] < np.asarray(lengths)[:, None]
     init_arr = (

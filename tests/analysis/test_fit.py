@@ -123,3 +123,23 @@ def test_evidence_with_the_calibrated_defaults_is_finite_and_uses_box_relative_c
     prior = np.concatenate([[False], np.asarray(out.tracking)[:-1]])
     expected = np.mean(np.asarray(out.log_evidence, np.float64) + np.where(prior, common, 0.0))
     np.testing.assert_allclose(res.log_evidence[0], expected, rtol=1e-4)
+
+
+def test_pad_frames_gives_the_same_losses_and_nearby_shapes_share_the_objective():
+    # T = 23 runs as frame_bucket(23) = 24 frames (empty ones, in neither the evidence nor
+    # the tracking loss) and M = 13 as bucket_size(13) = 16 slots, so a fit of 24 frames and
+    # 14 detection slots then compiles nothing new
+    from mhekf_jax.analysis import fit as fit_module
+
+    a, ga = mk.synthetic.make_scenario("distractors", seed=3, num_frames=23, max_detections=13)
+    b, gb = mk.synthetic.make_scenario("distractors", seed=4, num_frames=24, max_detections=14)
+    kw = dict(steps=2, capacity=4, context=2, fields=["meas_rel_pos", "accel_rel_pos"])
+    plain = fit(a, init_box=ga[0], gt=ga, **kw)
+    padded = fit(a, init_box=ga[0], gt=ga, pad_frames=True, **kw)
+    np.testing.assert_allclose(padded.loss, plain.loss, rtol=1e-5)
+    np.testing.assert_allclose(padded.grad_norm, plain.grad_norm, rtol=1e-4)
+    assert plain.loss[0] != plain.loss[-1]  # the fit moved: not a vacuous comparison
+    sizes = lambda: (fit_module._value_and_grad._cache_size(), fit_module._value._cache_size())  # noqa: E731
+    before = sizes()
+    fit(b, init_box=gb[0], gt=gb, pad_frames=True, **kw)
+    assert sizes() == before
