@@ -36,7 +36,10 @@ T[B27]="tests/core/test_regimes.py::test_a_host_call_without_switching_computes_
 T[B28]="tests/core/test_frame_buckets.py"
 T[B29]="tests/core/test_frame_buckets.py"
 T[B30]="tests/cli/test_compile_cache.py::test_a_second_run_compiles_nothing_and_writes_the_same_track"
-for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14 B15 B16 B17 B18 B19 B20 B21 B22 B23 B24 B25 B26 B27 B28 B29 B30}; do
+T[B31]="tests/analysis/test_sweep.py"
+T[B32]="tests/analysis/test_sweep.py"
+T[B33]="tests/analysis/test_fit.py"
+for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14 B15 B16 B17 B18 B19 B20 B21 B22 B23 B24 B25 B26 B27 B28 B29 B30 B31 B32 B33}; do
   if ! patch -p1 -s --dry-run < benchmarks/suite_audit/$b.patch >/dev/null 2>&1; then echo "$b: patch does not apply"; continue; fi
   patch -p1 -s < benchmarks/suite_audit/$b.patch
   t0=$(date +%s)
