@@ -35,6 +35,10 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import harness  # noqa: E402
+
 HOIST = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
 ENVS = {
     "plain": {},
@@ -51,7 +55,7 @@ CONFIGS = [  # (label, capacity, M, context)
 ]
 FRAMES = 300
 REPEATS = 7
-ROUNDS = 2
+ROUNDS = 3
 
 
 def child() -> None:
@@ -144,11 +148,7 @@ def main() -> int:
         "Boxes bit for bit the same in every environment: " + ("yes" if same else "**no**"),
         "",
     ]
-    res = HERE / "results"
-    (res / "bench_loop_hoist.json").write_text(json.dumps({"started": started, "runs": runs}))
-    tmp = res / "bench_loop_hoist.md.tmp"
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, res / "bench_loop_hoist.md")
+    harness.write_results("bench_loop_hoist", {"started": started, "runs": runs}, "\n".join(lines))
     print("\n".join(lines))
     return 0
 

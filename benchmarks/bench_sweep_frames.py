@@ -1,4 +1,5 @@
-"""`sweep(..., pad_frames=True)`: sweeps of many sequence lengths in one process (issue 24).
+"""`sweep(..., pad_frames=True)`: sweeps of many sequence lengths in one process (issue 24);
+and `fit`'s default path against the commit before.
 
 `mhekf_jax.sweep` compiles its vmapped program for the frames it runs: the longest sequence's.
 A loop of sweeps over sequences of other lengths (an evaluation over targets and starting
@@ -16,7 +17,14 @@ program. In one process:
   setting-frame (frames of the sequence, not of the bucket) of 256 settings at T = 129 (run
   as 144, the most a bucket adds) and T = 160 (a bucket's own length), median of alternating
   repetitions;
-- **same metrics**: the largest difference of every metric between the two loops.
+- **same metrics**: the largest difference of every metric between the two loops;
+- **fit**: `fit` now pads M to its `bucket_size` on the host (its `track` pads to the same
+  bucket inside the trace): on two synthetic scenarios (M = 6 and M = 13, T = 25 and 23), an
+  evidence fit and a ground-truth fit of 3 steps each (capacity 4), the losses, evidences,
+  tracking losses and gradient norms of this tree's default fit against the commit before's
+  (``BENCH_BEFORE``, default f8b60ef, imported as a renamed copy by
+  `harness.renamed_package`) with `np.array_equal`, and the largest difference of
+  ``pad_frames=True`` from the default.
 
 Run from the repository root::
 
@@ -27,7 +35,6 @@ Writes ``benchmarks/results/bench_sweep_frames.md`` and ``.json``.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import statistics
@@ -39,6 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+import harness  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import protocol  # noqa: E402
@@ -56,6 +64,9 @@ GRID = {
 }
 BIG_GRID = {**GRID, "accel_rel_size": [0.25, 0.5, 1.0, 2.0]}  # 256 settings
 KW = dict(capacity=16, context=16, progress=False)
+BEFORE = os.environ.get("BENCH_BEFORE", "f8b60ef")  # main before sweep's and fit's padding
+FIT_CASES = ((2, 25, 6), (3, 23, 13))  # (seed, T, M) of the "distractors" scenario
+FIT_KW = dict(steps=3, capacity=4, fields=["meas_rel_pos", "accel_rel_pos"], progress=False)
 
 
 def cut(case: SweepCase, t: int) -> SweepCase:
@@ -111,8 +122,43 @@ def steady(case: SweepCase, t: int, reps: int):
     }
 
 
+def fit_runs(module, pad=None):
+    """Every fit of `FIT_CASES` (evidence, then ground truth): (loss, log_evidence,
+    tracking_loss, grad_norm) each."""
+    out = []
+    for seed, t, m in FIT_CASES:
+        d, gt = mk.synthetic.make_scenario("distractors", seed=seed, num_frames=t, max_detections=m)
+        dets = module.Detections(d.boxes, d.scores, d.valid, d.image_size, fps=d.fps)
+        for extra in ({}, {"gt": gt}):
+            kw = {**FIT_KW, **extra} if pad is None else {**FIT_KW, **extra, "pad_frames": pad}
+            r = module.fit(dets, init_box=gt[0], **kw)
+            out.append((r.loss, r.log_evidence, r.tracking_loss, r.grad_norm))
+    return out
+
+
+def fit_check() -> dict:
+    import importlib
+
+    tree = harness.before_tree(BEFORE)
+    sys.path.insert(0, str(harness.renamed_package(tree, "mhekf_before")))
+    before = importlib.import_module("mhekf_before")
+    old, new, padded = fit_runs(before), fit_runs(mk), fit_runs(mk, pad=True)
+    same = all(
+        np.array_equal(a, b, equal_nan=True)
+        for ra, rb in zip(old, new, strict=True)
+        for a, b in zip(ra, rb, strict=True)
+    )
+    pad_diff = max(
+        float(np.nanmax(np.abs(a - b))) if np.isfinite(a).any() else 0.0
+        for ra, rb in zip(new, padded, strict=True)
+        for a, b in zip(ra, rb, strict=True)
+    )
+    return {"before": BEFORE, "same_as_before": same, "pad_frames_max_difference": pad_diff}
+
+
 def main() -> int:
     started = time.strftime("%Y-%m-%dT%H:%M:%S")
+    fits = fit_check()
     case = next(c for c in protocol.cases("TUD-Campus") if c.dets.num_frames >= LENGTHS.stop)
     rounds = []
     diffs = {}
@@ -130,7 +176,10 @@ def main() -> int:
             diffs[m] = max(diffs.get(m, 0.0), d)
         rounds.append({str(k): v[:2] for k, v in walls.items()})
     states = [steady(case, t, 7) for t in (129, 160)]
-    rep = {"started": started, "rounds": rounds, "max_metric_difference": diffs, "steady": states}
+    rep = {
+        "started": started, "rounds": rounds, "max_metric_difference": diffs, "steady": states,
+        "fit": fits,
+    }  # fmt: skip
     lines = [
         "# Sweeps of many sequence lengths in one process: `sweep(..., pad_frames=True)`",
         "",
@@ -168,12 +217,14 @@ def main() -> int:
         "**Same metrics**: the largest difference between the two loops, over every length "
         "and setting: " + ", ".join(f"{m} {v:.2g}" for m, v in diffs.items()) + ".",
         "",
+        f"**fit** (the default path against {fits['before']}, every loss, evidence, tracking "
+        "loss and gradient norm of four fits): "
+        + ("equal bit for bit" if fits["same_as_before"] else "**not equal**")
+        + "; `pad_frames=True` differs from the default by at most "
+        + f"{fits['pad_frames_max_difference']:.2g}.",
+        "",
     ]
-    res = ROOT / "benchmarks" / "results"
-    (res / "bench_sweep_frames.json").write_text(json.dumps(rep, indent=1))
-    tmp = res / "bench_sweep_frames.md.tmp"
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, res / "bench_sweep_frames.md")
+    harness.write_results("bench_sweep_frames", rep, "\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -1,6 +1,6 @@
 #!/bin/bash
 # Plant each bug of this folder on the tree in turn, run the tests that catch it, revert (git checkout mhekf_jax).
-# Run from anywhere: bash benchmarks/suite_audit/run.sh   (about 4 minutes on 2 cores)
+# Run from anywhere: bash benchmarks/suite_audit/run.sh   (about 7 minutes on 2 cores)
 cd "$(dirname "$0")/../.."
 if [ -n "$(git status --porcelain mhekf_jax)" ]; then
   echo "mhekf_jax/ has uncommitted changes: commit or stash them first (each bug is reverted with git checkout)"; exit 2
@@ -36,9 +36,9 @@ T[B27]="tests/core/test_regimes.py::test_a_host_call_without_switching_computes_
 T[B28]="tests/core/test_frame_buckets.py"
 T[B29]="tests/core/test_frame_buckets.py"
 T[B30]="tests/cli/test_compile_cache.py::test_a_second_run_compiles_nothing_and_writes_the_same_track"
-T[B31]="tests/analysis/test_sweep.py"
-T[B32]="tests/analysis/test_sweep.py"
-T[B33]="tests/analysis/test_fit.py"
+T[B31]="tests/analysis/test_sweep.py::test_pad_frames_runs_the_bucket_with_the_same_metrics_and_shares_its_program"
+T[B32]="tests/analysis/test_sweep.py::test_cli_pads_the_frames_and_reports_the_sequences_own"
+T[B33]="tests/analysis/test_fit.py::test_pad_frames_gives_the_same_losses_and_nearby_shapes_share_the_objective"
 for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14 B15 B16 B17 B18 B19 B20 B21 B22 B23 B24 B25 B26 B27 B28 B29 B30 B31 B32 B33}; do
   if ! patch -p1 -s --dry-run < benchmarks/suite_audit/$b.patch >/dev/null 2>&1; then echo "$b: patch does not apply"; continue; fi
   patch -p1 -s < benchmarks/suite_audit/$b.patch

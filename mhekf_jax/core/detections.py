@@ -27,10 +27,10 @@ def bucket_size(m: int) -> int:
 
     XLA:CPU's code for some sizes is much slower than for the next multiple of 8 (M = 13 cost
     twice M = 16, ``benchmarks/results/bench_buckets.md``), so `mhekf_jax.track`,
-    `mhekf_jax.track_objects`, `mhekf_jax.sweep` and `mhekf_jax.track_many` pad M to this
-    (`Detections.padded`): sequences of nearby M share one compiled program, and the outputs
-    are the same (padding slots are invalid, so they never branch; integers exactly, floats to
-    the rounding of sums over more zeros).
+    `mhekf_jax.track_objects`, `mhekf_jax.sweep`, `mhekf_jax.track_many` and `mhekf_jax.fit`
+    pad M to this (`Detections.padded`): sequences of nearby M share one compiled program, and
+    the outputs are the same (padding slots are invalid, so they never branch; integers
+    exactly, floats to the rounding of sums over more zeros).
 
     >>> [bucket_size(m) for m in (1, 8, 9, 13, 16, 17)]
     [1, 8, 16, 16, 16, 24]
@@ -57,7 +57,10 @@ def frame_bucket(t: int) -> int:
     chooses a setting, whose sums agree to float rounding) counts the T real frames only.
     Sequences of nearby lengths then share one compiled program, in a process and in the
     command's compilation cache; each call pays for the extra frames and a host copy of its
-    outputs (``benchmarks/results/bench_frame_buckets.md``).
+    outputs (``benchmarks/results/bench_frame_buckets.md``). `mhekf_jax.sweep` and
+    `mhekf_jax.fit` take ``pad_frames=True`` too: they already pad several sequences to the
+    longest, with the added frames in no metric or loss, and then run that length's bucket
+    (``benchmarks/results/bench_sweep_frames.md``).
 
     >>> [frame_bucket(t) for t in (0, 1, 16, 17, 71, 129, 179, 1000)]
     [0, 1, 16, 18, 72, 144, 192, 1024]

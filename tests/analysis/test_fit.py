@@ -137,6 +137,8 @@ def test_pad_frames_gives_the_same_losses_and_nearby_shapes_share_the_objective(
     plain = fit(a, init_box=ga[0], gt=ga, **kw)
     padded = fit(a, init_box=ga[0], gt=ga, pad_frames=True, **kw)
     np.testing.assert_allclose(padded.loss, plain.loss, rtol=1e-5)
+    # the evidence is not in the loss with gt=: checked on its own
+    np.testing.assert_allclose(padded.log_evidence, plain.log_evidence, rtol=1e-5)
     np.testing.assert_allclose(padded.grad_norm, plain.grad_norm, rtol=1e-4)
     assert plain.loss[0] != plain.loss[-1]  # the fit moved: not a vacuous comparison
     sizes = lambda: (fit_module._value_and_grad._cache_size(), fit_module._value._cache_size())  # noqa: E731
