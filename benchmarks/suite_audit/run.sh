@@ -1,6 +1,6 @@
 #!/bin/bash
 # Plant each bug of this folder on the tree in turn, run the tests that catch it, revert (git checkout mhekf_jax).
-# Run from anywhere: bash benchmarks/suite_audit/run.sh   (about 7 minutes on 2 cores)
+# Run from anywhere: bash benchmarks/suite_audit/run.sh   (about 5 minutes on 2 cores)
 cd "$(dirname "$0")/../.."
 if [ -n "$(git status --porcelain mhekf_jax)" ]; then
   echo "mhekf_jax/ has uncommitted changes: commit or stash them first (each bug is reverted with git checkout)"; exit 2
