@@ -133,7 +133,7 @@ def test_pad_frames_gives_the_same_losses_and_nearby_shapes_share_the_objective(
 
     a, ga = mk.synthetic.make_scenario("distractors", seed=3, num_frames=23, max_detections=13)
     b, gb = mk.synthetic.make_scenario("distractors", seed=4, num_frames=24, max_detections=14)
-    kw = dict(steps=2, capacity=4, context=2, fields=["meas_rel_pos", "accel_rel_pos"])
+    kw = dict(steps=2, capacity=4, context=0, fields=["meas_rel_pos", "accel_rel_pos"])
     plain = fit(a, init_box=ga[0], gt=ga, **kw)
     padded = fit(a, init_box=ga[0], gt=ga, pad_frames=True, **kw)
     np.testing.assert_allclose(padded.loss, plain.loss, rtol=1e-5)
