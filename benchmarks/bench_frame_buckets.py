@@ -72,7 +72,7 @@ def steady(variants, t, reps):
     reps_of = {name: [] for name in variants}
     calls = {}
     for name, (pkg, dets, kw) in variants.items():
-        d = tiled(dets, t)
+        d = harness.tiled(dets, t)
         box = np.asarray(d.boxes[0][0])
         calls[name] = lambda pkg=pkg, d=d, box=box, kw=kw: jax.block_until_ready(
             pkg.track(d, capacity=16, init_box=box, **kw)
@@ -92,13 +92,6 @@ def steady(variants, t, reps):
     return us, ratio
 
 
-def tiled(dets, t):
-    """The sequence repeated (then cut) to t frames."""
-    k = -(-t // dets.num_frames)
-    rep = lambda a: None if a is None else np.concatenate([np.asarray(a)] * k)[:t]  # noqa: E731
-    return dets.replace(boxes=rep(dets.boxes), scores=rep(dets.scores), valid=rep(dets.valid))
-
-
 def same_outputs(variants, lengths):
     """For each call, whether every output field of two variants is equal, bit for bit, at
     every length: `track`, `track_objects` (K = 16) and `track_adaptive` (its track and its
@@ -115,7 +108,7 @@ def same_outputs(variants, lengths):
 
     same = {"track": True, "track_objects": True, "track_adaptive": True}
     for t in lengths:
-        a, b = (calls(pkg, tiled(dets, t), kw) for pkg, dets, kw in variants)
+        a, b = (calls(pkg, harness.tiled(dets, t), kw) for pkg, dets, kw in variants)
         for name in same:
             for x, y in zip(a[name], b[name], strict=True):
                 if (x is None) != (y is None) or (

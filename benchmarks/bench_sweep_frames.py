@@ -70,23 +70,15 @@ FIT_KW = dict(steps=3, capacity=4, fields=["meas_rel_pos", "accel_rel_pos"], pro
 
 
 def cut(case: SweepCase, t: int) -> SweepCase:
-    d = case.dets
-    dets = mk.Detections(
-        d.boxes[:t], d.scores[:t], d.valid[:t], d.image_size, fps=d.fps,
-        embeddings=None if d.embeddings is None else d.embeddings[:t],
-    )  # fmt: skip
-    return SweepCase(dets, case.gt[:t], case.init_box)
+    return SweepCase(case.dets.slice_frames(0, t), case.gt[:t], case.init_box)
 
 
 def tiled(case: SweepCase, t: int) -> SweepCase:
-    """The case repeated along time to t frames (a longer real-looking sequence)."""
+    """The case repeated along time to t frames (`harness.tiled`), its ground truth too."""
     reps = -(-t // case.dets.num_frames)
-    d = case.dets
-    dets = mk.Detections(
-        np.concatenate([d.boxes] * reps)[:t], np.concatenate([d.scores] * reps)[:t],
-        np.concatenate([d.valid] * reps)[:t], d.image_size, fps=d.fps,
-    )  # fmt: skip
-    return SweepCase(dets, np.concatenate([case.gt] * reps)[:t], case.init_box)
+    return SweepCase(
+        harness.tiled(case.dets, t), np.concatenate([case.gt] * reps)[:t], case.init_box
+    )
 
 
 def clear() -> None:

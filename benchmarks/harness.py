@@ -86,6 +86,14 @@ def make_detections(num_frames: int, num_dets: int, seed: int = 0, image_size=IM
 # ---------------------------------------------------------------------------------------------
 
 
+def tiled(dets, t: int):
+    """``dets`` repeated along time (then cut) to ``t`` frames: a longer sequence that looks
+    like the real one."""
+    k = -(-t // dets.num_frames)
+    rep = lambda a: None if a is None else np.concatenate([np.asarray(a)] * k)[:t]  # noqa: E731
+    return dets.replace(boxes=rep(dets.boxes), scores=rep(dets.scores), valid=rep(dets.valid))
+
+
 def repeat_timed(fn, *, min_repeats: int = 5, max_repeats: int = 1000, budget_s: float = 1.0):
     """Wall times (s) of ``fn()``: at least `min_repeats`, then more until `budget_s` is spent."""
     times: list[float] = []

@@ -103,15 +103,11 @@ def test_multi_sequence_pads_t_and_m_and_averages(scenes, single, x64):
     np.testing.assert_allclose(res.auc, res.per_sequence["auc"].mean(1))
 
 
-def _first_frames(d, t):
-    return mk.Detections(d.boxes[:t], d.scores[:t], d.valid[:t], d.image_size, fps=d.fps)
-
-
 def test_pad_frames_runs_the_bucket_with_the_same_metrics_and_shares_its_program(scenes, x64):
     # T = 17 runs as frame_bucket(17) = 18 frames (empty ones, counted in no metric), and a
     # sweep of 18 frames then reuses that program
     d, g = scenes[1]
-    short = _first_frames(d, 17)
+    short = d.slice_frames(0, 17)
     plain = sweep(short, g[:17], GRID, capacity=4, init_box=g[0], chunk_size=8)
     padded = sweep(short, g[:17], GRID, capacity=4, init_box=g[0], chunk_size=8, pad_frames=True)
     assert plain.timing["num_frames"] == 17 and padded.timing["num_frames"] == 18
@@ -252,7 +248,7 @@ def test_cli_pads_the_frames_and_reports_the_sequences_own(files, capsys, monkey
     # `mhekf sweep` runs T at its bucket (one sweep per process: the compilation cache then
     # serves nearby lengths) and reports the frames of the sequence, not of the bucket
     d = mk.io.load_detections(files / "dets.npz")
-    mk.io.save_detections(_first_frames(d, 17), files / "short.npz")
+    mk.io.save_detections(d.slice_frames(0, 17), files / "short.npz")
     seen = []
 
     def spy(*args, **kwargs):
