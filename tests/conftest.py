@@ -61,17 +61,36 @@ def pytest_collection_modifyitems(items):
     items[:] = sorted(items, key=_slow_rank)  # a stable sort
 
 
+MAX_MAPPINGS = 20_000
+"""Release compiled programs after a module only once the worker holds this many memory
+mappings: a third of the kernel's default limit (`_release_compiled_programs`)."""
+
+
+def _mappings() -> int:
+    """This process's memory mappings (lines of /proc/self/maps), or −1 where unknown."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return -1
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
-    """Drop JAX's compiled programs after every test module.
+    """Drop JAX's compiled programs after a test module once the worker holds many of them.
 
     Each compiled XLA:CPU executable holds a few memory mappings of machine code; a test worker
     that keeps every program of the whole suite alive reaches the kernel's default limit of
     65,530 mappings per process (``vm.max_map_count``), and the next compile then crashes
-    inside XLA (seen as a segfault in ``backend_compile_and_load``). Programs are only shared
-    within a module, so releasing them between modules costs little.
+    inside XLA (seen as a segfault in ``backend_compile_and_load``). So after a module whose
+    worker holds `MAX_MAPPINGS` or more (or where the count is unknown) every cache is
+    cleared; below it the programs stay, and a later module that runs the same configuration
+    (or the same operation outside a jit) reuses them instead of tracing, lowering and
+    compiling it again.
     """
     yield
+    if 0 <= _mappings() < MAX_MAPPINGS:
+        return
     jax.clear_caches()
     from mhekf_jax.analysis import sweep
 

@@ -254,6 +254,7 @@ def test_vmap_map_box_as_documented():
 def test_second_call_with_new_data_does_not_retrace():
     a, _ = random_dets(13, num_frames=25, num_det=4)
     b, _ = random_dets(14, num_frames=25, num_det=4)
+    jax.clear_caches()  # the programs of earlier modules stay (tests/conftest.py): none here
     mk.track(a, default_params(), capacity=8)
     before = _track_arrays._cache_size()
     mk.track(b, default_params(), capacity=8)
