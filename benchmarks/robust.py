@@ -287,12 +287,13 @@ def _stack_params(ps: list):
 
 
 @functools.cache
-def _runner(static: tuple, with_evidence: bool = False):
+def _runner(static: tuple, with_evidence: bool = False, per_frame: bool = False):
     """The jitted batch function for these static keywords (jit caches each shape).
 
     Per case: mean IoU, success AUC and, ``with_evidence``, over the counted frames Σ log Z_t
     (the target's, `Track.log_evidence`) and Σ E_t (every object's,
-    `Track.frame_log_evidence`); NaN without.
+    `Track.frame_log_evidence`); NaN without. ``per_frame``: instead the frames' MAP box,
+    tracking flag, log Z_t and E_t ([T, 4], [T], [T], [T]).
     """
     import jax
     import jax.numpy as jnp
@@ -302,12 +303,14 @@ def _runner(static: tuple, with_evidence: bool = False):
 
     kwargs = dict(static)
     outputs = ("map_box", "tracking")
-    if with_evidence:
+    if with_evidence or per_frame:
         outputs += ("log_evidence", "frame_log_evidence")
 
     def one(p, boxes, scores, valid, gt, counted, init):
         d = Detections(boxes, scores, valid, (1, 1))  # image size unused: params are given
         out = track(d, p, init_box=init, outputs=outputs, **kwargs)
+        if per_frame:
+            return out.map_box, out.tracking, out.log_evidence, out.frame_log_evidence
         m = metrics.compute(out.map_box, gt, valid=counted, tracking=out.tracking)
         if not with_evidence:
             nan = jnp.full((), jnp.nan, m.mean_iou.dtype)
@@ -331,14 +334,15 @@ IOU, AUC, TARGET_EV, FRAME_EV = range(4)
 
 
 def _run_flat(
-    flat: list, static: tuple, with_evidence: bool = False
-) -> tuple[np.ndarray, list, int]:
+    flat: list, static: tuple, with_evidence: bool = False, per_frame: bool = False
+) -> tuple[np.ndarray | list, list, int]:
     """Run (case, params) items in (T, M) buckets: [len(flat), 4] (mean IoU, AUC, Σ log Z_t,
     Σ E_t; the two sums NaN unless ``with_evidence``) in the order given, the buckets used
-    and the number of compiled calls."""
+    and the number of compiled calls. ``per_frame``: instead of the array, a list with each
+    item's `_runner` per-frame arrays, cut to its case's frames."""
     import jax
 
-    fn = _runner(static, with_evidence)
+    fn = _runner(static, with_evidence, per_frame)
     by_t: dict[int, list] = {}
     for j, item in enumerate(flat):
         by_t.setdefault(bucket_t(item[0].dets.num_frames), []).append((j, *item))
@@ -346,7 +350,7 @@ def _run_flat(
         (t, bucket_m(max(it[1].dets.max_detections for it in items))): items
         for t, items in by_t.items()
     }
-    res = np.full((len(flat), 4), np.nan)
+    res = [None] * len(flat) if per_frame else np.full((len(flat), 4), np.nan)
     calls = 0
     for (t_len, m), items in sorted(buckets.items()):
         for i0 in range(0, len(items), CHUNK):
@@ -372,8 +376,13 @@ def _run_flat(
                 plist.append(p)
             plist += [plist[0]] * (size - n)
             out = fn(_stack_params(plist), boxes, scores, valid, gt, counted, init)
-            vals = np.stack([np.asarray(x, np.float64) for x in jax.block_until_ready(out)], 1)
             calls += 1
+            if per_frame:
+                out = [np.asarray(x) for x in jax.block_until_ready(out)]
+                for j, (idx, c, _) in enumerate(chunk):
+                    res[idx] = tuple(x[j, : c.dets.num_frames] for x in out)
+                continue
+            vals = np.stack([np.asarray(x, np.float64) for x in jax.block_until_ready(out)], 1)
             for j, (idx, _, _) in enumerate(chunk):
                 res[idx] = vals[j]
     return res, sorted(buckets), calls
@@ -512,6 +521,29 @@ def run_adaptive(
         "seconds": time.perf_counter() - t0, "calls": calls, "buckets": buckets,
     }  # fmt: skip
     return out
+
+
+def run_settings_frames(
+    cases_by_seq: Mapping[str, list[Case]],
+    params_fn: Callable,
+    track_kwargs: Mapping | None,
+    settings: list[dict] | None = None,
+) -> tuple[list, list[dict]]:
+    """Every case under every setting of ``settings`` (default the library's grid, as in
+    `run_adaptive`), frame by frame: ([(sequence, index, case, {"box": [S, T, 4], "tracking":
+    [S, T], "log_evidence": [S, T], "frame_log_evidence": [S, T]})], the settings)."""
+    from mhekf_jax.analysis.adapt import scale_noise, settings_grid
+
+    settings = settings_grid() if settings is None else list(settings)
+    flat = _flat_cases(cases_by_seq, params_fn)
+    items = [(c, scale_noise(p, **s)) for _, _, c, p in flat for s in settings]
+    res, _, _ = _run_flat(items, _static_key(track_kwargs or {}), per_frame=True)
+    out = []
+    names = ("box", "tracking", "log_evidence", "frame_log_evidence")
+    for n, (seq, k, c, _) in enumerate(flat):
+        runs = res[n * len(settings) : (n + 1) * len(settings)]
+        out.append((seq, k, c, {f: np.stack([r[i] for r in runs]) for i, f in enumerate(names)}))
+    return out, settings
 
 
 # -- peers ------------------------------------------------------------------------------------
