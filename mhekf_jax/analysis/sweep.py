@@ -58,7 +58,7 @@ from mhekf_jax.core import memory
 from mhekf_jax.core.detections import Detections, bucket_size, frame_bucket
 from mhekf_jax.core.filter import DEFAULT_CONTEXT
 from mhekf_jax.core.params import Params, grid_params, live_regimes, resolve_regimes
-from mhekf_jax.core.toplevel import CPU_COMPILER_OPTIONS
+from mhekf_jax.core.toplevel import CPU_COMPILER_OPTIONS, program_store
 from mhekf_jax.eval import metrics
 from mhekf_jax.progress import Bar
 
@@ -453,21 +453,67 @@ def _compiled(params, data, static, devices):
     if hit is not None:
         _EXECUTABLES.move_to_end(key)
         return hit, True
-    lowered = _chunk_function(static, devices, len(data)).lower(params, *data)
-    exe = None
-    if all(d.platform == "cpu" for d in devices):
-        try:
-            exe = lowered.compile(compiler_options=CPU_COMPILER_OPTIONS)
-        except jax.errors.JaxRuntimeError as e:  # an XLA that no longer knows the option
-            if "compile option" not in str(e):
-                raise
-            exe = None
+    exe = _from_store(params, data, static, devices)
     if exe is None:
-        exe = lowered.compile()
+        exe = _compile(_chunk_function(static, devices, len(data)).lower(params, *data), devices)
     _EXECUTABLES[key] = exe
     while len(_EXECUTABLES) > _MAX_EXECUTABLES:
         _EXECUTABLES.popitem(last=False)
     return exe, False
+
+
+def _compile(lowered, devices):
+    """``lowered`` compiled with `CPU_COMPILER_OPTIONS` on CPU devices (defaults elsewhere, or
+    where the XLA no longer knows the option)."""
+    if all(d.platform == "cpu" for d in devices):
+        try:
+            return lowered.compile(compiler_options=CPU_COMPILER_OPTIONS)
+        except jax.errors.JaxRuntimeError as e:  # an XLA that no longer knows the option
+            if "compile option" not in str(e):
+                raise
+    return lowered.compile()
+
+
+class _Stored(NamedTuple):
+    """A stored chunk program compiled for these shapes, called as the chunk function's own
+    compiled one is (``exe(params, *data)``): the leaves in, the output's structure out."""
+
+    exe: Any
+    out_tree: Any
+
+    def __call__(self, *args):
+        return jax.tree.unflatten(self.out_tree, self.exe(*jax.tree.leaves(args)))
+
+    def as_text(self):
+        return self.exe.as_text()
+
+
+def _from_store(params, data, static, devices):
+    """The chunk program through the installed program store
+    (`mhekf_jax.core.toplevel.use_program_store`; the ``mhekf`` command installs one, issue 24
+    item 3), compiled: a process that finds it neither traces nor lowers the filter, and its
+    compile is then in the persistent compilation cache. The store keys it on the shapes, the
+    statics, the number of devices and how the arrays are split over them. None without a
+    store, with several processes or off the CPU, or when the store cannot keep it: the
+    caller then lowers the chunk function itself. The same program either way (the store
+    exports the same jitted function on the same inputs)."""
+    store = program_store()
+    if store is None or jax.process_count() > 1 or any(d.platform != "cpu" for d in devices):
+        return None
+    args = (params, *data)
+    jitted = _chunk_function(static, devices, len(data))
+    got = store.exported(_chunk_metrics, jitted, args, static, CPU_COMPILER_OPTIONS)
+    if got is None:
+        return None
+    exported, out_tree = got
+    leaves = jax.tree.leaves(args)
+    by_setting = NamedSharding(Mesh(np.array(devices), ("settings",)), P("settings"))
+    call = jax.jit(
+        exported.call,
+        in_shardings=tuple(x.sharding for x in leaves),
+        out_shardings=by_setting,  # every output is split as the settings are
+    )
+    return _Stored(_compile(call.lower(*leaves), devices), out_tree)
 
 
 def _global_array(host: np.ndarray, sharding) -> jax.Array:

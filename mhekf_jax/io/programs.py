@@ -7,7 +7,8 @@ call of the library (`mhekf_jax.core.toplevel.TopLevel`) and per key below, the 
 as a serialized `jax.export.Exported` (StableHLO) with its output structure; a later process
 deserializes it and calls it, and its compile is then found in the persistent cache. The
 program is the one the call would trace (`jax.export` of the same function on the same
-inputs), so its results are the same.
+inputs), so its results are the same. `mhekf_jax.sweep`, which compiles its sharded program
+ahead of time, keeps it the same way through `ProgramStore.exported`.
 
 The key of a program: the function's module and name; the structure of the arguments and
 every array's shape and dtype; every static argument, spelled stably (functions by module and
@@ -124,6 +125,7 @@ class ProgramStore:
         self.compiler_options = dict(compiler_options or {})  # unless a call gives its own
         self._loaded: dict[str, tuple] = {}  # key -> (jitted call, output treedef)
         self._refused: set[str] = set()  # keys that failed once: the usual way from then on
+        self._exported: dict[str, tuple] = {}  # key -> (Exported, output treedef): `exported`
 
     def key(self, fun, tree, leaves, static: dict, compiler_options: dict | None = None) -> str:
         """The file name (hex digest) of a call's program; raises `Unstable`."""
@@ -178,6 +180,50 @@ class ProgramStore:
             self._loaded.pop(key, None)
             return None
 
+    def exported(self, fun, jitted, args: tuple, static: dict, compiler_options=None):
+        """The traced program of ``jitted(*args)`` as ``(jax.export.Exported, output
+        treedef)``, read from the store or exported and stored; None when it cannot be kept
+        (an argument that is not an array, a static argument without a stable spelling, a
+        failure): the caller then lowers ``jitted`` its usual way.
+
+        For a caller that compiles ahead of time with shardings of its own (the sweep's
+        program, `mhekf_jax.analysis.sweep`): ``jitted`` is ``fun`` with ``static`` bound;
+        the arrays' shardings (their partition and number of devices) are part of the key,
+        as ``compiler_options`` (default: the store's) are. The Exported takes and returns the
+        flat lists of leaves."""
+        options = self.compiler_options if compiler_options is None else dict(compiler_options)
+        leaves, tree = jax.tree.flatten(args)
+        if not all(_is_array(x) for x in leaves):
+            return None
+        try:
+            layout = [(str(getattr(x.sharding, "spec", None)), len(x.sharding.device_set))
+                      if isinstance(x, jax.Array) else None for x in leaves]  # fmt: skip
+            key = self.key(fun, tree, leaves, {"static": static, "layout": layout}, options)
+        except Unstable:
+            return None
+        if key in self._refused:
+            return None
+        try:
+            if key not in self._exported:
+                got = self._read(key)
+                if got is None:
+
+                    def flat(*xs):
+                        return jitted(*jax.tree.unflatten(tree, xs))
+
+                    avals = [
+                        jax.ShapeDtypeStruct(
+                            x.shape, x.dtype, sharding=getattr(x, "sharding", None)
+                        )
+                        for x in leaves
+                    ]
+                    got = self._export(key, fun.__name__, flat, avals)
+                self._exported[key] = got[1:]
+            return self._exported[key]
+        except Exception:  # noqa: BLE001 - any failure: the usual way
+            self._refused.add(key)
+            return None
+
     def _path(self, key: str) -> Path:
         return self.folder / f"{key}.exported"
 
@@ -188,7 +234,9 @@ class ProgramStore:
         run.__name__ = run.__qualname__ = name  # the compiled program's name, as `fun`'s
         return jax.jit(run, compiler_options=options or None)
 
-    def _load(self, key: str, options: dict):
+    def _read(self, key: str):
+        """``(name, Exported, output treedef)`` of a stored file, or None (none, or unreadable:
+        the caller traces again and replaces it)."""
         path = self._path(key)
         if not path.is_file():
             return None
@@ -199,27 +247,43 @@ class ProgramStore:
             from mhekf_jax import native
 
             native.available()  # registers the FFI targets a stored program may call
-            return self._jitted(jax.export.deserialize(blob), name, options), out_tree
+            return name, jax.export.deserialize(blob), out_tree
         except Exception:  # noqa: BLE001 - unreadable: trace again and replace it
             return None
 
-    def _store(self, key, fun, tree, leaves, static, options):
+    def _load(self, key: str, options: dict):
+        got = self._read(key)
+        if got is None:
+            return None
+        name, exported, out_tree = got
+        return self._jitted(exported, name, options), out_tree
+
+    def _export(self, key, name, flat, avals):
+        """Export ``flat`` (the flat leaves of the arguments to any pytree) on ``avals`` as a
+        program of flat leaves and write it: ``(name, Exported, the output's treedef)``."""
         holder = {}
 
-        def flat(*xs):
-            a, kw = jax.tree.unflatten(tree, xs)
-            out = fun(*a, **kw, **static)
+        def leaves_out(*xs):
+            out = flat(*xs)
             out_leaves, holder["tree"] = jax.tree.flatten(out)
             return out_leaves
 
-        flat.__name__ = flat.__qualname__ = fun.__name__
-        avals = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
+        leaves_out.__name__ = leaves_out.__qualname__ = name
         checks = [jax.export.DisabledSafetyCheck.custom_call(n) for n in _CUSTOM_CALLS]
-        exported = jax.export.export(jax.jit(flat), disabled_checks=checks)(*avals)
+        exported = jax.export.export(jax.jit(leaves_out), disabled_checks=checks)(*avals)
         blob = exported.serialize()
         try:
-            data = pickle.dumps((_FORMAT, fun.__name__, holder["tree"], blob))
+            data = pickle.dumps((_FORMAT, name, holder["tree"], blob))
             atomic_write_bytes(self._path(key), data)
         except OSError:
             pass  # a folder we cannot write: this process still uses the program
-        return self._jitted(exported, fun.__name__, options), holder["tree"]
+        return name, exported, holder["tree"]
+
+    def _store(self, key, fun, tree, leaves, static, options):
+        def flat(*xs):
+            a, kw = jax.tree.unflatten(tree, xs)
+            return fun(*a, **kw, **static)
+
+        avals = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
+        name, exported, out_tree = self._export(key, fun.__name__, flat, avals)
+        return self._jitted(exported, name, options), out_tree

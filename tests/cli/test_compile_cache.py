@@ -89,6 +89,37 @@ def test_every_instance_of_a_nearby_length_compiles_nothing(sequences, tmp_path)
     assert entries(folder) == kept and entries(folder / process.PROGRAMS) == programs
 
 
+def test_a_second_sweep_of_a_nearby_length_traces_and_compiles_nothing(sequences, tmp_path):
+    # `mhekf sweep` pads T to its bucket and keeps the chunk program in the program store
+    # (`mhekf_jax.analysis.sweep._from_store`) on as many devices as the machine's cores
+    from mhekf_jax.core.detections import convert_boxes
+
+    dets, shorter = sequences
+    _, truth = mk.synthetic.make_scenario("clutter", seed=2, num_frames=20, max_detections=5)
+    rows = [",".join(f"{v:.3f}" for v in r) + "\n" for r in convert_boxes(truth, "cxcywh", "xywh")]
+    (tmp_path / "gt20.txt").write_text("".join(rows))
+    (tmp_path / "gt19.txt").write_text("".join(rows[:19]))
+    (tmp_path / "grid.json").write_text('{"meas_std_pos": [3, 8]}')
+    full = {k: v for k, v in os.environ.items() if k not in CACHE_SETTINGS}
+    full.update(XDG_CACHE_HOME=str(tmp_path), JAX_PLATFORMS="cpu")
+
+    def run(path, t):
+        cmd = [sys.executable, "-m", "mhekf_jax", "sweep", str(path), "--gt"]
+        cmd += [str(tmp_path / f"gt{t}.txt"), "--grid", str(tmp_path / "grid.json")]
+        cmd += ["--capacity", "4", "--init-from-gt", "-q", "-o", str(tmp_path / f"out{t}")]
+        done = subprocess.run(cmd, env=full, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+
+    run(shorter, 19)
+    folder = tmp_path / "mhekf-jax" / "jax"
+    kept, programs = entries(folder), entries(folder / process.PROGRAMS)
+    assert any(name.endswith(".exported") for name in programs), sorted(programs)
+    run(dets, 20)
+    assert entries(folder) == kept  # every program found: nothing compiled, nothing rewritten
+    assert entries(folder / process.PROGRAMS) == programs  # nothing traced again
+    assert "2 settings, 20 frames," in (tmp_path / "out20" / "sweep_results.md").read_text()
+
+
 @pytest.mark.parametrize(
     ("flags", "env"), [(("--no-compile-cache",), {}), ((), {"MHEKF_COMPILE_CACHE": "0"})]
 )

@@ -61,6 +61,40 @@ def test_a_stored_program_gives_the_same_track_and_a_new_store_loads_it(store_in
     _same(usual, loaded)
 
 
+def test_a_stored_sweep_program_gives_the_same_metrics_and_a_new_store_loads_it(
+    store_in, monkeypatch
+):
+    from mhekf_jax.analysis import sweep as sweep_module
+
+    dets, gt = mk.synthetic.make_scenario("clutter", seed=4, num_frames=12, max_detections=5)
+    grid = {"meas_std_pos": [2.0, 8.0]}
+
+    def run():
+        sweep_module._EXECUTABLES.clear()  # as a new process: nothing compiled in memory
+        r = mk.sweep(dets, gt, grid, capacity=4, context=2, init_box=gt[0], progress=False)
+        return np.stack([r.auc, r.mean_iou, r.log_evidence, r.frames_lost])
+
+    usual = run()
+    first = store_in()
+    stored = run()
+    files = sorted(first.folder.glob("*.exported"))
+    assert len(files) == 1 and len(first._exported) == 1 and not first._refused
+    second = store_in()
+    stamp = files[0].stat().st_mtime_ns
+
+    class Untraceable:  # the chunk function, which a hit must neither call nor lower
+        def __call__(self, *args):
+            raise AssertionError("the sweep's program was traced again")
+
+        lower = __call__
+
+    monkeypatch.setattr(sweep_module, "_chunk_function", lambda *args: Untraceable())
+    loaded = run()
+    assert len(second._exported) == 1 and files[0].stat().st_mtime_ns == stamp
+    np.testing.assert_array_equal(stored, usual)
+    np.testing.assert_array_equal(loaded, usual)
+
+
 def test_an_unreadable_file_is_traced_again_and_replaced(store_in):
     usual = _run()
     store = store_in()
