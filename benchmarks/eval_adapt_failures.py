@@ -19,11 +19,14 @@ every case's frames under every setting:
   label-free score and the mean IoU;
 - **two label-free rules that do not use the evidence**, scored like the library's: the
   setting whose track agrees most with the other settings' tracks ("consensus": the largest
-  Σ_t Σ_s' IoU(box_s(t), box_s'(t))), and the per-frame medoid of the 18 boxes ("medoid").
+  Σ_t Σ_{s' ≠ s} IoU(box_s(t), box_s'(t))), and the per-frame medoid of the 18 boxes
+  ("medoid"). Every rule picks with `mhekf_jax.analysis.adapt.choose_setting` (ties to the
+  setting nearest the base), and the evidence sums run over all of a case's frames, as the
+  library's do: no rule looks at the ground truth.
 
 Nothing here changes a default; the rows only say what the evidence can and cannot see.
 
-    python benchmarks/eval_adapt_failures.py      # about 2 minutes on 2 cores
+    python benchmarks/eval_adapt_failures.py      # about 1 minute on 2 cores
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from eval_detector_bias import GROUPS, group_means  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
-from mhekf_jax.analysis.adapt import rule_score  # noqa: E402
+from mhekf_jax.analysis.adapt import choose_setting, rule_score  # noqa: E402
 
 SPREAD = 0.05  # cases whose 18 mean IoUs spread by less are left out of the correlations
 ON = 0.5  # IoU at which a box is on a person
@@ -59,31 +62,30 @@ def iou(a, b):
 
 
 def case_arrays(case, frames) -> dict:
-    """Per setting: the reported boxes (NaN where not tracking), the counted frames, the
-    frames' IoU with the truth, the case's mean IoU and the rule sums."""
+    """Per setting: the reported boxes (NaN where not tracking), the counted frames (those
+    with ground truth), the frames' IoU with the truth, the case's mean IoU and the rules'
+    scores (the evidence sums over every frame of the case, as `track_adaptive`'s)."""
     box = np.where(frames["tracking"][..., None], frames["box"], np.nan)  # [S, T, 4]
     counted = np.isfinite(case.gt).all(-1)
     gt = np.where(counted[:, None], case.gt, np.nan)
     on_gt = np.where(counted, iou(box, gt[None]), 0.0)  # [S, T]
-    sums = {
-        "log_evidence": np.sum(np.where(counted, frames["log_evidence"], 0.0), 1),
-        "frame_log_evidence": np.sum(np.where(counted, frames["frame_log_evidence"], 0.0), 1),
-    }
-    pair = iou(box[:, None], box[None, :])  # [S, S, T]
+    sums = {f: np.sum(frames[f], 1) for f in ("log_evidence", "frame_log_evidence")}
+    pair = iou(box[:, None], box[None, :])  # [S, S, T]; a reported box has IoU 1 with itself
+    others = pair.sum(1) - np.isfinite(box).all(-1)  # [S, T]: Σ over the other settings
     return {
         "box": box,
         "counted": counted,
         "on_gt": on_gt,
         "mean_iou": on_gt.sum(1) / max(counted.sum(), 1),
         "blend": rule_score(sums, "blend"),
-        "consensus": pair.sum(1).mean(-1),
-        "pair": pair,
+        "consensus": others.sum(-1),
+        "others": others,
     }
 
 
 def medoid_iou(a: dict) -> float:
     """Mean IoU of the per-frame medoid of the settings' boxes."""
-    pick = np.argmax(a["pair"].sum(1), 0)  # [T]
+    pick = np.argmax(a["others"], 0)  # [T]
     on = a["on_gt"][pick, np.arange(pick.size)]
     return float(on.sum() / max(a["counted"].sum(), 1))
 
@@ -93,7 +95,8 @@ def other_people(seq: str, label: str, t_len: int) -> np.ndarray:
     target, start = label.split(" @")
     target, start = int(target.split()[1]), int(start)
     tracks = robust._mot_tracks(seq)
-    return np.stack([g[start : start + t_len] for i, g in tracks.items() if i != target])
+    rest = [g[start : start + t_len] for i, g in tracks.items() if i != target]
+    return np.stack(rest) if rest else np.full((1, t_len, 4), np.nan)
 
 
 def where_frames(a: dict, s: int, others: np.ndarray) -> np.ndarray:
@@ -128,9 +131,9 @@ def main() -> int:
         group = robust.group_of(seq)
         picks = {
             "fixed 1x1": default,
-            "blend (the library's rule)": int(np.argmax(a["blend"])),
-            "consensus": int(np.argmax(a["consensus"])),
-            "hindsight": int(np.argmax(a["mean_iou"])),
+            "blend (the library's rule)": choose_setting(a["blend"], settings)[0],
+            "consensus": choose_setting(a["consensus"], settings)[0],
+            "hindsight": int(np.argmax(a["mean_iou"])),  # a ceiling: on the ground truth
         }
         for r, g in picks.items():
             per_seq[r][seq].append(float(a["mean_iou"][g]))
@@ -204,7 +207,7 @@ def main() -> int:
         lines.append(
             f"| {g} | {rk.size} | {np.median(rk):.0f} | {np.mean(rk <= 2):.2f} | "
             f"{np.mean(rk >= 9):.2f} | {np.nanmean(rho[g]['blend']):.3f} | "
-            f"{np.nanmean(rho[g]['consensus']):.3f} | {len(rho[g]['blend'])} |"
+            f"{np.nanmean(rho[g]['consensus']):.3f} | {np.sum(np.isfinite(rho[g]['blend']))} |"
         )
     hz.write_results(
         hz.result_name(__file__, args.quick),
