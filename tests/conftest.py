@@ -63,7 +63,9 @@ def pytest_collection_modifyitems(items):
 
 MAX_MAPPINGS = 20_000
 """Release compiled programs after a module only once the worker holds this many memory
-mappings: a third of the kernel's default limit (`_release_compiled_programs`)."""
+mappings: under a third of the kernel's default limit (`_release_compiled_programs`). In a
+full run on 2026-12-25 one module added at most about 12,400 mappings to a worker, so the
+largest count stays near 32,000."""
 
 
 def _mappings() -> int:
@@ -86,7 +88,8 @@ def _release_compiled_programs():
     worker holds `MAX_MAPPINGS` or more (or where the count is unknown) every cache is
     cleared; below it the programs stay, and a later module that runs the same configuration
     (or the same operation outside a jit) reuses them instead of tracing, lowering and
-    compiling it again.
+    compiling it again. A module whose tests count compiled programs starts from none with
+    `fresh_caches`.
     """
     yield
     if 0 <= _mappings() < MAX_MAPPINGS:
@@ -96,6 +99,17 @@ def _release_compiled_programs():
 
     sweep._EXECUTABLES.clear()
     gc.collect()
+
+
+@pytest.fixture(scope="module")
+def fresh_caches():
+    """No compiled program at the start of a module that counts them (`pytestmark =
+    pytest.mark.usefixtures("fresh_caches")`): an earlier module's program of the same shape
+    would make a check that a call compiles nothing new pass without proving it."""
+    jax.clear_caches()
+    from mhekf_jax.analysis import sweep
+
+    sweep._EXECUTABLES.clear()
 
 
 @pytest.fixture

@@ -495,10 +495,12 @@ def _from_store(params, data, static, devices):
     compile is then in the persistent compilation cache. The store keys it on the shapes, the
     statics, the number of devices and how the arrays are split over them. None without a
     store, with several processes or off the CPU, or when the store cannot keep it: the
-    caller then lowers the chunk function itself. The same program either way (the store
-    exports the same jitted function on the same inputs)."""
+    caller then lowers the chunk function itself, as it does when the stored program
+    cannot be lowered or compiled here. The same program either way (the store exports the
+    same jitted function on the same inputs)."""
     store = program_store()
-    if store is None or jax.process_count() > 1 or any(d.platform != "cpu" for d in devices):
+    cpu = jax.default_backend() == "cpu" and all(d.platform == "cpu" for d in devices)
+    if store is None or jax.process_count() > 1 or not cpu:  # (an export is for the default)
         return None
     args = (params, *data)
     jitted = _chunk_function(static, devices, len(data))
@@ -513,7 +515,10 @@ def _from_store(params, data, static, devices):
         in_shardings=tuple(x.sharding for x in leaves),
         out_shardings=by_setting,  # every output is split as the settings are
     )
-    return _Stored(_compile(call.lower(*leaves), devices), out_tree)
+    try:
+        return _Stored(_compile(call.lower(*leaves), devices), out_tree)
+    except Exception:  # noqa: BLE001 - a program the store cannot run: the usual way
+        return None
 
 
 def _global_array(host: np.ndarray, sharding) -> jax.Array:

@@ -10,6 +10,8 @@ import pytest
 import mhekf_jax as mk
 from mhekf_jax.analysis.fit import adam_init, adam_update, fit, tracking_loss
 
+pytestmark = pytest.mark.usefixtures("fresh_caches")  # it counts compiled programs
+
 
 @pytest.fixture(scope="module")
 def scenario():

@@ -19,6 +19,8 @@ from mhekf_jax.analysis.sweep import METRICS, SweepResult, single_target, sweep
 from mhekf_jax.cli import sweep as sweep_cli
 from mhekf_jax.eval import metrics
 
+pytestmark = pytest.mark.usefixtures("fresh_caches")  # it counts compiled programs
+
 GRID = {"meas_std_pos": [3.0, 8.0], "accel_std_pos": [0.5, 2.0], "clutter_density": [1e-11, 1e-8]}
 
 

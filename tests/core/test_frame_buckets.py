@@ -21,6 +21,8 @@ from mhekf_jax.core import filter as filter_module
 from mhekf_jax.core.detections import frame_bucket, trim_frames
 from mhekf_jax.core.types import Track
 
+pytestmark = pytest.mark.usefixtures("fresh_caches")  # it counts compiled programs
+
 T = 37  # runs as 40: three empty frames
 NEARBY = 40  # the bucket itself: runs as it is, in the same program
 

@@ -95,6 +95,23 @@ def test_a_stored_sweep_program_gives_the_same_metrics_and_a_new_store_loads_it(
     np.testing.assert_array_equal(loaded, usual)
 
 
+def test_how_the_arrays_are_split_is_part_of_an_exported_programs_key(store_in):
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    store = store_in()
+    mesh = Mesh(np.array(jax.devices()[:1]), ("settings",))
+    jitted = jax.jit(lambda x: 2 * x)
+    x = np.arange(4.0, dtype=np.float32)
+    for spec in (P("settings"), P(), P("settings")):
+        exported, _ = store.exported(
+            _run, jitted, (jax.device_put(x, NamedSharding(mesh, spec)),), {}
+        )
+        (out,) = exported.call(x)  # the flat leaves
+        np.testing.assert_array_equal(out, 2 * x)
+    assert len(store._exported) == 2 and len(list(store.folder.glob("*.exported"))) == 2
+
+
 def test_an_unreadable_file_is_traced_again_and_replaced(store_in):
     usual = _run()
     store = store_in()
