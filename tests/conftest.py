@@ -64,8 +64,8 @@ def pytest_collection_modifyitems(items):
 MAX_MAPPINGS = 20_000
 """Release compiled programs after a module only once the worker holds this many memory
 mappings: under a third of the kernel's default limit (`_release_compiled_programs`). In a
-full run on 2026-12-25 one module added at most about 12,400 mappings to a worker, so the
-largest count stays near 32,000."""
+full run on 2026-12-25 one module added at most about 12,400 mappings to a worker (the most
+a worker held was 27,394), so a worker stays under about 32,000."""
 
 
 def _mappings() -> int:
@@ -94,11 +94,16 @@ def _release_compiled_programs():
     yield
     if 0 <= _mappings() < MAX_MAPPINGS:
         return
+    _clear_compiled()
+    gc.collect()
+
+
+def _clear_compiled():
+    """Every JAX cache, and the sweep's own cache of compiled programs."""
     jax.clear_caches()
     from mhekf_jax.analysis import sweep
 
     sweep._EXECUTABLES.clear()
-    gc.collect()
 
 
 @pytest.fixture(scope="module")
@@ -106,10 +111,7 @@ def fresh_caches():
     """No compiled program at the start of a module that counts them (`pytestmark =
     pytest.mark.usefixtures("fresh_caches")`): an earlier module's program of the same shape
     would make a check that a call compiles nothing new pass without proving it."""
-    jax.clear_caches()
-    from mhekf_jax.analysis import sweep
-
-    sweep._EXECUTABLES.clear()
+    _clear_compiled()
 
 
 @pytest.fixture

@@ -453,9 +453,10 @@ def _compiled(params, data, static, devices):
     if hit is not None:
         _EXECUTABLES.move_to_end(key)
         return hit, True
-    exe = _from_store(params, data, static, devices)
+    jitted = _chunk_function(static, devices, len(data))
+    exe = _from_store(jitted, params, data, static, devices)
     if exe is None:
-        exe = _compile(_chunk_function(static, devices, len(data)).lower(params, *data), devices)
+        exe = _compile(jitted.lower(params, *data), devices)
     _EXECUTABLES[key] = exe
     while len(_EXECUTABLES) > _MAX_EXECUTABLES:
         _EXECUTABLES.popitem(last=False)
@@ -488,8 +489,8 @@ class _Stored(NamedTuple):
         return self.exe.as_text()
 
 
-def _from_store(params, data, static, devices):
-    """The chunk program through the installed program store
+def _from_store(jitted, params, data, static, devices):
+    """The chunk program ``jitted`` (`_chunk_function`'s) through the installed program store
     (`mhekf_jax.core.toplevel.use_program_store`; the ``mhekf`` command installs one, issue 24
     item 3), compiled: a process that finds it neither traces nor lowers the filter, and its
     compile is then in the persistent compilation cache. The store keys it on the shapes, the
@@ -503,7 +504,6 @@ def _from_store(params, data, static, devices):
     if store is None or jax.process_count() > 1 or not cpu:  # (an export is for the default)
         return None
     args = (params, *data)
-    jitted = _chunk_function(static, devices, len(data))
     got = store.exported(_chunk_metrics, jitted, args, static, CPU_COMPILER_OPTIONS)
     if got is None:
         return None

@@ -160,13 +160,8 @@ class ProgramStore:
         static = {k: v for k, v in kwargs.items() if k in static_argnames}
         dynamic = {k: v for k, v in kwargs.items() if k not in static_argnames}
         leaves, tree = jax.tree.flatten((args, dynamic))
-        if not all(_is_array(x) for x in leaves):
-            return None
-        try:
-            key = self.key(fun, tree, leaves, static, options)
-        except Unstable:
-            return None
-        if key in self._refused:
+        key = self._usable_key(fun, tree, leaves, lambda: static, options)
+        if key is None:
             return None
         try:
             if key not in self._loaded:
@@ -193,15 +188,14 @@ class ProgramStore:
         flat lists of leaves."""
         options = self.compiler_options if compiler_options is None else dict(compiler_options)
         leaves, tree = jax.tree.flatten(args)
-        if not all(_is_array(x) for x in leaves):
-            return None
-        try:
+
+        def keyed():  # with each leaf's partition and number of devices
             layout = [(str(getattr(x.sharding, "spec", None)), len(x.sharding.device_set))
                       if isinstance(x, jax.Array) else None for x in leaves]  # fmt: skip
-            key = self.key(fun, tree, leaves, {"static": static, "layout": layout}, options)
-        except Unstable:
-            return None
-        if key in self._refused:
+            return {"static": static, "layout": layout}
+
+        key = self._usable_key(fun, tree, leaves, keyed, options)
+        if key is None:
             return None
         try:
             if key not in self._exported:
@@ -223,6 +217,18 @@ class ProgramStore:
         except Exception:  # noqa: BLE001 - any failure: the usual way
             self._refused.add(key)
             return None
+
+    def _usable_key(self, fun, tree, leaves, static_of, options) -> str | None:
+        """The key of a call's program (`key`, on ``static_of()``), or None when the call must
+        go the usual way: an argument that is not an array, a static argument without a
+        stable spelling, or a key that failed before."""
+        if not all(_is_array(x) for x in leaves):
+            return None
+        try:
+            key = self.key(fun, tree, leaves, static_of(), options)
+        except Unstable:
+            return None
+        return None if key in self._refused else key
 
     def _path(self, key: str) -> Path:
         return self.folder / f"{key}.exported"
