@@ -55,8 +55,8 @@ import numpy as np
 from jax.scipy.linalg import cho_solve
 from jaxtyping import Array, Bool, Float, Int
 
-from mhekf_jax.core import gaussian
-from mhekf_jax.core.detections import Detections
+from mhekf_jax.core import gaussian, memory
+from mhekf_jax.core.detections import Detections, trim_frames
 from mhekf_jax.core.models import Model, get_model
 from mhekf_jax.core.params import Params, resolve_regimes
 from mhekf_jax.core.types import Track
@@ -423,6 +423,7 @@ def smooth(
     model=None,
     init_box=None,
     regimes=None,
+    pad_frames: bool = False,
 ) -> SmoothResult:
     """Hindsight trajectory of a filtered sequence: backtrace + RTS smoother (jitted).
 
@@ -440,6 +441,12 @@ def smooth(
             `mhekf_jax.DEFAULT_REGIMES`, as `mhekf_jax.track`): the traced hypothesis is
             predicted with Q times m_r² of its regime at each frame (``Track.regime``). A
             track without ``regime`` (R = 1) is predicted with Q throughout.
+        pad_frames: as for `mhekf_jax.track` (static; a call from the host): T runs as its
+            `mhekf_jax.core.detections.frame_bucket`, the appended frames without a track,
+            and the outputs are cut back to T. The same outputs, bit for bit: a frame
+            without a track starts no trace and continues none, in the full smoother and
+            in a fixed lag's windows alike; sequences of nearby lengths share one program.
+            The detection axis runs at its bucket always, as in `mhekf_jax.track`.
 
     Returns:
         A `SmoothResult`.
@@ -486,20 +493,38 @@ def smooth(
     if init_box is None:
         _check_no_init(track)
         init_box = jnp.zeros(4, dtype)
-    return _smooth_arrays(
-        track.parent,
-        track.det_index,
-        track.tracking,
-        track.n_active,
-        regime,
+    frames = dets.num_frames
+    dets = dets.padded()  # M to its bucket: det_index names the same slots
+    arrays = (track.parent, track.det_index, track.tracking, track.n_active, regime)
+    if pad_frames and not memory.is_traced(arrays, dets.boxes, params, init_box):
+        dets = dets.padded_frames()
+        arrays = _padded_track(arrays, dets.num_frames)
+    out = _smooth_arrays(
+        *arrays,
         jnp.asarray(dets.boxes, dtype),
         params,
         jnp.asarray(init_box, dtype),
         model=model,
         # L >= T - 1 is the full smoother (docs/DESIGN.md), so with T = 0 every L is
-        lag=None if lag is None or dets.num_frames == 0 else int(lag),
+        lag=None if lag is None or frames == 0 else int(lag),
         regimes=regimes,
     )
+    return trim_frames(out, frames) if dets.num_frames > frames else out
+
+
+def _padded_track(arrays, t: int):
+    """``(parent, det_index, tracking, n_active, regime)`` of a `Track` with frames appended up
+    to ``t`` that have no track: no parent, no detection, no active slot, no regime."""
+    fills = (-1, -1, False, 0, -1)
+
+    def pad(a, fill):
+        if a is None:
+            return None
+        a = np.asarray(a)
+        extra = np.full((t - a.shape[0], *a.shape[1:]), fill, a.dtype)
+        return np.concatenate([a, extra])
+
+    return tuple(pad(a, f) for a, f in zip(arrays, fills, strict=True))
 
 
 def _check_no_init(track: Track):

@@ -17,6 +17,7 @@ import pytest
 import mhekf_jax as mk
 from mhekf_jax.analysis import adapt, multi
 from mhekf_jax.analysis import objects as objects_module
+from mhekf_jax.analysis import smooth as smooth_module
 from mhekf_jax.core import filter as filter_module
 from mhekf_jax.core.detections import frame_bucket, trim_frames
 from mhekf_jax.core.types import Track
@@ -170,3 +171,19 @@ def test_track_many_is_the_unpadded_filter_and_nearby_lengths_share_its_program(
     assert multi._track_many._cache_size() == before
     assert got.map_box.shape == (2, T, 4)
     equal(got, mk.track_many(stacked, p, **kw))
+
+
+@pytest.mark.parametrize("lag", [None, 3, 60])
+def test_smooth_is_the_unpadded_smoother_and_nearby_lengths_share_its_program(world, lag):
+    d, box, p = world
+    short = d.slice_frames(0, T)
+    kw = dict(capacity=8, init_box=box, context=4)
+    out = mk.track(short, p, pad_frames=True, **kw)
+    assert out.regime is not None  # the default regimes: their noise enters the smoother
+    got = mk.smooth(out, short, p, init_box=box, lag=lag, pad_frames=True)
+    before = smooth_module._smooth_arrays._cache_size()
+    mk.smooth(mk.track(d, p, pad_frames=True, **kw), d, p, init_box=box, lag=lag, pad_frames=True)
+    assert smooth_module._smooth_arrays._cache_size() == before  # 40 frames: the same program
+    ref = mk.smooth(out, short, p, init_box=box, lag=lag)  # 37 frames, run as they are
+    assert got.box.shape == (T, 4) and bool(got.tracking[-1]) and int(got.det_index[-1]) >= 0
+    equal(got, ref)
