@@ -15,13 +15,20 @@ overlapped anyone, it overlapped the target. For every hop it records:
   detection: an object that died while its person was detected lost the association, one
   that died while it was not was occluded.
 
+Then, for the fixed default and for `context_patience` = 1 s (objects that wait), where the
+target's frames go (on the target, on another person, on nobody) and who holds the target's
+person while the target's MAP box is off it: the share of those frames with a context object
+on the target's person, and where each such object was born (on the target's person, on
+another person, on none) and whether the target was on its person then. An object born on
+another person that holds the target's person later is a swap between the target and it.
+
 The split is `robust.py`'s real group (5 MOT15 sequences, every target from 3 starts);
 `track` with `Params.default(image_size, fps=fps)`, capacity 16, context 16, as
 `eval_adapt_failures.py` runs the fixed default. Nothing is tuned here.
 
 Run from the repository root::
 
-    python benchmarks/eval_hops.py           # about 3 minutes on 2 cores
+    python benchmarks/eval_hops.py           # about 6 minutes on 2 cores
     python benchmarks/eval_hops.py --quick   # the quick subset of robust.py
 """
 
@@ -64,25 +71,31 @@ def _detected(gt_box, boxes, valid) -> bool:
     return bool(valid.any()) and bool((_iou(gt_box, boxes[valid]) >= MATCH).any())
 
 
-def hops_of(case: robust.Case, everyone: np.ndarray, me: int) -> tuple[list[dict], int, int]:
-    """The hops of one case: ([one dict per hop], frames with a MAP box, frames on another).
-    ``everyone`` [N, T, 4] the ground truth of every person over the case's frames; ``me``
-    the target's row."""
-    p = mk.Params.default(case.dets.image_size, fps=case.dets.fps)
+def run_case(case: robust.Case, overrides: dict):
+    """`track` of one case with `Params.default` (and ``overrides``): its MAP boxes [T, 4],
+    context boxes [T, K, 4], existences [T, K] and ages [T, K], as NumPy arrays."""
+    p = mk.Params.default(case.dets.image_size, fps=case.dets.fps).replace(**overrides)
     out = mk.track(
         case.dets, p, capacity=CAPACITY, context=CONTEXT, init_box=case.init_box, pad_frames=True
     )
-    mb, cb, ce = (np.asarray(x) for x in (out.map_box, out.context_box, out.context_exist))
+    return tuple(
+        np.asarray(x) for x in (out.map_box, out.context_box, out.context_exist, out.context_age)
+    )
+
+
+def hops_of(case: robust.Case, run, everyone: np.ndarray, me: int) -> list[dict]:
+    """The hops of one case (one dict each). ``run``: `run_case`'s arrays; ``everyone``
+    [N, T, 4] the ground truth of every person over the case's frames; ``me`` the target's
+    row."""
+    mb, cb, ce, _ = run
     boxes, valid = np.asarray(case.dets.boxes), np.asarray(case.dets.valid)
-    hops, shown, other, last_on = [], 0, 0, None
+    hops, last_on = [], None
     for t in range(len(mb)):
         if not np.isfinite(mb[t]).all():
             continue
         io = _iou(mb[t], everyone[:, t])
         j = int(np.argmax(io))
         on = j if io[j] >= MATCH else None
-        shown += 1
-        other += on is not None and on != me
         if last_on == me and on is not None and on != me:
             g_me, g_j = everyone[me, t], everyone[j, t]
             history, gap = "never", None
@@ -117,40 +130,124 @@ def hops_of(case: robust.Case, everyone: np.ndarray, me: int) -> tuple[list[dict
             )
         if on is not None:
             last_on = on
-    return hops, shown, other
+    return hops
+
+
+def frames_of(run, everyone: np.ndarray, me: int) -> collections.Counter:
+    """Where the target's frames go (those with its ground truth): ``on target``, ``on
+    another`` person, ``nowhere`` (no person at IoU ≥ 0.5); the mean IoU's sum (``iou``);
+    and of the frames off the target, those with a context object (existence > 0.5) on the
+    target's person (``held by an object``)."""
+    mb, cb, ce, _ = run
+    present = np.isfinite(everyone[me]).all(-1)
+    io = iou(mb[None], everyone)  # [N, T]
+    on_me = io[me] >= MATCH
+    on_other = ~on_me & (io.max(0) >= MATCH)
+    held = ((iou(cb, everyone[me][:, None]) >= MATCH) & (ce > 0.5)).any(1)
+    off = present & ~on_me
+    return collections.Counter(
+        {
+            "frames": int(present.sum()),
+            "iou": float(io[me][present].sum()),
+            "on target": int((present & on_me).sum()),
+            "on another": int((present & on_other).sum()),
+            "nowhere": int((off & ~on_other).sum()),
+            "held by an object": int((off & held).sum()),
+        }
+    )
+
+
+def holders_of(run, everyone: np.ndarray, me: int) -> collections.Counter:
+    """The context objects that hold the target's person (existence > 0.5, IoU ≥ 0.5) on a
+    frame where the target's MAP box is not on it, each counted once, by where it was born
+    (on the target's person, on another person, on none) and whether the target's MAP box
+    was on its person on that birth frame."""
+    mb, cb, ce, age = run
+    on_me = iou(mb[None], everyone)[me] >= MATCH
+    seen, out = set(), collections.Counter()
+    for t in np.flatnonzero(np.isfinite(everyone[me]).all(-1) & ~on_me):
+        for k in np.flatnonzero((ce[t] > 0.5) & (_iou(everyone[me, t], cb[t]) >= MATCH)):
+            born = t - int(age[t, k])
+            if (k, born) in seen:
+                continue
+            seen.add((k, born))
+            at_birth = _iou(cb[born, k], everyone[:, born])
+            j = int(np.argmax(at_birth))
+            where = "none" if at_birth[j] < MATCH else ("target" if j == me else "another")
+            out[(where, bool(on_me[born]))] += 1
+    return out
+
+
+VARIANTS = {"fixed default": {}, "context_patience 1 s": {"context_patience": 1.0}}
+HISTORIES = ("covered at t - 1", "lost 2-5 frames before", "lost 6-25 frames before", "never")
+
+
+def evaluate(seqs, names, overrides):
+    """Per sequence of ``names``: its hops, frame counts and holders under ``overrides``."""
+    out = {}
+    for name in names:
+        tracks = robust._mot_tracks(name)
+        ids = sorted(tracks)
+        hops, frames, holders = [], collections.Counter(), collections.Counter()
+        for case in seqs[name]:
+            gid, first = int(case.label.split()[1]), int(case.label.split("@")[1])
+            everyone = np.stack([tracks[i][first : first + case.dets.num_frames] for i in ids])
+            me = ids.index(gid)
+            run = run_case(case, overrides)
+            hops += [{**h, "sequence": name} for h in hops_of(case, run, everyone, me)]
+            frames += frames_of(run, everyone, me)
+            holders += holders_of(run, everyone, me)
+        out[name] = {"cases": len(seqs[name]), "hops": hops, "frames": frames,
+                     "holders": holders}  # fmt: skip
+        harness.log(f"{name} {overrides}: {len(hops)} hops, {dict(frames)}")
+    return out
+
+
+def hop_table(hops: list[dict]) -> list[str]:
+    lines = [
+        "| at the hop | " + " | ".join(HISTORIES) + " | all |",
+        "|---|" + "---:|" * (len(HISTORIES) + 1),
+    ]
+    rows = collections.Counter(
+        (h["target_detected"], h["other_detected"], h["overlap"], h["history"]) for h in hops
+    )
+    keys = sorted({k[:3] for k in rows}, key=lambda k: -sum(rows[(*k, c)] for c in HISTORIES))
+    for k in keys:
+        label = (
+            f"target {'detected' if k[0] else 'missed'}, other {'detected' if k[1] else 'missed'}"
+            f", {k[2]}"
+        )
+        counts = [rows[(*k, c)] for c in HISTORIES]
+        lines.append(f"| {label} | " + " | ".join(map(str, counts)) + f" | {sum(counts)} |")
+    totals = [sum(h["history"] == c for h in hops) for c in HISTORIES]
+    lines.append("| all | " + " | ".join(map(str, totals)) + f" | {len(hops)} |")
+    lost = [
+        h["detected_share_since_lost"] for h in hops if h["detected_share_since_lost"] is not None
+    ]
+    if lost:
+        shares = np.array(lost)
+        lines += [
+            "",
+            f"The {len(lost)} hops whose other person had lost its context object 2-25 frames "
+            "before: the share of the frames since then on which that person had a detection, "
+            f"median {np.median(shares):.2f}; all of them detected in {int((shares == 1).sum())}"
+            f", none in {int((shares == 0).sum())}.",
+        ]
+    return lines
 
 
 def main() -> int:
     args, command, start = harness.cli(__doc__.splitlines()[0])
     seqs = robust.sequences(quick=args.quick)
-    per_seq, all_hops = {}, []
-    for name in robust.REAL if not args.quick else robust.QUICK["real"]:
-        tracks = robust._mot_tracks(name)
-        ids = sorted(tracks)
-        hops, shown, other = [], 0, 0
-        for case in seqs[name]:
-            gid, first = int(case.label.split()[1]), int(case.label.split("@")[1])
-            t_len = case.dets.num_frames
-            everyone = np.stack([tracks[i][first : first + t_len] for i in ids])
-            h, s, o = hops_of(case, everyone, ids.index(gid))
-            hops += h
-            shown += s
-            other += o
-        per_seq[name] = {
-            "cases": len(seqs[name]),
-            "hops": len(hops),
-            "frames_shown": shown,
-            "frames_on_another": other,
-        }
-        all_hops += [{**h, "sequence": name} for h in hops]
-        harness.log(f"{name}: {len(hops)} hops, {other}/{shown} frames on another person")
+    names = robust.QUICK["real"] if args.quick else robust.REAL
+    results = {v: evaluate(seqs, names, o) for v, o in VARIANTS.items()}
     wall = time.perf_counter() - start
-    histories = ("covered at t - 1", "lost 2-5 frames before", "lost 6-25 frames before", "never")
+    default = results["fixed default"]
     lines = [
         harness.header_md(
             "When the target hops onto another person",
             "On the real sequences, what did the filter know just before its MAP box moved "
-            "from the target onto another person?",
+            "from the target onto another person, and who holds the target's person after?",
             command,
             harness.machine_info(),
             wall,
@@ -160,47 +257,67 @@ def main() -> int:
         f"capacity {CAPACITY}, context {CONTEXT}. The script's docstring defines a hop and "
         "each column.",
         "",
-        "| sequence | cases | hops | frames on another person / with a box |",
-        "|---|---:|---:|---:|",
-    ]
-    for name, r in per_seq.items():
-        lines.append(
-            f"| {name} | {r['cases']} | {r['hops']} | {r['frames_on_another']} / "
-            f"{r['frames_shown']} |"
-        )
-    lines += [
+        "## The fixed default's hops",
         "",
         "Every hop by the other person's context object before it (columns) and what was "
         "detected at the hop (rows):",
         "",
-        "| at the hop | " + " | ".join(histories) + " | all |",
-        "|---|" + "---:|" * (len(histories) + 1),
+        *hop_table([h for r in default.values() for h in r["hops"]]),
+        "",
+        "## Where the target's frames go, and who holds its person",
+        "",
+        "Per sequence and variant: the mean IoU with the target (frames with its ground truth), "
+        "the shares of those frames on the target, on another person and on nobody, the hops, "
+        "and the share of the frames off the target on which a context object holds the "
+        "target's person.",
+        "",
+        "| sequence | variant | mean IoU | on target | on another | nowhere | hops | held by an "
+        "object |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
-    rows = collections.Counter(
-        (h["target_detected"], h["other_detected"], h["overlap"], h["history"]) for h in all_hops
-    )
-    keys = sorted({k[:3] for k in rows}, key=lambda k: -sum(rows[(*k, c)] for c in histories))
-    for k in keys:
-        label = (
-            f"target {'detected' if k[0] else 'missed'}, other {'detected' if k[1] else 'missed'}"
-            f", {k[2]}"
+    for name in names:
+        for v, res in results.items():
+            f = res[name]["frames"]
+            n, off = max(f["frames"], 1), max(f["frames"] - f["on target"], 1)
+            lines.append(
+                f"| {name} | {v} | {f['iou'] / n:.3f} | {f['on target'] / n:.3f} | "
+                f"{f['on another'] / n:.3f} | {f['nowhere'] / n:.3f} | {len(res[name]['hops'])} "
+                f"| {f['held by an object'] / off:.3f} |"
+            )
+    lines += [
+        "",
+        "The context objects that hold the target's person while the target's MAP box is off "
+        "it (each counted once), by where each was born and where the target was then:",
+        "",
+        "| variant | born on the target's person, target off it | born on the target's "
+        "person, target on it | born on another person, target on its own | born on another "
+        "person, target off | born on no person |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for v, res in results.items():
+        h = sum((r["holders"] for r in res.values()), collections.Counter())
+        none = h[("none", True)] + h[("none", False)]
+        lines.append(
+            f"| {v} | {h[('target', False)]} | {h[('target', True)]} | {h[('another', True)]} "
+            f"| {h[('another', False)]} | {none} |"
         )
-        counts = [rows[(*k, c)] for c in histories]
-        lines.append(f"| {label} | " + " | ".join(map(str, counts)) + f" | {sum(counts)} |")
-    totals = [sum(h["history"] == c for h in all_hops) for c in histories]
-    lines.append("| all | " + " | ".join(map(str, totals)) + f" | {len(all_hops)} |")
-    lost = [h for h in all_hops if h["detected_share_since_lost"] is not None]
-    if lost:
-        shares = np.array([h["detected_share_since_lost"] for h in lost])
-        lines += [
-            "",
-            f"The {len(lost)} hops whose other person had lost its context object 2-25 frames "
-            "before: the share of the frames since then on which that person had a detection, "
-            f"median {np.median(shares):.2f}; all of them detected in {int((shares == 1).sum())}"
-            f", none in {int((shares == 0).sum())}.",
-        ]
-    payload = {"command": command, "machine": harness.machine_info(), "sequences": per_seq,
-               "hops": all_hops}  # fmt: skip
+    payload = {
+        "command": command,
+        "machine": harness.machine_info(),
+        "variants": VARIANTS,
+        "results": {
+            v: {
+                name: {
+                    "cases": r["cases"],
+                    "frames": dict(r["frames"]),
+                    "holders": {f"{a}/{b}": c for (a, b), c in r["holders"].items()},
+                    "hops": r["hops"],
+                }
+                for name, r in res.items()
+            }
+            for v, res in results.items()
+        },
+    }
     harness.write_results(harness.result_name(__file__, args.quick), payload, "\n".join(lines))
     return 0
 
