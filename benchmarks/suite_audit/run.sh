@@ -40,7 +40,9 @@ T[B31]="tests/analysis/test_sweep.py::test_pad_frames_runs_the_bucket_with_the_s
 T[B32]="tests/analysis/test_sweep.py::test_cli_pads_the_frames_and_reports_the_sequences_own"
 T[B33]="tests/analysis/test_fit.py::test_pad_frames_gives_the_same_losses_and_nearby_shapes_share_the_objective"
 T[B34]="tests/io/test_programs.py::test_a_stored_sweep_program_gives_the_same_metrics_and_a_new_store_loads_it tests/cli/test_compile_cache.py::test_a_second_sweep_of_a_nearby_length_traces_and_compiles_nothing"
-for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14 B15 B16 B17 B18 B19 B20 B21 B22 B23 B24 B25 B26 B27 B28 B29 B30 B31 B32 B33 B34}; do
+T[B35]="tests/core/test_frame_buckets.py::test_smooth_is_the_unpadded_smoother_and_nearby_lengths_share_its_program"
+T[B36]="tests/core/test_frame_buckets.py::test_smooth_is_the_unpadded_smoother_and_nearby_lengths_share_its_program"
+for b in ${BUGS:-B01 B02 B03 B04 B05 B06 B07 B08 B09 B10 B11 B12 B13 B14 B15 B16 B17 B18 B19 B20 B21 B22 B23 B24 B25 B26 B27 B28 B29 B30 B31 B32 B33 B34 B35 B36}; do
   if ! patch -p1 -s --dry-run < benchmarks/suite_audit/$b.patch >/dev/null 2>&1; then echo "$b: patch does not apply"; continue; fi
   patch -p1 -s < benchmarks/suite_audit/$b.patch
   t0=$(date +%s)
