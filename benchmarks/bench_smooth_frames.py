@@ -28,7 +28,6 @@ Run from the repository root::
 
 from __future__ import annotations
 
-import importlib
 import os
 import statistics
 import sys
@@ -95,9 +94,7 @@ def main() -> int:
     args, command, start = harness.cli(__doc__.splitlines()[0])
     if BEFORE != DEFAULT_BEFORE:
         command = f"BENCH_BEFORE={BEFORE} {command}"
-    tree = harness.before_tree(BEFORE)
-    sys.path.insert(0, str(harness.renamed_package(tree, "mhekf_before")))
-    old = importlib.import_module("mhekf_before")
+    old = harness.before_package(BEFORE)
     dets = mk.io.load_detections(SEQUENCE)
     lengths = list(range(57, 61)) if args.quick else list(range(56, 72))
     buckets = sorted({frame_bucket(t) for t in lengths})

@@ -129,11 +129,7 @@ def fit_runs(module, pad=None):
 
 
 def fit_check() -> dict:
-    import importlib
-
-    tree = harness.before_tree(BEFORE)
-    sys.path.insert(0, str(harness.renamed_package(tree, "mhekf_before")))
-    before = importlib.import_module("mhekf_before")
+    before = harness.before_package(BEFORE)
     old, new, padded = fit_runs(before), fit_runs(mk), fit_runs(mk, pad=True)
     same = all(
         np.array_equal(a, b, equal_nan=True)

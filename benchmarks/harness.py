@@ -464,6 +464,16 @@ def renamed_package(tree: Path, alias: str) -> Path:
     return root
 
 
+def before_package(commit: str, alias: str = "mhekf_before"):
+    """The package of ``commit`` (`before_tree`) imported beside this tree's as ``alias``
+    (`renamed_package`), for the benchmarks that time a change against the commit before it
+    in one process."""
+    import importlib
+
+    sys.path.insert(0, str(renamed_package(before_tree(commit), alias)))
+    return importlib.import_module(alias)
+
+
 def old_env(step: str) -> dict:
     return dict(MHEKF_STEP=step, MHEKF_JAX_CACHE=str(OLD_CACHE))
 
