@@ -28,7 +28,7 @@ The split is `robust.py`'s real group (5 MOT15 sequences, every target from 3 st
 
 Run from the repository root::
 
-    python benchmarks/eval_hops.py           # about 6 minutes on 2 cores
+    python benchmarks/eval_hops.py           # about 2 minutes on 2 cores
     python benchmarks/eval_hops.py --quick   # the quick subset of robust.py
 """
 
@@ -106,7 +106,7 @@ def hops_of(case: robust.Case, run, everyone: np.ndarray, me: int) -> list[dict]
             if gap == 1:
                 history = "covered at t - 1"
             elif gap is not None:
-                history = "lost 2-5 frames before" if gap <= 5 else "lost 6-25 frames before"
+                history = HISTORIES[1] if gap <= 5 else HISTORIES[2]
             seen = None
             if gap is not None and gap > 1:
                 frames = [
@@ -179,7 +179,12 @@ def holders_of(run, everyone: np.ndarray, me: int) -> collections.Counter:
 
 
 VARIANTS = {"fixed default": {}, "context_patience 1 s": {"context_patience": 1.0}}
-HISTORIES = ("covered at t - 1", "lost 2-5 frames before", "lost 6-25 frames before", "never")
+HISTORIES = (
+    "covered at t - 1",
+    "last there 2-5 frames before",
+    "last there 6-25 frames before",
+    "never",
+)
 
 
 def evaluate(seqs, names, overrides):
@@ -213,10 +218,11 @@ def hop_table(hops: list[dict]) -> list[str]:
     )
     keys = sorted({k[:3] for k in rows}, key=lambda k: -sum(rows[(*k, c)] for c in HISTORIES))
     for k in keys:
-        label = (
-            f"target {'detected' if k[0] else 'missed'}, other {'detected' if k[1] else 'missed'}"
-            f", {k[2]}"
-        )
+        other = f"other {'detected' if k[1] else 'missed'}"
+        if k[2] == "target absent":
+            label = f"target absent, {other}"
+        else:
+            label = f"target {'detected' if k[0] else 'missed'}, {other}, {k[2]}"
         counts = [rows[(*k, c)] for c in HISTORIES]
         lines.append(f"| {label} | " + " | ".join(map(str, counts)) + f" | {sum(counts)} |")
     totals = [sum(h["history"] == c for h in hops) for c in HISTORIES]
@@ -228,8 +234,9 @@ def hop_table(hops: list[dict]) -> list[str]:
         shares = np.array(lost)
         lines += [
             "",
-            f"The {len(lost)} hops whose other person had lost its context object 2-25 frames "
-            "before: the share of the frames since then on which that person had a detection, "
+            f"The {len(lost)} hops whose other person's context object was last there 2-25 "
+            "frames before: the share of the frames since then on which that person had a "
+            "detection, "
             f"median {np.median(shares):.2f}; all of them detected in {int((shares == 1).sum())}"
             f", none in {int((shares == 0).sum())}.",
         ]

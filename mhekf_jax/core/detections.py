@@ -61,7 +61,7 @@ def frame_bucket(t: int) -> int:
     `mhekf_jax.fit` take ``pad_frames=True`` too: they already pad several sequences to the
     longest, with the added frames in no metric or loss, and then run that length's bucket
     (``benchmarks/results/bench_sweep_frames.md``); `mhekf_jax.smooth` takes it for the track
-    of such a call, with frames without a track appended
+    of a padded `mhekf_jax.track` call, with frames without a track appended
     (``benchmarks/results/bench_smooth_frames.md``).
 
     >>> [frame_bucket(t) for t in (0, 1, 16, 17, 71, 129, 179, 1000)]

@@ -187,3 +187,20 @@ def test_smooth_is_the_unpadded_smoother_and_nearby_lengths_share_its_program(wo
     ref = mk.smooth(out, short, p, init_box=box, lag=lag)  # 37 frames, run as they are
     assert got.box.shape == (T, 4) and bool(got.tracking[-1]) and int(got.det_index[-1]) >= 0
     equal(got, ref)
+
+
+def test_smooth_runs_m_at_its_bucket_with_the_outputs_of_the_unpadded_detections():
+    d, gt = mk.synthetic.make_scenario("clutter", seed=3, num_frames=T, max_detections=13)
+    assert d.max_detections == 13  # runs as 16
+    p = mk.Params.default(d.image_size)
+    box = np.asarray(gt[0], np.float32)
+    out = mk.track(d, p, capacity=8, init_box=box, context=4)
+    assert int(np.max(out.det_index)) >= 0
+    for lag in (None, 4):
+        got = mk.smooth(out, d, p, init_box=box, lag=lag)
+        ref = smooth_module._smooth_arrays(
+            out.parent, out.det_index, out.tracking, out.n_active, out.regime,
+            jnp.asarray(d.boxes, jnp.float32), p, jnp.asarray(box),
+            model=mk.core.models.get_model(None), lag=lag, regimes=mk.DEFAULT_REGIMES,
+        )  # fmt: skip
+        equal(got, ref)
