@@ -9,11 +9,14 @@ overlapped anyone, it overlapped the target. For every hop it records:
 - whether the target and j each have a detection at t (IoU ≥ 0.5 with their ground truth);
 - whether the two people overlap at t (their ground-truth IoU > 0.3), or the target is absent;
 - j's **context object** before t: a context object with existence > 0.5 overlapping j's ground
-  truth (IoU ≥ 0.5) on frame t − 1 ("covered"), on an earlier frame of the 25 before
-  ("lost k frames before", k = 2–5 or 6–25), or on none of them while j was visible ("never");
-- for a lost one, the share of the frames between its last coverage and t on which j had a
-  detection: an object that died while its person was detected lost the association, one
-  that died while it was not was occluded.
+  truth (IoU ≥ 0.5) on frame t − 1 ("covered at t − 1"), last on an earlier frame of the 25
+  before ("last there k frames before", k = 2–5 or 6–25; frames without j's ground truth are
+  skipped, so a j unannotated on t − 1 but covered on t − 2 counts as k = 2), or on none of
+  the frames where j was annotated ("never", which also takes a hop in a case's first 25
+  frames, whose look-back is shorter);
+- for one last there 2–25 frames before, the share of the frames between its last coverage
+  and t on which j had a detection: an object that died while its person was detected lost
+  the association, one that died while it was not was occluded.
 
 Then, for the fixed default and for `context_patience` = 1 s (objects that wait), where the
 target's frames go (on the target, on another person, on nobody) and who holds the target's
@@ -24,7 +27,8 @@ another person that holds the target's person later is a swap between the target
 
 The split is `robust.py`'s real group (5 MOT15 sequences, every target from 3 starts);
 `track` with `Params.default(image_size, fps=fps)`, capacity 16, context 16, as
-`eval_adapt_failures.py` runs the fixed default. Nothing is tuned here.
+`eval_adapt_failures.py` runs the fixed default. Nothing is tuned here. The hops of a target's
+three starts are runs over overlapping frames, so they are not independent events.
 
 Run from the repository root::
 
