@@ -109,12 +109,7 @@ def same_outputs(variants, lengths):
     for t in lengths:
         a, b = (calls(pkg, harness.tiled(dets, t), kw) for pkg, dets, kw in variants)
         for name in same:
-            for x, y in zip(a[name], b[name], strict=True):
-                if (x is None) != (y is None) or (
-                    x is not None
-                    and not np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
-                ):
-                    same[name] = False
+            same[name] = same[name] and harness.same_outputs(a[name], b[name])
     return same
 
 

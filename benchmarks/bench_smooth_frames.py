@@ -82,14 +82,6 @@ def loop(call, items, lag):
     return time.perf_counter() - start
 
 
-def equal(a, b) -> bool:
-    return all(
-        (x is None) == (y is None)
-        and (x is None or np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True))
-        for x, y in zip(a, b, strict=True)
-    )
-
-
 def main() -> int:
     args, command, start = harness.cli(__doc__.splitlines()[0])
     if BEFORE != DEFAULT_BEFORE:
@@ -135,12 +127,12 @@ def main() -> int:
     )
     loads.append(harness.load_avg())
     checked = [t for t in lengths if frame_bucket(t) != t][:3] + [t_steady]
+    pairs = [(variants, items[t]) for t in checked[:-1]] + [(steady, steady_item)]
     same = {
         str(lag): all(
-            equal(variants["before"](items[t], lag), variants["after, pad_frames"](items[t], lag))
-            for t in checked[:-1]
+            harness.same_outputs(calls["before"](item, lag), calls["after, pad_frames"](item, lag))
+            for calls, item in pairs
         )
-        and equal(steady["before"](steady_item, lag), steady["after, pad_frames"](steady_item, lag))
         for lag in LAGS
     }
     wall = time.perf_counter() - start

@@ -58,6 +58,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+import harness  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import protocol  # noqa: E402
@@ -154,10 +155,7 @@ def evaluate_sequence(name: str) -> dict:
         )
         if w == 0.0:
             for other in (plain, out_init):
-                same = all(
-                    np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
-                    for a, b in zip(other, out, strict=True)
-                )
+                same = harness.same_outputs(other, out)
                 assert same, "appearance_weight 0 must be bit-identical to no embeddings"
         for res, into in ((out, rows), (out_init, rows_init)):
             m = metrics.evaluate(res, case.gt)

@@ -474,6 +474,16 @@ def before_package(commit: str, alias: str = "mhekf_before"):
     return importlib.import_module(alias)
 
 
+def same_outputs(a, b) -> bool:
+    """Whether two output tuples (a `Track`, a `SmoothResult`, ...) are equal field by field,
+    bit for bit (NaN equal to NaN), a None field only to None."""
+    return all(
+        (x is None) == (y is None)
+        and (x is None or np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True))
+        for x, y in zip(a, b, strict=True)
+    )
+
+
 def old_env(step: str) -> dict:
     return dict(MHEKF_STEP=step, MHEKF_JAX_CACHE=str(OLD_CACHE))
 
