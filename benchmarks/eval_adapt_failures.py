@@ -90,24 +90,26 @@ def medoid_iou(a: dict) -> float:
     return float(on.sum() / max(a["counted"].sum(), 1))
 
 
-def other_people(seq: str, label: str, t_len: int) -> np.ndarray:
-    """[O, T, 4] every other ground-truth id's boxes over a real case's frames."""
-    target, start = label.split(" @")
-    target, start = int(target.split()[1]), int(start)
-    tracks = robust._mot_tracks(seq)
-    rest = [g[start : start + t_len] for i, g in tracks.items() if i != target]
-    return np.stack(rest) if rest else np.full((1, t_len, 4), np.nan)
+def other_people(everyone: np.ndarray, target: int) -> np.ndarray:
+    """[O, T, 4] the ground-truth boxes of everyone but row ``target`` of `robust.people`'s
+    [N, T, 4] (one NaN row where nobody else is)."""
+    rest = np.delete(everyone, target, 0)
+    return rest if len(rest) else np.full((1, *everyone.shape[1:]), np.nan)
 
 
-def where_frames(a: dict, s: int, others: np.ndarray) -> np.ndarray:
-    """Counted-frame fractions (on the target, on another person, not reported, elsewhere)
-    of setting ``s``."""
-    box, counted = a["box"][s], a["counted"]
-    on_target = a["on_gt"][s] >= ON
+def frame_kinds(box, on_target, others, counted) -> np.ndarray:
+    """The counted frames (on the target, on another person, not reported, elsewhere) of the
+    boxes [T, 4] (NaN: not reported), with ``on_target`` [T] the frames on the target and
+    ``others`` [O, T, 4] the other people (`other_people`)."""
     on_other = iou(box[None], others).max(0) >= ON
     lost = ~np.isfinite(box).all(-1)
     kinds = [on_target, ~on_target & ~lost & on_other, lost, ~on_target & ~lost & ~on_other]
     return np.array([np.sum(k & counted) for k in kinds], float)
+
+
+def where_frames(a: dict, s: int, others: np.ndarray) -> np.ndarray:
+    """`frame_kinds` of setting ``s`` of a case's `case_arrays`."""
+    return frame_kinds(a["box"][s], a["on_gt"][s] >= ON, others, a["counted"])
 
 
 def main() -> int:
@@ -144,7 +146,7 @@ def main() -> int:
             for f in ("blend", "consensus"):
                 rho[group][f].append(float(spearmanr(a[f], a["mean_iou"])[0]))
         if group == "real":
-            others = other_people(seq, case.label, case.gt.shape[0])
+            others = other_people(*robust.people(seq, case))
             for r in ("fixed 1x1", "blend (the library's rule)", "hindsight"):
                 key = (seq, r)
                 frames[key] = frames.get(key, 0) + where_frames(a, picks[r], others)

@@ -50,12 +50,12 @@ sys.path.insert(0, str(ROOT))
 import harness  # noqa: E402
 import numpy as np  # noqa: E402
 import robust  # noqa: E402
-from eval_adapt_failures import iou  # noqa: E402
+from eval_adapt_failures import ON, frame_kinds, iou, other_people  # noqa: E402
 
 import mhekf_jax as mk  # noqa: E402
 
 LOOK_BACK = 25  # frames before a hop searched for j's context object
-MATCH = 0.5  # IoU of "on a person"
+MATCH = ON  # IoU of "on a person" (`eval_adapt_failures.ON`, 0.5)
 OVERLAP = 0.3  # ground-truth IoU of two people "overlapping"
 CAPACITY, CONTEXT = 16, 16
 
@@ -144,19 +144,18 @@ def frames_of(run, everyone: np.ndarray, me: int) -> collections.Counter:
     target's person (``held by an object``)."""
     mb, cb, ce, _ = run
     present = np.isfinite(everyone[me]).all(-1)
-    io = iou(mb[None], everyone)  # [N, T]
-    on_me = io[me] >= MATCH
-    on_other = ~on_me & (io.max(0) >= MATCH)
+    io_me = iou(mb, everyone[me])  # [T]
+    on_me = io_me >= MATCH
+    kinds = frame_kinds(mb, on_me, other_people(everyone, me), present)
     held = ((iou(cb, everyone[me][:, None]) >= MATCH) & (ce > 0.5)).any(1)
-    off = present & ~on_me
     return collections.Counter(
         {
             "frames": int(present.sum()),
-            "iou": float(io[me][present].sum()),
-            "on target": int((present & on_me).sum()),
-            "on another": int((present & on_other).sum()),
-            "nowhere": int((off & ~on_other).sum()),
-            "held by an object": int((off & held).sum()),
+            "iou": float(io_me[present].sum()),
+            "on target": int(kinds[0]),
+            "on another": int(kinds[1]),
+            "nowhere": int(kinds[2] + kinds[3]),  # not reported, or on no person
+            "held by an object": int((present & ~on_me & held).sum()),
         }
     )
 
@@ -195,13 +194,9 @@ def evaluate(seqs, names, overrides):
     """Per sequence of ``names``: its hops, frame counts and holders under ``overrides``."""
     out = {}
     for name in names:
-        tracks = robust._mot_tracks(name)
-        ids = sorted(tracks)
         hops, frames, holders = [], collections.Counter(), collections.Counter()
         for case in seqs[name]:
-            gid, first = int(case.label.split()[1]), int(case.label.split("@")[1])
-            everyone = np.stack([tracks[i][first : first + case.dets.num_frames] for i in ids])
-            me = ids.index(gid)
+            everyone, me = robust.people(name, case)
             run = run_case(case, overrides)
             hops += [{**h, "sequence": name} for h in hops_of(case, run, everyone, me)]
             frames += frames_of(run, everyone, me)

@@ -197,6 +197,18 @@ def _real(name: str, quick: bool) -> list[Case]:
     return out
 
 
+def people(seq: str, case: Case) -> tuple[np.ndarray, int]:
+    """Every ground-truth id of a real case's MOT sequence over the case's frames, [N, T, 4]
+    (NaN where absent; ids in increasing order), and the target's row: from the case's label
+    (``id <i> @<start>``, `_real`)."""
+    target, start = case.label.split(" @")
+    target, start = int(target.split()[1]), int(start)
+    tracks = _mot_tracks(seq)
+    ids = sorted(tracks)
+    t_len = case.dets.num_frames
+    return np.stack([tracks[i][start : start + t_len] for i in ids]), ids.index(target)
+
+
 def _image_size(kind: str, path: Path) -> tuple[int, int]:
     from PIL import Image
 
