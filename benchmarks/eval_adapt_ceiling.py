@@ -36,7 +36,6 @@ import numpy as np  # noqa: E402
 import robust  # noqa: E402
 from eval_detector_bias import GROUPS, group_means, objective  # noqa: E402
 
-import mhekf_jax as mk  # noqa: E402
 from mhekf_jax.analysis.adapt import EVIDENCES  # noqa: E402
 
 
@@ -44,7 +43,7 @@ def main() -> int:
     args, command, start = hz.cli(__doc__.splitlines()[0])
     seqs = robust.sequences(quick=args.quick)
     names = list(seqs)
-    base = lambda size, fps: mk.Params.default(size, fps=fps)  # noqa: E731
+    base = robust.library_defaults
     loads = [hz.load_avg()]
     res = robust.run_adaptive(seqs, base, {"capacity": 16, "context": 16}, fixed=True)
     loads.append(hz.load_avg())

@@ -43,7 +43,6 @@ import robust  # noqa: E402
 from eval_detector_bias import GROUPS, group_means  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
-import mhekf_jax as mk  # noqa: E402
 from mhekf_jax.analysis.adapt import choose_setting, rule_score  # noqa: E402
 
 SPREAD = 0.05  # cases whose 18 mean IoUs spread by less are left out of the correlations
@@ -116,7 +115,7 @@ def main() -> int:
     args, command, start = hz.cli(__doc__.splitlines()[0])
     seqs = robust.sequences(quick=args.quick)
     names = list(seqs)
-    base = lambda size, fps: mk.Params.default(size, fps=fps)  # noqa: E731
+    base = robust.library_defaults
     loads = [hz.load_avg()]
     runs, settings = robust.run_settings_frames(seqs, base, {"capacity": 16, "context": 16})
     loads.append(hz.load_avg())

@@ -38,7 +38,6 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import robust  # noqa: E402
 
-import mhekf_jax as mk  # noqa: E402
 from mhekf_jax.analysis.adapt import settings_grid  # noqa: E402
 from mhekf_jax.core.models import BIAS_FRAC, BIAS_TIME, detector_bias  # noqa: E402
 from mhekf_jax.eval import metrics  # noqa: E402
@@ -122,7 +121,7 @@ def main() -> int:
     args, command, start = hz.cli(__doc__.splitlines()[0])
     seqs = robust.sequences(quick=args.quick)
     names = list(seqs)
-    base = lambda size, fps: mk.Params.default(size, fps=fps)  # noqa: E731
+    base = robust.library_defaults
     kw = {"capacity": 16, "context": 16}
     loads = [hz.load_avg()]
 

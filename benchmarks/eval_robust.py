@@ -68,11 +68,11 @@ def candidates() -> dict:
     """
     return {
         "default": (
-            lambda size, fps: mk.Params.default(size, fps=fps),
+            robust.library_defaults,
             {"capacity": 16, "context": 16},  # track's own default regimes
         ),
         "default cap64": (
-            lambda size, fps: mk.Params.default(size, fps=fps),
+            robust.library_defaults,
             {"capacity": 64, "context": 16},  # `mhekf_jax.track`'s own capacity
         ),
         "issue-14 default": (
@@ -103,7 +103,7 @@ def candidates() -> dict:
         # sixth round (issue 22, after the fifth's table): the log-size model, whose box-
         # relative size noise is the same in log units at every size, in its blocks layout
         "default log_size": (
-            lambda size, fps: mk.Params.default(size, fps=fps),
+            robust.library_defaults,
             {"capacity": 16, "context": 16, "model": "log_size"},
         ),
     }
@@ -133,7 +133,7 @@ def adaptive_candidates() -> dict:
     to 1 explored, 0.5 kept). The hindsight lines (best setting per case by IoU) are
     ceilings, not candidates.
     """
-    base = lambda size, fps: mk.Params.default(size, fps=fps)  # noqa: E731
+    base = robust.library_defaults
     cap16, cap64 = {"capacity": 16, "context": 16}, {"capacity": 64, "context": 16}
     m3, m2 = (0.5, 1.0, 2.0), (1.0, 2.0)
     return {

@@ -29,7 +29,7 @@ API::
 
     import robust                                    # with benchmarks/ on sys.path
     seqs = robust.sequences(quick=False)             # {name: [Case]}
-    res = robust.run_candidate(seqs, lambda size, fps: mk.Params.default(size, fps=fps),
+    res = robust.run_candidate(seqs, robust.library_defaults,
                                dict(capacity=16, context=16))   # {name: {"mean_iou", "auc"}}
     robust.loso({"a": {s: r["mean_iou"] for s, r in res.items()}, ...})
     robust.run_peers(seqs)                           # the installed peers, same cases
@@ -434,6 +434,14 @@ def _per_sequence(cases_by_seq, flat, iou, auc, per_case: bool) -> dict:
             res[seq]["per_case_iou"] = i.tolist()
             res[seq]["per_case_auc"] = a.tolist()
     return res
+
+
+def library_defaults(image_size, fps):
+    """`Params.default` at a case's image size and frame rate: the ``params_fn`` of
+    `run_candidate` and `run_adaptive` for the library's own defaults."""
+    import mhekf_jax as mk
+
+    return mk.Params.default(image_size, fps=fps)
 
 
 def run_candidate(
